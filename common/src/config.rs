@@ -1,0 +1,650 @@
+//! Scenario configuration: TOML in, validated typed config out.
+//!
+//! A scenario file holds any subset of the sections below; a missing key takes the default of
+//! the paper scenarios (written once, in the `Default` impls), an unknown key is an error, and
+//! every value is checked against its rule before anything runs. [`Scenario`] can only be built
+//! through validation, so holding one means the numbers are usable.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub use crate::trajectory::Trajectory;
+
+/// Why a scenario could not be loaded. Each message names the field, the value and the rule.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioLoadError {
+    /// The name is neither a built-in scenario nor an existing `.toml` file.
+    #[error("unknown scenario '{name}' (built-in: {known}; or give a path to a .toml file)")]
+    UnknownName {
+        /// What was asked for.
+        name: String,
+        /// The built-in names, comma-separated.
+        known: String,
+    },
+    /// The file could not be read.
+    #[error("cannot read scenario file {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed or has a key or type that the schema does not know.
+    #[error("invalid scenario file {path}: {message}")]
+    Parse {
+        /// The file (or `<built-in NAME>`).
+        path: String,
+        /// The parser's message: line, column, key and what was expected.
+        message: String,
+    },
+    /// A value breaks its rule.
+    #[error(transparent)]
+    Invalid(#[from] InvalidField),
+}
+
+/// A value that breaks its rule.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("invalid scenario: {field} = {value} ({rule})")]
+pub struct InvalidField {
+    /// The dotted key, e.g. `plant.j`.
+    pub field: &'static str,
+    /// The offending value, as written.
+    pub value: String,
+    /// The rule it breaks.
+    pub rule: &'static str,
+}
+
+/// Which control law runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LawKind {
+    /// `u = w = k_d·s`: the paper's Fig. 3 baseline (no precompensator, no adaptation).
+    Pd,
+    /// The paper's robust adaptive deadzone compensator, eq. (13)–(21).
+    Adaptive,
+}
+
+/// How an initial estimate outside its projection interval is treated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialProjection {
+    /// Clamp Ĵ(0), B̂(0) into their intervals, then project as usual (eq. 22 holds for all t).
+    Clamp,
+    /// Start where given; only block updates that point further outward.
+    Onesided,
+}
+
+/// How the controller process waits for the next state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaitKind {
+    /// Busy-poll the subscriber (lowest latency, a full core).
+    Spin,
+    /// Sleep on an absolute deadline until shortly before the next state is due, then poll.
+    Hybrid,
+    /// Block on the iceoryx2 event the plant notifies after each state.
+    Event,
+}
+
+/// `[run]`: length, step and initial state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Simulated length of the run (s).
+    pub duration_s: f64,
+    /// Sample period dt: the controller step and the plant's hold interval (s).
+    pub dt_s: f64,
+    /// θ(0) (rad).
+    pub theta0_rad: f64,
+    /// θ̇(0) (rad/s).
+    pub omega0_rad_s: f64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self { duration_s: 10.0, dt_s: 1e-4, theta0_rad: 0.0, omega0_rad_s: 0.0 }
+    }
+}
+
+/// `[plant]`: the DC servo of eq. (8), `J·θ̈ + B·θ̇ + T_d = T`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// Inertia J (V·s²/rad, the paper's units).
+    pub j: f64,
+    /// Viscous friction B (V·s/rad).
+    pub b: f64,
+    /// Coulomb friction level, added to T_d as `coulomb_v·sign(θ̇)` (V); 0 = none.
+    pub coulomb_v: f64,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self { j: 7.876e-3, b: 8.666e-3, coulomb_v: 0.0 }
+    }
+}
+
+/// `[amplifier]`: deadzone break points and an optional symmetric limit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AmplifierConfig {
+    /// Upper break point d₊ ≥ 0 (V).
+    pub d_plus_v: f64,
+    /// Lower break point d₋ ≤ 0 (V).
+    pub d_minus_v: f64,
+    /// Output limit ±u_max (V); absent = no saturation.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub u_max_v: Option<f64>,
+}
+
+impl Default for AmplifierConfig {
+    fn default() -> Self {
+        Self { d_plus_v: 0.08, d_minus_v: -0.2, u_max_v: None }
+    }
+}
+
+/// `[disturbance]`: a step of T_d in eq. (8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DisturbanceConfig {
+    /// T_d from `step_at_s` on (V); +0.4 is the paper's "−0.4 V at the motor input".
+    pub step_v: f64,
+    /// When the step starts (s).
+    pub step_at_s: f64,
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        Self { step_v: 0.0, step_at_s: 2.0 }
+    }
+}
+
+/// `[controller]`: the law and every gain of the paper's Section 4.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// `pd` or `adaptive`.
+    pub law: LawKind,
+    /// λ in s = ė + λe (1/s).
+    pub lambda_per_s: f64,
+    /// PD gain k_d.
+    pub k_d: f64,
+    /// Robust gain k* (V), must exceed the disturbance bound.
+    pub k_star_v: f64,
+    /// Boundary-layer width Φ (rad/s).
+    pub phi_rad_s: f64,
+    /// Adaptation gain k_J of Ĵ (0 disables it).
+    pub k_j: f64,
+    /// Adaptation gain k_B of B̂ (0 disables it).
+    pub k_b: f64,
+    /// Γ₊₊, the d̂₊ adaptation gain (0 disables it).
+    pub gamma_plus: f64,
+    /// Γ₋₋, the d̂₋ adaptation gain (0 disables it).
+    pub gamma_minus: f64,
+    /// σ-modification gain k.
+    pub sigma_k: f64,
+    /// Projection interval of Ĵ: lower end.
+    pub j_min: f64,
+    /// Projection interval of Ĵ: upper end.
+    pub j_max: f64,
+    /// Projection interval of B̂: lower end.
+    pub b_min: f64,
+    /// Projection interval of B̂: upper end.
+    pub b_max: f64,
+    /// Ĵ(0).
+    pub j_hat0: f64,
+    /// B̂(0).
+    pub b_hat0: f64,
+    /// d̂₊(0) (V).
+    pub d_plus_hat0_v: f64,
+    /// d̂₋(0) (V).
+    pub d_minus_hat0_v: f64,
+    /// What to do with Ĵ(0), B̂(0) outside their intervals.
+    pub initial_projection: InitialProjection,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            law: LawKind::Adaptive,
+            lambda_per_s: 10.0,
+            k_d: 0.1,
+            k_star_v: 0.5,
+            phi_rad_s: 0.002,
+            k_j: 0.001,
+            k_b: 0.1,
+            gamma_plus: 10.0,
+            gamma_minus: 10.0,
+            sigma_k: 50.0,
+            j_min: 5.0e-3,
+            j_max: 1.1e-2,
+            b_min: 5.0e-3,
+            b_max: 1.1e-2,
+            j_hat0: 0.0,
+            b_hat0: 0.0,
+            d_plus_hat0_v: 0.0,
+            d_minus_hat0_v: 0.0,
+            initial_projection: InitialProjection::Clamp,
+        }
+    }
+}
+
+/// `[report]`: what the recorder computes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReportConfig {
+    /// Settle band: settle time is when |e| < this holds to the end (rad).
+    pub settle_band_rad: f64,
+}
+
+impl Default for ReportConfig {
+    fn default() -> Self {
+        Self { settle_band_rad: 0.01 }
+    }
+}
+
+/// `[loop]`: how the processes run the loop across IPC.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopConfig {
+    /// A command older than this many periods makes the driver output zero volts; a state
+    /// missing this long makes the controller go safe.
+    pub watchdog_periods: u32,
+    /// How the controller waits for states.
+    pub wait: WaitKind,
+    /// `hybrid`: how long before the next state is due the controller stops sleeping (µs).
+    pub spin_margin_us: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self { watchdog_periods: 3, wait: WaitKind::Hybrid, spin_margin_us: 30.0 }
+    }
+}
+
+/// `[rt]`: real-time settings, each applied where the OS allows (a warning names what is not).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtConfig {
+    /// Core the plant/driver is pinned to; absent = not pinned.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plant_core: Option<usize>,
+    /// Core the controller is pinned to; absent = not pinned.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub controller_core: Option<usize>,
+    /// SCHED_FIFO priority of the plant and controller (1–99); 0 = normal scheduling.
+    pub fifo_priority: i32,
+    /// Lock all memory (mlockall) in the loop processes.
+    pub lock_memory: bool,
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        Self { plant_core: Some(1), controller_core: Some(0), fifo_priority: 80, lock_memory: true }
+    }
+}
+
+/// A scenario file as written: every section optional (defaults of the paper scenarios).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioFile {
+    /// Short name, shown in reports.
+    pub name: String,
+    /// One line saying what the scenario shows.
+    pub description: String,
+    /// `[run]`
+    pub run: RunConfig,
+    /// `[reference]`
+    pub reference: Trajectory,
+    /// `[plant]`
+    pub plant: PlantConfig,
+    /// `[amplifier]`
+    pub amplifier: AmplifierConfig,
+    /// `[disturbance]`
+    pub disturbance: DisturbanceConfig,
+    /// `[controller]`
+    pub controller: ControllerConfig,
+    /// `[report]`
+    pub report: ReportConfig,
+    /// `[loop]`
+    #[serde(rename = "loop")]
+    pub loop_: LoopConfig,
+    /// `[rt]`
+    pub rt: RtConfig,
+}
+
+/// A validated scenario. Built only by [`Scenario::validate`], [`Scenario::load`] or
+/// [`Scenario::builtin`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    file: ScenarioFile,
+    steps: u64,
+}
+
+/// The built-in scenario names, in the order `servo-loop scenarios` lists them.
+pub const BUILTIN_NAMES: [&str; 5] =
+    ["paper-pd", "paper-adaptive", "paper-disturbance", "paper-disturbance-neg", "paper-saturated"];
+
+/// The most steps one run may have (10⁹: a day at 10 kHz is 8.6·10⁸).
+pub const MAX_STEPS: f64 = 1e9;
+
+impl ScenarioFile {
+    /// The built-in scenario file of that name.
+    pub fn builtin(name: &str) -> Option<Self> {
+        let mut f = ScenarioFile { name: name.to_owned(), ..Default::default() };
+        match name {
+            "paper-pd" => {
+                f.description = "Fig. 3: PD alone (u = k_d·s) against the deadzone".into();
+                f.controller.law = LawKind::Pd;
+            }
+            "paper-adaptive" => {
+                f.description = "Figs. 4-6: the robust adaptive deadzone compensator".into();
+            }
+            "paper-disturbance" => {
+                f.description = "Fig. 7: adaptive, T_d = +0.4 V in eq. (8) from t = 2 s".into();
+                f.disturbance.step_v = 0.4;
+            }
+            "paper-disturbance-neg" => {
+                f.description = "Fig. 7 with the other sign: T_d = -0.4 V from t = 2 s".into();
+                f.disturbance.step_v = -0.4;
+            }
+            "paper-saturated" => {
+                f.description = "Fig. 7 through a 0.8 V amplifier limit".into();
+                f.disturbance.step_v = 0.4;
+                f.amplifier.u_max_v = Some(0.8);
+            }
+            _ => return None,
+        }
+        Some(f)
+    }
+
+    /// Parses TOML text; `origin` names the source in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioLoadError> {
+        toml::from_str(text).map_err(|e| ScenarioLoadError::Parse {
+            path: origin.to_owned(),
+            message: e.to_string().trim_end().replace('\n', " "),
+        })
+    }
+
+    /// The file as TOML text (every key, defaults included).
+    pub fn to_toml(&self) -> String {
+        // Serialising plain structs of numbers, strings and enums cannot fail.
+        toml::to_string(self).unwrap_or_default()
+    }
+}
+
+fn check(field: &'static str, value: f64, ok: bool, rule: &'static str) -> Result<(), InvalidField> {
+    if ok && value.is_finite() {
+        Ok(())
+    } else {
+        Err(InvalidField { field, value: value.to_string(), rule })
+    }
+}
+
+fn positive(field: &'static str, v: f64) -> Result<(), InvalidField> {
+    check(field, v, v > 0.0, "must be finite and > 0")
+}
+
+fn non_negative(field: &'static str, v: f64) -> Result<(), InvalidField> {
+    check(field, v, v >= 0.0, "must be finite and >= 0")
+}
+
+fn finite(field: &'static str, v: f64) -> Result<(), InvalidField> {
+    check(field, v, true, "must be finite")
+}
+
+impl Scenario {
+    /// Validates every field; the first broken rule is the error.
+    pub fn validate(file: ScenarioFile) -> Result<Self, InvalidField> {
+        let r = &file.run;
+        positive("run.duration_s", r.duration_s)?;
+        positive("run.dt_s", r.dt_s)?;
+        check("run.dt_s", r.dt_s, r.dt_s <= r.duration_s, "must be <= run.duration_s")?;
+        let steps = (r.duration_s / r.dt_s).round();
+        check("run.duration_s", r.duration_s, steps <= MAX_STEPS, "must be <= 1e9 steps of run.dt_s")?;
+        finite("run.theta0_rad", r.theta0_rad)?;
+        finite("run.omega0_rad_s", r.omega0_rad_s)?;
+
+        let t = &file.reference;
+        finite("reference.offset_rad", t.offset_rad)?;
+        finite("reference.a1_rad", t.a1_rad)?;
+        non_negative("reference.w1_rad_s", t.w1_rad_s)?;
+        finite("reference.a2_rad", t.a2_rad)?;
+        non_negative("reference.w2_rad_s", t.w2_rad_s)?;
+
+        let p = &file.plant;
+        positive("plant.j", p.j)?;
+        non_negative("plant.b", p.b)?;
+        non_negative("plant.coulomb_v", p.coulomb_v)?;
+
+        let a = &file.amplifier;
+        non_negative("amplifier.d_plus_v", a.d_plus_v)?;
+        check("amplifier.d_minus_v", a.d_minus_v, a.d_minus_v <= 0.0, "must be finite and <= 0")?;
+        if let Some(u) = a.u_max_v {
+            positive("amplifier.u_max_v", u)?;
+        }
+
+        let d = &file.disturbance;
+        finite("disturbance.step_v", d.step_v)?;
+        non_negative("disturbance.step_at_s", d.step_at_s)?;
+
+        let c = &file.controller;
+        positive("controller.lambda_per_s", c.lambda_per_s)?;
+        positive("controller.k_d", c.k_d)?;
+        non_negative("controller.k_star_v", c.k_star_v)?;
+        positive("controller.phi_rad_s", c.phi_rad_s)?;
+        non_negative("controller.k_j", c.k_j)?;
+        non_negative("controller.k_b", c.k_b)?;
+        non_negative("controller.gamma_plus", c.gamma_plus)?;
+        non_negative("controller.gamma_minus", c.gamma_minus)?;
+        non_negative("controller.sigma_k", c.sigma_k)?;
+        positive("controller.j_min", c.j_min)?;
+        check("controller.j_max", c.j_max, c.j_max >= c.j_min, "must be finite and >= controller.j_min")?;
+        non_negative("controller.b_min", c.b_min)?;
+        check("controller.b_max", c.b_max, c.b_max >= c.b_min, "must be finite and >= controller.b_min")?;
+        finite("controller.j_hat0", c.j_hat0)?;
+        finite("controller.b_hat0", c.b_hat0)?;
+        finite("controller.d_plus_hat0_v", c.d_plus_hat0_v)?;
+        finite("controller.d_minus_hat0_v", c.d_minus_hat0_v)?;
+
+        positive("report.settle_band_rad", file.report.settle_band_rad)?;
+
+        let l = &file.loop_;
+        let wd = f64::from(l.watchdog_periods);
+        check("loop.watchdog_periods", wd, l.watchdog_periods >= 1, "must be >= 1")?;
+        non_negative("loop.spin_margin_us", l.spin_margin_us)?;
+
+        let rt = &file.rt;
+        let prio = f64::from(rt.fifo_priority);
+        check("rt.fifo_priority", prio, (0..=99).contains(&rt.fifo_priority), "must be 0 (off) to 99")?;
+
+        Ok(Self { file, steps: steps as u64 })
+    }
+
+    /// A built-in scenario by name.
+    pub fn builtin(name: &str) -> Result<Self, ScenarioLoadError> {
+        let file = ScenarioFile::builtin(name).ok_or_else(|| ScenarioLoadError::UnknownName {
+            name: name.to_owned(),
+            known: BUILTIN_NAMES.join(", "),
+        })?;
+        Ok(Self::validate(file)?)
+    }
+
+    /// A built-in name, or a path to a TOML file (anything ending in `.toml` or that exists).
+    pub fn load(name_or_path: &str) -> Result<Self, ScenarioLoadError> {
+        let path = Path::new(name_or_path);
+        if name_or_path.ends_with(".toml") || (path.is_file() && !BUILTIN_NAMES.contains(&name_or_path)) {
+            let text = std::fs::read_to_string(path)
+                .map_err(|source| ScenarioLoadError::Read { path: name_or_path.to_owned(), source })?;
+            let mut file = ScenarioFile::from_toml(&text, name_or_path)?;
+            if file.name.is_empty() {
+                file.name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            }
+            Ok(Self::validate(file)?)
+        } else {
+            Self::builtin(name_or_path)
+        }
+    }
+
+    /// The scenario as written (all defaults filled in).
+    pub fn file(&self) -> &ScenarioFile {
+        &self.file
+    }
+
+    /// Short name.
+    pub fn name(&self) -> &str {
+        &self.file.name
+    }
+
+    /// Number of controller steps: `round(duration / dt)`.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// The sample period (s).
+    pub fn dt_s(&self) -> f64 {
+        self.file.run.dt_s
+    }
+
+    /// The sample period (ns, rounded).
+    pub fn period_ns(&self) -> u64 {
+        (self.file.run.dt_s * 1e9).round() as u64
+    }
+
+    /// Sim time of step `k`: `k·dt`, multiplied, never accumulated.
+    #[inline]
+    pub fn t_of_step(&self, k: u64) -> f64 {
+        k as f64 * self.file.run.dt_s
+    }
+
+    /// The same scenario run for another length; validated again.
+    pub fn with_duration(&self, duration_s: f64) -> Result<Self, InvalidField> {
+        let mut file = self.file.clone();
+        file.run.duration_s = duration_s;
+        Self::validate(file)
+    }
+
+    /// `[run]`
+    pub fn run(&self) -> &RunConfig {
+        &self.file.run
+    }
+    /// `[reference]`
+    pub fn reference(&self) -> &Trajectory {
+        &self.file.reference
+    }
+    /// `[plant]`
+    pub fn plant(&self) -> &PlantConfig {
+        &self.file.plant
+    }
+    /// `[amplifier]`
+    pub fn amplifier(&self) -> &AmplifierConfig {
+        &self.file.amplifier
+    }
+    /// `[disturbance]`
+    pub fn disturbance(&self) -> &DisturbanceConfig {
+        &self.file.disturbance
+    }
+    /// `[controller]`
+    pub fn controller(&self) -> &ControllerConfig {
+        &self.file.controller
+    }
+    /// `[report]`
+    pub fn report(&self) -> &ReportConfig {
+        &self.file.report
+    }
+    /// `[loop]`
+    pub fn loop_config(&self) -> &LoopConfig {
+        &self.file.loop_
+    }
+    /// `[rt]`
+    pub fn rt(&self) -> &RtConfig {
+        &self.file.rt
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(text: &str) -> Result<&'static str, String> {
+        let file = ScenarioFile::from_toml(text, "test").map_err(|e| e.to_string())?;
+        match Scenario::validate(file) {
+            Ok(_) => Err("accepted".into()),
+            Err(e) => Ok(e.field),
+        }
+    }
+
+    #[test]
+    fn every_builtin_is_valid_and_round_trips_through_toml() {
+        for name in BUILTIN_NAMES {
+            let s = Scenario::builtin(name).expect(name);
+            assert_eq!(s.steps(), 100_000);
+            let again = ScenarioFile::from_toml(&s.file().to_toml(), name).expect("reparse");
+            assert_eq!(&again, s.file(), "{name}");
+        }
+    }
+
+    #[test]
+    fn each_invalid_field_gets_its_own_error() {
+        let table: &[(&str, &str)] = &[
+            ("[plant]\nj = -1.0", "plant.j"),
+            ("[plant]\nj = nan", "plant.j"),
+            ("[plant]\nb = inf", "plant.b"),
+            ("[controller]\nj_min = 0.02", "controller.j_max"),
+            ("[controller]\nb_min = 0.02", "controller.b_max"),
+            ("[controller]\nphi_rad_s = 0.0", "controller.phi_rad_s"),
+            ("[controller]\nphi_rad_s = -1.0", "controller.phi_rad_s"),
+            ("[controller]\nlambda_per_s = nan", "controller.lambda_per_s"),
+            ("[controller]\nk_d = 0.0", "controller.k_d"),
+            ("[run]\ndt_s = 0.0", "run.dt_s"),
+            ("[run]\ndt_s = -1e-4", "run.dt_s"),
+            ("[run]\nduration_s = 0.0", "run.duration_s"),
+            ("[run]\nduration_s = -3.0", "run.duration_s"),
+            ("[amplifier]\nd_minus_v = 0.1", "amplifier.d_minus_v"),
+            ("[amplifier]\nd_plus_v = -0.1", "amplifier.d_plus_v"),
+            ("[amplifier]\nu_max_v = 0.0", "amplifier.u_max_v"),
+            ("[loop]\nwatchdog_periods = 0", "loop.watchdog_periods"),
+            ("[rt]\nfifo_priority = 100", "rt.fifo_priority"),
+        ];
+        for (text, field) in table {
+            assert_eq!(field_of(text).as_deref(), Ok(*field), "{text}");
+        }
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_line() {
+        let err = ScenarioFile::from_toml("[plant]\nj = 1.0\ninertia = 2.0\n", "f.toml").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("inertia") && msg.contains("line 3") && msg.contains("f.toml"), "{msg}");
+        let err = ScenarioFile::from_toml("[plantt]\n", "f.toml").unwrap_err().to_string();
+        assert!(err.contains("plantt"), "{err}");
+        let err = ScenarioFile::from_toml("[controller]\nlaw = \"pid\"\n", "f.toml").unwrap_err().to_string();
+        assert!(err.contains("pid") && err.contains("adaptive"), "{err}");
+    }
+
+    #[test]
+    fn unknown_name_lists_the_known_ones() {
+        let msg = Scenario::load("paper-nope").unwrap_err().to_string();
+        for name in BUILTIN_NAMES {
+            assert!(msg.contains(name), "{msg}");
+        }
+    }
+
+    #[test]
+    fn error_message_names_field_value_and_rule() {
+        let msg = field_of("[plant]\nj = -1.0").unwrap();
+        assert_eq!(msg, "plant.j");
+        let file = ScenarioFile::from_toml("[plant]\nj = -1.5", "t").unwrap();
+        let e = Scenario::validate(file).unwrap_err().to_string();
+        assert_eq!(e, "invalid scenario: plant.j = -1.5 (must be finite and > 0)");
+    }
+
+    #[test]
+    fn partial_file_takes_paper_defaults() {
+        let f = ScenarioFile::from_toml("[disturbance]\nstep_v = 0.4\n", "t").unwrap();
+        let s = Scenario::validate(f).unwrap();
+        assert_eq!(s.plant().j, 7.876e-3);
+        assert_eq!(s.disturbance().step_v, 0.4);
+        assert_eq!(s.t_of_step(20_000), 20_000.0 * 1e-4);
+    }
+}

@@ -1,0 +1,10 @@
+//! The contract every servo-loop process shares: the samples, the service names, the scenario
+//! config, the reference trajectory, the deadzone maths (eq. 1–4 of the seed paper) and the
+//! real-time helpers.
+//!
+//! Nothing here knows a control law or plant physics; those live in `controller` and `plant-sim`.
+
+pub mod config;
+pub mod deadzone;
+pub mod sample;
+pub mod trajectory;

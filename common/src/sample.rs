@@ -1,0 +1,167 @@
+//! The samples every servo-loop process exchanges (**contract**).
+//!
+//! Plain data: `#[repr(C)]`, fixed-size numbers only, largest fields first, no padding, a size
+//! assert beside each type. [`LAYOUT_VERSION`] is bumped with any change to either layout and is
+//! checked at connect time (iceoryx2 itself compares only type name, size and alignment).
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Version of the [`StateSample`] / [`CommandSample`] layouts. Bump with any change.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// Bits of the `flags` field of both samples.
+pub mod flags {
+    /// The driver's last state of the run; controller and monitor finish on it.
+    pub const END_OF_RUN: u32 = 1 << 0;
+    /// Driver side: no fresh command within the watchdog limit, the output is zero volts.
+    pub const STALE_COMMAND: u32 = 1 << 1;
+    /// Controller side: no fresh state within the watchdog limit, the command is safe (0 V).
+    pub const STALE_STATE: u32 = 1 << 2;
+    /// Controller side: the state was rejected (NaN/Inf, out of range, `seq` not increasing).
+    pub const INVALID_STATE: u32 = 1 << 3;
+    /// Driver side: the last command was rejected (NaN/Inf, out of range).
+    pub const INVALID_COMMAND: u32 = 1 << 4;
+    /// Driver side: this period's wake-up came after the next deadline (an overrun).
+    pub const OVERRUN: u32 = 1 << 5;
+    /// The output of this sample is the safe output (zero volts), whatever the cause.
+    pub const SAFE_OUTPUT: u32 = 1 << 6;
+    /// Controller side: the estimates were frozen at this step (no adaptation).
+    pub const ADAPTATION_FROZEN: u32 = 1 << 7;
+}
+
+/// No command applied yet (`cmd_seq_applied`), or a timestamp not taken.
+pub const NONE: u64 = u64::MAX;
+
+/// The driver's sample of the plant at step `seq`, published once per period.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servo.State.v1")]
+pub struct StateSample {
+    /// Step number k, from 0, increasing by one per period.
+    pub seq: u64,
+    /// Sim time `k·dt` (s); the controller evaluates the reference here.
+    pub t_sim_s: f64,
+    /// Motor angle θ (rad).
+    pub theta_rad: f64,
+    /// Motor speed θ̇ (rad/s).
+    pub omega_rad_s: f64,
+    /// Voltage the amplifier applied at the end of the interval that ended at this sample (V),
+    /// after saturation: what the record shows as `u` for step `seq − 1`.
+    pub u_applied_v: f64,
+    /// Deadzone output D_d(u) at the end of that interval (V, the paper's torque units).
+    pub torque_v: f64,
+    /// `seq` of the command applied at the end of that interval, or [`NONE`].
+    pub cmd_seq_applied: u64,
+    /// The absolute deadline of this period (CLOCK_MONOTONIC ns), 0 in lockstep.
+    pub t_deadline_ns: u64,
+    /// When the driver woke for this period (CLOCK_MONOTONIC ns).
+    pub t_wake_ns: u64,
+    /// When this sample was published (CLOCK_MONOTONIC ns).
+    pub t_publish_ns: u64,
+    /// When the command of the previous period reached the driver (CLOCK_MONOTONIC ns), or
+    /// [`NONE`]: sensor-to-actuator latency is `t_cmd_rx_ns − t_publish_ns` of the previous state.
+    pub t_cmd_rx_ns: u64,
+    /// [`LAYOUT_VERSION`] of the publisher.
+    pub layout_version: u32,
+    /// [`flags`] bits.
+    pub flags: u32,
+}
+
+const _: () = assert!(core::mem::size_of::<StateSample>() == 96);
+
+/// The controller's answer to the state with the same `seq`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servo.Command.v1")]
+pub struct CommandSample {
+    /// The `seq` of the state this command answers.
+    pub seq: u64,
+    /// Sim time of that state (s).
+    pub t_sim_s: f64,
+    /// Commanded amplifier input u (V), after the deadzone precompensator.
+    pub u_v: f64,
+    /// Control law output w (V), before the precompensator.
+    pub w_v: f64,
+    /// Tracking error e = θd − θ (rad).
+    pub e_rad: f64,
+    /// Error metric s = ė + λe (rad/s).
+    pub s_rad_s: f64,
+    /// Ĵ used at this step (V·s²/rad).
+    pub j_hat: f64,
+    /// B̂ used at this step (V·s/rad).
+    pub b_hat: f64,
+    /// d̂₊ used at this step (V).
+    pub d_plus_hat_v: f64,
+    /// d̂₋ used at this step (V).
+    pub d_minus_hat_v: f64,
+    /// The PD term k_d·s of w (V).
+    pub pd_v: f64,
+    /// The model terms Ĵ(θ̈d + λė) + B̂·θ̇ of w (V).
+    pub model_v: f64,
+    /// The robust term k*·sat(s/Φ) of w (V).
+    pub robust_v: f64,
+    /// The precompensation u − w (V).
+    pub precomp_v: f64,
+    /// When the answered state reached the controller (CLOCK_MONOTONIC ns), 0 offline.
+    pub t_state_rx_ns: u64,
+    /// When this command was published (CLOCK_MONOTONIC ns), 0 offline.
+    pub t_publish_ns: u64,
+    /// [`LAYOUT_VERSION`] of the publisher.
+    pub layout_version: u32,
+    /// [`flags`] bits.
+    pub flags: u32,
+}
+
+const _: () = assert!(core::mem::size_of::<CommandSample>() == 136);
+
+impl StateSample {
+    /// A zeroed sample carrying the current layout version.
+    pub const fn zeroed() -> Self {
+        Self {
+            seq: 0,
+            t_sim_s: 0.0,
+            theta_rad: 0.0,
+            omega_rad_s: 0.0,
+            u_applied_v: 0.0,
+            torque_v: 0.0,
+            cmd_seq_applied: NONE,
+            t_deadline_ns: 0,
+            t_wake_ns: 0,
+            t_publish_ns: 0,
+            t_cmd_rx_ns: NONE,
+            layout_version: LAYOUT_VERSION,
+            flags: 0,
+        }
+    }
+
+    /// Whether this is the driver's last state of the run.
+    pub const fn is_end_of_run(&self) -> bool {
+        self.flags & flags::END_OF_RUN != 0
+    }
+}
+
+impl CommandSample {
+    /// A zeroed (0 V) command carrying the current layout version.
+    pub const fn zeroed() -> Self {
+        Self {
+            seq: 0,
+            t_sim_s: 0.0,
+            u_v: 0.0,
+            w_v: 0.0,
+            e_rad: 0.0,
+            s_rad_s: 0.0,
+            j_hat: 0.0,
+            b_hat: 0.0,
+            d_plus_hat_v: 0.0,
+            d_minus_hat_v: 0.0,
+            pd_v: 0.0,
+            model_v: 0.0,
+            robust_v: 0.0,
+            precomp_v: 0.0,
+            t_state_rx_ns: 0,
+            t_publish_ns: 0,
+            layout_version: LAYOUT_VERSION,
+            flags: 0,
+        }
+    }
+}

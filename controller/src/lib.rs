@@ -1,0 +1,66 @@
+//! servo-loop's control laws: the PD baseline of the paper's Fig. 3 and the robust adaptive
+//! deadzone compensator of eq. (13)–(21), plus the one function that turns a received state
+//! into a command ([`respond`]) — shared by the offline runner and the controller process, so
+//! both compute the very same numbers.
+//!
+//! The laws are pure: no IPC, no clock, no allocation, no logging.
+//!
+//! ```
+//! use common::config::Scenario;
+//! use common::sample::StateSample;
+//! use controller::{respond, Law};
+//!
+//! let scenario = Scenario::builtin("paper-adaptive").unwrap();
+//! let mut law = Law::new(scenario.controller(), scenario.dt_s());
+//! let state = StateSample::zeroed(); // θ = 0 at t = 0, θd = 2
+//! let cmd = respond(&mut law, scenario.reference(), &state, true);
+//! assert_eq!(cmd.e_rad, 2.0);
+//! assert!(cmd.u_v > 0.0);
+//! ```
+
+#![forbid(unsafe_code)]
+
+pub mod law;
+
+pub use law::{ControlLaw, Estimates, Law, LawInput, LawOutput, Pd, RobustAdaptive};
+
+use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION};
+use common::trajectory::Trajectory;
+
+/// One control step: the reference at the state's own sim time, the law, and the command that
+/// answers it (timestamps left 0 for the caller to fill in). `adapt = false` freezes the
+/// estimates for this step (stale or doubtful data).
+#[inline]
+pub fn respond<L: ControlLaw>(
+    law: &mut L,
+    trajectory: &Trajectory,
+    state: &StateSample,
+    adapt: bool,
+) -> CommandSample {
+    let input = LawInput {
+        theta_rad: state.theta_rad,
+        omega_rad_s: state.omega_rad_s,
+        reference: trajectory.at(state.t_sim_s),
+    };
+    let out = law.step(&input, adapt);
+    CommandSample {
+        seq: state.seq,
+        t_sim_s: state.t_sim_s,
+        u_v: out.u_v,
+        w_v: out.w_v,
+        e_rad: out.e_rad,
+        s_rad_s: out.s_rad_s,
+        j_hat: out.used.j_hat,
+        b_hat: out.used.b_hat,
+        d_plus_hat_v: out.used.d_plus_hat_v,
+        d_minus_hat_v: out.used.d_minus_hat_v,
+        pd_v: out.pd_v,
+        model_v: out.model_v,
+        robust_v: out.robust_v,
+        precomp_v: out.u_v - out.w_v,
+        t_state_rx_ns: 0,
+        t_publish_ns: 0,
+        layout_version: LAYOUT_VERSION,
+        flags: if adapt { 0 } else { flags::ADAPTATION_FROZEN },
+    }
+}

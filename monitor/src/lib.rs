@@ -1,0 +1,16 @@
+//! servo-loop's recorder and report writers: tracking statistics, the decimated trace, estimator
+//! convergence, latency histograms, and the files of DESIGN.md's "Output folder". The offline
+//! runner and the monitor process feed the same [`Recorder`], so both write the same files.
+
+#![forbid(unsafe_code)]
+
+pub mod figures;
+pub mod latency;
+pub mod output;
+pub mod plot;
+pub mod recorder;
+pub mod report;
+pub mod trace;
+
+pub use recorder::Recorder;
+pub use report::Report;

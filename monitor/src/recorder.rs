@@ -1,0 +1,308 @@
+//! The [`Recorder`]: turns the stream of (state, command) samples into tracking statistics over
+//! every step, the decimated trace, the final estimates, fault counters and latency histograms.
+//!
+//! Both paths feed it the same way — the offline runner in process, the monitor from iceoryx2 —
+//! so both produce the same files. Feed it in stream order: state k, command k, state k+1, …;
+//! row k is complete when state k+1 arrives, because that state carries what the amplifier
+//! applied over `[t_k, t_k+1)`.
+
+use crate::latency::{LatencySet, Metric};
+use crate::report::{Counters, EstimatesReport, InputReport, Report, Tracking, Truth, Wall};
+use crate::trace::TraceRow;
+use common::config::Scenario;
+use common::sample::{flags, CommandSample, StateSample, NONE};
+use common::trajectory::Trajectory;
+
+/// Running tracking statistics.
+#[derive(Debug, Clone, Copy, Default)]
+struct Stats {
+    rows: u64,
+    max_abs_e: f64,
+    sum_e2: f64,
+    late_rows: u64,
+    max_abs_e_late: f64,
+    sum_e2_late: f64,
+    last_outside_band: Option<u64>,
+    last_step: u64,
+    max_abs_u: f64,
+    sum_u2: f64,
+}
+
+/// See the module docs.
+#[derive(Debug)]
+pub struct Recorder {
+    scenario_name: String,
+    trajectory: Trajectory,
+    dt_s: f64,
+    period_ns: u64,
+    late_from_step: u64,
+    settle_band_rad: f64,
+    trace_every: u64,
+    truth: Truth,
+    current: Option<StateSample>,
+    pending: Option<(StateSample, CommandSample)>,
+    prev_state: Option<StateSample>,
+    last_cmd: Option<CommandSample>,
+    stats: Stats,
+    rows: Vec<TraceRow>,
+    counters: Counters,
+    latency: LatencySet,
+    end_of_run: bool,
+}
+
+impl Recorder {
+    /// A recorder for `scenario`, keeping every `trace_every`-th row (≥ 1). Reserves the trace
+    /// for the scenario's length, so recording a run of that length does not allocate.
+    pub fn new(scenario: &Scenario, trace_every: u64) -> Self {
+        let trace_every = trace_every.max(1);
+        let steps = scenario.steps();
+        // Beyond this (a run longer than its scenario) the trace grows as a Vec does.
+        let rows = (steps / trace_every + 1).min(50_000_000) as usize;
+        Self {
+            scenario_name: scenario.name().to_owned(),
+            trajectory: *scenario.reference(),
+            dt_s: scenario.dt_s(),
+            period_ns: scenario.period_ns(),
+            late_from_step: steps / 2,
+            settle_band_rad: scenario.report().settle_band_rad,
+            trace_every,
+            truth: Truth {
+                j: scenario.plant().j,
+                b: scenario.plant().b,
+                d_plus: scenario.amplifier().d_plus_v,
+                d_minus: scenario.amplifier().d_minus_v,
+            },
+            current: None,
+            pending: None,
+            prev_state: None,
+            last_cmd: None,
+            stats: Stats::default(),
+            rows: Vec::with_capacity(rows),
+            counters: Counters::default(),
+            latency: LatencySet::default(),
+            end_of_run: false,
+        }
+    }
+
+    /// A state sample from the driver.
+    #[inline]
+    pub fn on_state(&mut self, state: &StateSample) {
+        if let Some(prev) = self.prev_state {
+            if state.seq <= prev.seq {
+                self.counters.rejected_samples += 1;
+                return;
+            }
+            self.counters.lost_samples += state.seq - prev.seq - 1;
+        }
+        // The previous state never got its command: the plant held the last one.
+        if let Some(unanswered) = self.current.take() {
+            self.counters.unanswered_states += 1;
+            if let Some(held) = self.last_cmd {
+                self.pending = Some((unanswered, held));
+            }
+        }
+        if let Some((ps, pc)) = self.pending.take() {
+            let (u, torque) = if state.seq == ps.seq + 1 {
+                (state.u_applied_v, state.torque_v)
+            } else {
+                (pc.u_v, f64::NAN)
+            };
+            self.record_row(&ps, &pc, u, torque);
+        }
+        self.record_state_timing(state);
+        if state.flags & flags::STALE_COMMAND != 0 {
+            self.counters.stale_command_states += 1;
+        }
+        if state.flags & flags::OVERRUN != 0 {
+            self.counters.overruns += 1;
+        }
+        self.prev_state = Some(*state);
+        if state.is_end_of_run() {
+            self.end_of_run = true;
+        } else {
+            self.current = Some(*state);
+        }
+    }
+
+    /// A command sample from the controller.
+    #[inline]
+    pub fn on_command(&mut self, cmd: &CommandSample) {
+        if cmd.flags & flags::STALE_STATE != 0 {
+            self.counters.stale_state_commands += 1;
+        }
+        if cmd.flags & flags::INVALID_STATE != 0 {
+            self.counters.invalid_state_commands += 1;
+        }
+        match self.current {
+            Some(state) if state.seq == cmd.seq => {
+                self.current = None;
+                if cmd.t_state_rx_ns != 0 && state.t_publish_ns != 0 {
+                    let rx = cmd.t_state_rx_ns;
+                    self.latency.record(Metric::CtrlLatency, rx.saturating_sub(state.t_publish_ns), cmd.seq);
+                    self.latency.record(Metric::Compute, cmd.t_publish_ns.saturating_sub(rx), cmd.seq);
+                }
+                self.last_cmd = Some(*cmd);
+                self.pending = Some((state, *cmd));
+            }
+            // A command for a state this recorder never saw (or a duplicate): not a row.
+            _ => self.counters.unmatched_commands += 1,
+        }
+    }
+
+    fn record_state_timing(&mut self, s: &StateSample) {
+        if s.t_deadline_ns != 0 && s.t_wake_ns != 0 {
+            self.latency.record(Metric::WakeLatency, s.t_wake_ns.saturating_sub(s.t_deadline_ns), s.seq);
+        }
+        let Some(prev) = self.prev_state else { return };
+        if s.t_publish_ns != 0 && prev.t_publish_ns != 0 && s.seq == prev.seq + 1 {
+            let gap = s.t_publish_ns.saturating_sub(prev.t_publish_ns);
+            self.latency.record(Metric::PeriodJitter, gap.abs_diff(self.period_ns), s.seq);
+        }
+        if s.t_cmd_rx_ns != NONE && prev.t_publish_ns != 0 && s.cmd_seq_applied == prev.seq {
+            let io = s.t_cmd_rx_ns.saturating_sub(prev.t_publish_ns);
+            self.latency.record(Metric::IoLatency, io, prev.seq);
+            if io > self.period_ns {
+                self.counters.deadline_misses += 1;
+            }
+        } else if prev.t_publish_ns != 0 && s.t_cmd_rx_ns != 0 {
+            // The previous state's command did not reach the plant within its period.
+            self.counters.deadline_misses += 1;
+        }
+    }
+
+    fn record_row(&mut self, s: &StateSample, c: &CommandSample, u_v: f64, torque_v: f64) {
+        let k = s.seq;
+        let theta_d = self.trajectory.at(s.t_sim_s).theta_rad;
+        let e = theta_d - s.theta_rad;
+        let st = &mut self.stats;
+        st.rows += 1;
+        let abs_e = e.abs();
+        st.max_abs_e = st.max_abs_e.max(abs_e);
+        st.sum_e2 += e * e;
+        if k >= self.late_from_step {
+            st.late_rows += 1;
+            st.max_abs_e_late = st.max_abs_e_late.max(abs_e);
+            st.sum_e2_late += e * e;
+        }
+        if abs_e >= self.settle_band_rad || abs_e.is_nan() {
+            st.last_outside_band = Some(k);
+        }
+        st.last_step = k;
+        if u_v.is_finite() {
+            st.max_abs_u = st.max_abs_u.max(u_v.abs());
+            st.sum_u2 += u_v * u_v;
+        }
+        if k.is_multiple_of(self.trace_every) {
+            self.rows.push(TraceRow {
+                step: k,
+                t_s: s.t_sim_s,
+                theta_rad: s.theta_rad,
+                theta_d_rad: theta_d,
+                e_rad: e,
+                s_rad_s: c.s_rad_s,
+                w_v: c.w_v,
+                u_v,
+                torque_v,
+                j_hat: c.j_hat,
+                b_hat: c.b_hat,
+                d_plus_hat_v: c.d_plus_hat_v,
+                d_minus_hat_v: c.d_minus_hat_v,
+            });
+        }
+    }
+
+    /// Completes a row left waiting for its next state (the run stopped early) with the
+    /// commanded voltage, since the applied one never arrived.
+    pub fn finish(&mut self) {
+        if let Some((ps, pc)) = self.pending.take() {
+            self.record_row(&ps, &pc, pc.u_v, f64::NAN);
+        }
+    }
+
+    /// Whether the driver's end-of-run state has arrived.
+    pub fn is_end_of_run(&self) -> bool {
+        self.end_of_run
+    }
+
+    /// Rows recorded so far.
+    pub fn rows(&self) -> &[TraceRow] {
+        &self.rows
+    }
+
+    /// Steps recorded so far.
+    pub fn steps(&self) -> u64 {
+        self.stats.rows
+    }
+
+    /// The latency histograms.
+    pub fn latency(&self) -> &LatencySet {
+        &self.latency
+    }
+
+    /// Mutable latency histograms (to reset the interval after writing a log entry).
+    pub fn latency_mut(&mut self) -> &mut LatencySet {
+        &mut self.latency
+    }
+
+    /// Counters so far (mutable: the monitor adds its own, e.g. rejected samples).
+    pub fn counters_mut(&mut self) -> &mut Counters {
+        &mut self.counters
+    }
+
+    /// The last command recorded.
+    pub fn last_command(&self) -> Option<&CommandSample> {
+        self.last_cmd.as_ref()
+    }
+
+    /// The report of what was recorded. `mode` is `sim`, `lockstep` or `realtime`.
+    pub fn report(&self, mode: &str, loop_s: f64) -> Report {
+        let st = &self.stats;
+        let rms = |sum: f64, n: u64| if n == 0 { None } else { Some((sum / n as f64).sqrt()) };
+        let settle_time_s = match st.last_outside_band {
+            None if st.rows > 0 => Some(0.0),
+            None => None,
+            Some(k) if k == st.last_step => None,
+            Some(k) => Some((k + 1) as f64 * self.dt_s),
+        };
+        let est = self.last_cmd.map(|c| EstimatesReport {
+            j_hat: c.j_hat,
+            b_hat: c.b_hat,
+            d_plus_hat: c.d_plus_hat_v,
+            d_minus_hat: c.d_minus_hat_v,
+            truth: Some(self.truth),
+        });
+        let latency_ns = if mode == "sim" {
+            Default::default()
+        } else {
+            crate::latency::METRICS
+                .iter()
+                .filter_map(|&m| self.latency.summary(m).map(|s| (m.name().to_owned(), s)))
+                .collect()
+        };
+        let sim_s = st.rows as f64 * self.dt_s;
+        Report {
+            scenario: self.scenario_name.clone(),
+            mode: mode.to_owned(),
+            steps: st.rows,
+            dt_s: self.dt_s,
+            tracking: Tracking {
+                max_abs_e: (st.rows > 0).then_some(st.max_abs_e),
+                rms_e: rms(st.sum_e2, st.rows),
+                max_abs_e_late: (st.late_rows > 0).then_some(st.max_abs_e_late),
+                rms_e_late: rms(st.sum_e2_late, st.late_rows),
+                late_from_s: self.late_from_step as f64 * self.dt_s,
+                settle_band: self.settle_band_rad,
+                settle_time_s,
+            },
+            estimates: est,
+            input: InputReport {
+                max_abs_u: (st.rows > 0).then_some(st.max_abs_u),
+                rms_u: rms(st.sum_u2, st.rows),
+            },
+            latency_ns,
+            counters: self.counters,
+            wall: Wall { loop_s, real_time_factor: if loop_s > 0.0 { sim_s / loop_s } else { 0.0 } },
+            rt: Vec::new(),
+        }
+    }
+}

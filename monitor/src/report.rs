@@ -1,0 +1,188 @@
+//! `report.json` (**contract**, DESIGN.md "Output folder") and the short human summary.
+
+use crate::latency::LatencySummary;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Tracking figures over every step (not the decimated trace). `None` (JSON null) where there is
+/// nothing to compute (no step, no late step, never settled).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Tracking {
+    /// max |e| (rad).
+    pub max_abs_e: Option<f64>,
+    /// RMS e (rad).
+    pub rms_e: Option<f64>,
+    /// max |e| over the second half of the run (rad).
+    pub max_abs_e_late: Option<f64>,
+    /// RMS e over the second half (rad).
+    pub rms_e_late: Option<f64>,
+    /// Where the second half starts (s).
+    pub late_from_s: f64,
+    /// The settle band (rad).
+    pub settle_band: f64,
+    /// The first time after which |e| < band holds to the end (s); null if never.
+    pub settle_time_s: Option<f64>,
+}
+
+/// The plant's true parameters, as the emulator knows them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Truth {
+    /// J.
+    pub j: f64,
+    /// B.
+    pub b: f64,
+    /// d₊ (V).
+    pub d_plus: f64,
+    /// d₋ (V).
+    pub d_minus: f64,
+}
+
+/// The estimates used at the last recorded step, against the truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EstimatesReport {
+    /// Ĵ.
+    pub j_hat: f64,
+    /// B̂.
+    pub b_hat: f64,
+    /// d̂₊ (V).
+    pub d_plus_hat: f64,
+    /// d̂₋ (V).
+    pub d_minus_hat: f64,
+    /// The emulator's true values.
+    pub truth: Option<Truth>,
+}
+
+/// The voltage the amplifier applied.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct InputReport {
+    /// max |u| (V).
+    pub max_abs_u: Option<f64>,
+    /// RMS u (V).
+    pub rms_u: Option<f64>,
+}
+
+/// Fault and timing counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Counters {
+    /// Commands that reached the plant more than one period after their state (or never).
+    pub deadline_misses: u64,
+    /// Samples missing from the stream (gaps in `seq`).
+    pub lost_samples: u64,
+    /// Samples rejected by the monitor (non-increasing `seq`, wrong layout, non-finite).
+    pub rejected_samples: u64,
+    /// Watchdog trips (driver or controller going safe).
+    pub watchdog_trips: u64,
+    /// States flagged `stale_command` (the driver output zero volts).
+    pub stale_command_states: u64,
+    /// Commands flagged `stale_state` (the controller went safe).
+    pub stale_state_commands: u64,
+    /// Commands flagged `invalid_state` (the controller rejected the state).
+    pub invalid_state_commands: u64,
+    /// Driver periods that woke after their next deadline.
+    pub overruns: u64,
+    /// States no command answered before the next state.
+    pub unanswered_states: u64,
+    /// Commands that answered no state the recorder saw.
+    pub unmatched_commands: u64,
+}
+
+/// Wall time of the loop alone.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Wall {
+    /// The loop's wall time, without start-up or file output (s).
+    pub loop_s: f64,
+    /// Simulated time / `loop_s`.
+    pub real_time_factor: f64,
+}
+
+/// What one real-time setting did in one process.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RtItem {
+    /// `plant`, `controller`, `monitor`.
+    pub process: String,
+    /// `core`, `sched_fifo`, `mlockall`, `timer_slack`.
+    pub setting: String,
+    /// Whether it took effect.
+    pub applied: bool,
+    /// What was asked for, and why it was refused if it was.
+    pub detail: String,
+}
+
+/// `report.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    /// Scenario name.
+    pub scenario: String,
+    /// `sim`, `lockstep` or `realtime`.
+    pub mode: String,
+    /// Steps recorded.
+    pub steps: u64,
+    /// The period (s).
+    pub dt_s: f64,
+    /// Tracking figures.
+    pub tracking: Tracking,
+    /// Final estimates (null for a run that recorded no command).
+    pub estimates: Option<EstimatesReport>,
+    /// Applied voltage figures.
+    pub input: InputReport,
+    /// Latency percentiles per metric (empty for `sim`).
+    pub latency_ns: BTreeMap<String, LatencySummary>,
+    /// Counters.
+    pub counters: Counters,
+    /// Wall time.
+    pub wall: Wall,
+    /// Real-time settings per process (empty for `sim`).
+    pub rt: Vec<RtItem>,
+}
+
+impl Report {
+    /// Writes `report.json` (pretty, stable key order).
+    pub fn write_json(&self, path: &Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        std::fs::write(path, text + "\n")
+    }
+
+    /// A few lines for a person.
+    pub fn summary(&self) -> String {
+        let f = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |x| format!("{x:.3e}"));
+        let mut out = format!(
+            "{} ({}): {} steps, max|e| {} rad, late max|e| {} rad, rms e {} rad, settle {}\n",
+            self.scenario,
+            self.mode,
+            self.steps,
+            f(self.tracking.max_abs_e),
+            f(self.tracking.max_abs_e_late),
+            f(self.tracking.rms_e),
+            self.tracking.settle_time_s.map_or_else(|| "never".to_owned(), |t| format!("{t:.4} s")),
+        );
+        if let Some(e) = &self.estimates {
+            out += &format!(
+                "  estimates: J^ {:.4e} B^ {:.4e} d+^ {:.4} d-^ {:.4}",
+                e.j_hat, e.b_hat, e.d_plus_hat, e.d_minus_hat
+            );
+            if let Some(t) = &e.truth {
+                out += &format!(" (truth {:.4e} {:.4e} {:.4} {:.4})", t.j, t.b, t.d_plus, t.d_minus);
+            }
+            out += "\n";
+        }
+        out += &format!(
+            "  loop {:.3} s wall, real-time factor {:.1}\n",
+            self.wall.loop_s, self.wall.real_time_factor
+        );
+        for (name, s) in &self.latency_ns {
+            out += &format!(
+                "  {name:<14} p50 {:>8} p99 {:>8} p99.9 {:>8} max {:>9} ns (step {})\n",
+                s.p50, s.p99, s.p999, s.max, s.max_at_step
+            );
+        }
+        let c = &self.counters;
+        if self.mode != "sim" {
+            out += &format!(
+                "  deadline misses {}, lost {}, rejected {}, stale-command states {}, stale-state commands {}, overruns {}\n",
+                c.deadline_misses, c.lost_samples, c.rejected_samples, c.stale_command_states, c.stale_state_commands, c.overruns
+            );
+        }
+        out
+    }
+}

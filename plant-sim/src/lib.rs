@@ -1,0 +1,169 @@
+//! The DC servo + deadzone amplifier emulator of servo-loop: eq. (8) of the seed paper,
+//! `J·θ̈ + B·θ̇ + T_d = T`, driven through the amplifier's optional saturation and deadzone,
+//! integrated by classic RK4 over each interval a command is held.
+//!
+//! Pure maths: no IPC, no clock. The `plant-sim` binary wraps it in a driver loop.
+//!
+//! ```
+//! use common::config::Scenario;
+//! use plant_sim::Emulator;
+//!
+//! let scenario = Scenario::builtin("paper-adaptive").unwrap();
+//! let mut plant = Emulator::new(&scenario);
+//! plant.hold(1.0, 0, 0.0, scenario.dt_s()); // 1 V for one period
+//! let state = plant.state(1, scenario.t_of_step(1));
+//! assert!(state.omega_rad_s > 0.0);
+//! assert_eq!(state.torque_v, 1.0 - 0.08); // through the deadzone
+//! ```
+
+#![forbid(unsafe_code)]
+
+mod servo;
+
+pub use servo::DcServo;
+
+use common::config::{AmplifierConfig, DisturbanceConfig, Scenario};
+use common::deadzone::{dead_zone, saturate};
+use common::sample::{StateSample, NONE};
+
+/// The amplifier: optional symmetric limit, then the deadzone of eq. (1).
+#[derive(Debug, Clone, Copy)]
+pub struct Amplifier {
+    config: AmplifierConfig,
+}
+
+/// What the amplifier put out for one command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Applied {
+    /// The voltage after saturation (V).
+    pub u_v: f64,
+    /// The deadzone output T = D_d(u) (V).
+    pub torque_v: f64,
+}
+
+impl Amplifier {
+    /// From `[amplifier]`.
+    pub fn new(config: &AmplifierConfig) -> Self {
+        Self { config: *config }
+    }
+
+    /// Saturation, then deadzone.
+    #[inline]
+    pub fn apply(&self, u_cmd_v: f64) -> Applied {
+        let u_v = saturate(u_cmd_v, self.config.u_max_v);
+        Applied { u_v, torque_v: dead_zone(u_v, self.config.d_plus_v, self.config.d_minus_v) }
+    }
+}
+
+/// The disturbance schedule: a step of T_d.
+#[derive(Debug, Clone, Copy)]
+pub struct Disturbance {
+    config: DisturbanceConfig,
+}
+
+impl Disturbance {
+    /// From `[disturbance]`.
+    pub fn new(config: &DisturbanceConfig) -> Self {
+        Self { config: *config }
+    }
+
+    /// T_d at `t_s` (V), held over the interval that starts there.
+    #[inline]
+    pub fn at(&self, t_s: f64) -> f64 {
+        if t_s >= self.config.step_at_s {
+            self.config.step_v
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Servo, amplifier and disturbance together: what a driver samples and commands.
+#[derive(Debug, Clone)]
+pub struct Emulator {
+    servo: DcServo,
+    amplifier: Amplifier,
+    disturbance: Disturbance,
+    last: Applied,
+    last_cmd_seq: u64,
+}
+
+impl Emulator {
+    /// The scenario's plant at its initial state, amplifier at zero.
+    pub fn new(scenario: &Scenario) -> Self {
+        let run = scenario.run();
+        Self {
+            servo: DcServo::new(scenario.plant(), run.theta0_rad, run.omega0_rad_s),
+            amplifier: Amplifier::new(scenario.amplifier()),
+            disturbance: Disturbance::new(scenario.disturbance()),
+            last: Applied { u_v: 0.0, torque_v: 0.0 },
+            last_cmd_seq: NONE,
+        }
+    }
+
+    /// Applies `u_cmd_v` (the command with `cmd_seq`, [`NONE`] for the safe zero) from `t_s`
+    /// for `h_s` seconds: amplifier, then one RK4 step with T and T_d held.
+    #[inline]
+    pub fn hold(&mut self, u_cmd_v: f64, cmd_seq: u64, t_s: f64, h_s: f64) {
+        self.last = self.amplifier.apply(u_cmd_v);
+        self.last_cmd_seq = cmd_seq;
+        if h_s > 0.0 {
+            self.servo.step(self.last.torque_v, self.disturbance.at(t_s), h_s);
+        }
+    }
+
+    /// The state sample of step `seq` at sim time `t_s`: the measured θ, θ̇ and what the
+    /// amplifier put out over the interval that just ended. Timestamps and flags are the
+    /// driver's to fill in.
+    #[inline]
+    pub fn state(&self, seq: u64, t_s: f64) -> StateSample {
+        StateSample {
+            seq,
+            t_sim_s: t_s,
+            theta_rad: self.servo.theta_rad(),
+            omega_rad_s: self.servo.omega_rad_s(),
+            u_applied_v: self.last.u_v,
+            torque_v: self.last.torque_v,
+            cmd_seq_applied: self.last_cmd_seq,
+            ..StateSample::zeroed()
+        }
+    }
+
+    /// The servo (for tests and truth).
+    pub fn servo(&self) -> &DcServo {
+        &self.servo
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn amplifier_saturates_before_the_deadzone() {
+        let s = Scenario::builtin("paper-saturated").unwrap();
+        let amp = Amplifier::new(s.amplifier());
+        assert_eq!(amp.apply(2.0), Applied { u_v: 0.8, torque_v: 0.8 - 0.08 });
+        assert_eq!(amp.apply(-2.0), Applied { u_v: -0.8, torque_v: -0.8 + 0.2 });
+        assert_eq!(amp.apply(0.05), Applied { u_v: 0.05, torque_v: 0.0 });
+    }
+
+    #[test]
+    fn disturbance_steps_at_its_time() {
+        let s = Scenario::builtin("paper-disturbance").unwrap();
+        let d = Disturbance::new(s.disturbance());
+        assert_eq!(d.at(1.9999), 0.0);
+        assert_eq!(d.at(2.0), 0.4);
+        assert_eq!(d.at(5.0), 0.4);
+    }
+
+    #[test]
+    fn deadzone_input_leaves_the_servo_at_rest() {
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        let mut p = Emulator::new(&s);
+        for k in 0..1000 {
+            p.hold(0.079, k, s.t_of_step(k), s.dt_s());
+        }
+        assert_eq!((p.servo().theta_rad(), p.servo().omega_rad_s()), (0.0, 0.0));
+    }
+}

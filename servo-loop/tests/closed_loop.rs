@@ -1,0 +1,101 @@
+//! The closed loop in process, asserting in simulated time (never wall-clock).
+
+use common::config::{Scenario, ScenarioFile};
+use servo_loop::sim::simulate;
+
+fn run(name: &str) -> (monitor::Recorder, monitor::Report) {
+    simulate(&Scenario::builtin(name).expect(name), 1)
+}
+
+fn max_abs_e_from(rec: &monitor::Recorder, t0: f64) -> f64 {
+    rec.rows().iter().filter(|r| r.t_s >= t0).map(|r| r.e_rad.abs()).fold(0.0, f64::max)
+}
+
+#[test]
+fn pd_keeps_a_steady_error_above_a_tenth_of_a_radian() {
+    let (rec, report) = run("paper-pd");
+    let late = report.tracking.max_abs_e_late.unwrap();
+    assert!(late > 0.1, "PD second-half max |e| = {late}");
+    // Not a single spike: the error stays large over every second of the second half.
+    for sec in 5..10 {
+        let t = f64::from(sec);
+        let m = rec
+            .rows()
+            .iter()
+            .filter(|r| r.t_s >= t && r.t_s < t + 1.0)
+            .map(|r| r.e_rad.abs())
+            .fold(0.0, f64::max);
+        assert!(m > 0.1, "PD max |e| in [{t}, {}) = {m}", t + 1.0);
+    }
+}
+
+#[test]
+fn adaptive_converges_within_a_second_and_stays_there() {
+    let (rec, report) = run("paper-adaptive");
+    let after_1s = max_abs_e_from(&rec, 1.0);
+    assert!(after_1s < 0.01, "max |e| after 1 s = {after_1s}");
+    let settle = report.tracking.settle_time_s.expect("settles");
+    assert!(settle <= 1.0, "settle time {settle}");
+    assert_eq!(report.steps, 100_000);
+}
+
+#[test]
+fn adaptive_beats_pd_by_three_orders_of_magnitude_in_the_second_half() {
+    let (_, pd) = run("paper-pd");
+    let (_, ad) = run("paper-adaptive");
+    let (pd_late, ad_late) = (pd.tracking.max_abs_e_late.unwrap(), ad.tracking.max_abs_e_late.unwrap());
+    assert!(pd_late >= 1000.0 * ad_late, "PD {pd_late} vs adaptive {ad_late}");
+}
+
+#[test]
+fn disturbance_is_rejected_to_below_a_milliradian() {
+    let (rec, _) = run("paper-disturbance");
+    // From the step at t = 2 s on, over every step (the trace keeps all of them here).
+    let after = max_abs_e_from(&rec, 2.0);
+    assert!(after < 1e-3, "max |e| after 2 s = {after}");
+}
+
+#[test]
+fn the_other_sign_is_harder_and_stays_bounded() {
+    // T_d = -0.4 asks for negative torque all the time, where the deadzone is wide (d- = -0.2)
+    // and the sigma-modification caps d-^ near -1/k = -0.02: |T_d| + |d~-| = 0.58 exceeds
+    // k* = 0.5, so the robust term cannot hold s in the boundary layer. The error stays bounded
+    // by the PD part instead of vanishing: a finding reported in the README, not tuned away.
+    let (rec, report) = run("paper-disturbance-neg");
+    let after = max_abs_e_from(&rec, 2.0);
+    assert!(after > 1e-3 && after < 0.15, "max |e| after 2 s = {after}");
+    assert!(report.tracking.max_abs_e_late.unwrap() < 0.15);
+}
+
+#[test]
+fn estimates_never_leave_their_projection_intervals() {
+    for name in ["paper-adaptive", "paper-disturbance", "paper-disturbance-neg", "paper-saturated"] {
+        let s = Scenario::builtin(name).unwrap();
+        let c = *s.controller();
+        let (rec, _) = simulate(&s, 1);
+        for r in rec.rows() {
+            assert!((c.j_min..=c.j_max).contains(&r.j_hat), "{name}: Ĵ = {} at {}", r.j_hat, r.t_s);
+            assert!((c.b_min..=c.b_max).contains(&r.b_hat), "{name}: B̂ = {} at {}", r.b_hat, r.t_s);
+        }
+    }
+}
+
+#[test]
+fn a_run_is_deterministic_to_the_bit() {
+    let s = Scenario::builtin("paper-disturbance").unwrap();
+    let (a, ra) = simulate(&s, 1);
+    let (b, rb) = simulate(&s, 1);
+    assert_eq!(a.rows(), b.rows());
+    assert_eq!(ra.tracking, rb.tracking);
+}
+
+#[test]
+fn a_diverging_setting_shows_in_the_figures_not_as_a_crash() {
+    // INTERPRETATION #1: the Euler d̂ law is unstable for |s_Δ| > 2/(dt·Γ·k); λ = 40 starts far beyond.
+    let mut f = ScenarioFile::builtin("paper-adaptive").unwrap();
+    f.controller.lambda_per_s = 40.0;
+    f.run.duration_s = 0.5;
+    let (_, report) = simulate(&Scenario::validate(f).unwrap(), 10);
+    let e = report.tracking.max_abs_e.unwrap();
+    assert!(!(e < 1.0), "expected divergence, max |e| = {e}");
+}

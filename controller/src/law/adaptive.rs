@@ -52,6 +52,18 @@ pub fn project_step(value: f64, rate: f64, dt_s: f64, (lo, hi): (f64, f64)) -> f
     }
 }
 
+/// The σ-modification decays an unused d̂ geometrically toward zero, into subnormal numbers
+/// (below 2.2e-308 V: physically zero), where x86 arithmetic is ~100× slower — a real-time
+/// hazard measured as a 1.6× slower offline loop. Flush them to zero, deterministically.
+#[inline]
+fn flush_subnormal(x: f64) -> f64 {
+    if x.is_subnormal() {
+        0.0
+    } else {
+        x
+    }
+}
+
 impl RobustAdaptive {
     /// From `[controller]`, stepping every `dt_s`.
     pub fn new(c: &ControllerConfig, dt_s: f64) -> Self {
@@ -109,8 +121,8 @@ impl ControlLaw for RobustAdaptive {
             self.est = Estimates {
                 j_hat: project_step(used.j_hat, j_rate, self.dt_s, self.j_range),
                 b_hat: project_step(used.b_hat, b_rate, self.dt_s, self.b_range),
-                d_plus_hat_v: used.d_plus_hat_v + self.dt_s * dp_rate,
-                d_minus_hat_v: used.d_minus_hat_v + self.dt_s * dm_rate,
+                d_plus_hat_v: flush_subnormal(used.d_plus_hat_v + self.dt_s * dp_rate),
+                d_minus_hat_v: flush_subnormal(used.d_minus_hat_v + self.dt_s * dm_rate),
             };
         }
 

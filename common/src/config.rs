@@ -360,9 +360,14 @@ impl ScenarioFile {
 
     /// Parses TOML text; `origin` names the source in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioLoadError> {
-        toml::from_str(text).map_err(|e| ScenarioLoadError::Parse {
-            path: origin.to_owned(),
-            message: e.to_string().trim_end().replace('\n', " "),
+        toml::from_str(text).map_err(|e| {
+            let what = e.message().trim_end().replace('\n', "; ");
+            let line = e.span().map(|span| text[..span.start.min(text.len())].matches('\n').count() + 1);
+            let message = match line {
+                Some(n) => format!("line {n} `{}`: {what}", text.lines().nth(n - 1).unwrap_or("").trim()),
+                None => what,
+            };
+            ScenarioLoadError::Parse { path: origin.to_owned(), message }
         })
     }
 

@@ -6,5 +6,7 @@
 
 pub mod config;
 pub mod deadzone;
+pub mod rt;
 pub mod sample;
+pub mod service;
 pub mod trajectory;

@@ -28,8 +28,7 @@ use plotters::chart::ChartBuilder;
 use plotters::coord::ranged1d::{KeyPointHint, KeyPointWeight, NoDefaultFormatting, Ranged, ValueFormatter};
 use plotters::coord::Shift;
 use plotters::drawing::{DrawingArea, IntoDrawingArea};
-use plotters::element::{Circle, PathElement, Rectangle, Text};
-use plotters::style::text_anchor::{HPos, Pos, VPos};
+use plotters::element::{Circle, PathElement, Rectangle};
 use plotters::style::{
     register_font, Color as _, FontDesc, FontFamily, FontStyle, RGBColor, ShapeStyle, TextStyle, WHITE,
 };
@@ -329,6 +328,123 @@ fn i32_from(v: u32) -> i32 {
     i32::try_from(v).unwrap_or(i32::MAX)
 }
 
+/// Height of one line of `font` in our text rasters: the font's full ascent + descent.
+fn line_height(font: &FontDesc<'_>) -> i32 {
+    font.get_size().ceil() as i32
+}
+
+/// Caller-supplied text (titles, axis captions, legend entries) rasterised glyph by glyph.
+///
+/// Why not plotters' text drawing: it starts every glyph's ink at the pen position, dropping
+/// the side bearing. For ordinary letters that is a pixel or so, but combining marks (the
+/// report writes estimates as `B̂` and `d̂₊`: base letter + U+0302, for which Unicode has no
+/// precomposed form) carry all their offset in the bearing and land one letter too far right.
+/// Here each glyph's ink is centred in its advance, and each combining mark is centred over,
+/// and lifted clear of, its base letter.
+#[derive(Debug, Default)]
+struct TextRaster {
+    /// `(x, y, coverage)`; y = 0 is the top of the line box, x = 0 its left end.
+    pixels: Vec<(i32, i32, f32)>,
+    width: i32,
+    height: i32,
+}
+
+/// Unicode combining diacritical mark blocks.
+fn is_combining(c: char) -> bool {
+    matches!(u32::from(c), 0x0300..=0x036F | 0x1AB0..=0x1AFF | 0x1DC0..=0x1DFF | 0x20D0..=0x20FF | 0xFE20..=0xFE2F)
+}
+
+/// Coverage pixels of one glyph as plotters' ab_glyph backend lays it out at pen (0, 0):
+/// ink starts at x = 0, the baseline is at y ≈ size / 2.
+fn glyph_pixels(font: &FontDesc<'_>, c: char) -> Vec<(i32, i32, f32)> {
+    let mut buf = [0u8; 4];
+    let mut pixels = Vec::new();
+    let drawn = font.draw(c.encode_utf8(&mut buf), (0, 0), |x, y, coverage| {
+        if coverage > 0.0 {
+            pixels.push((x, y, coverage));
+        }
+        Ok::<(), ()>(())
+    });
+    if drawn.is_err() {
+        pixels.clear();
+    }
+    pixels
+}
+
+/// `(min_x, max_x, min_y, max_y)` of some pixels.
+fn ink_box(pixels: &[(i32, i32, f32)]) -> Option<(i32, i32, i32, i32)> {
+    pixels.iter().fold(None, |acc, &(x, y, _)| {
+        Some(match acc {
+            None => (x, x, y, y),
+            Some((x0, x1, y0, y1)) => (x0.min(x), x1.max(x), y0.min(y), y1.max(y)),
+        })
+    })
+}
+
+fn rasterize(font: &FontDesc<'_>, text: &str) -> TextRaster {
+    let size = font.get_size();
+    // DejaVu's ascent is ~0.8 of the size; the baseline sits at size/2 in glyph pixels.
+    let shift_down = (size * 0.3).round() as i32;
+    let baseline = (size / 2.0) as i32 + shift_down;
+    let gap = ((size * 0.08).round() as i32).max(1);
+    let width_of = |s: &str| text_size(font, s).0;
+    let mut raster = TextRaster { height: line_height(font), ..TextRaster::default() };
+    let mut laid = String::new();
+    // Centre x and ink top of the last base glyph (raster coordinates), for marks.
+    let mut base: Option<(i32, i32)> = None;
+    for c in text.chars() {
+        let ink = glyph_pixels(font, c);
+        let combining = is_combining(c);
+        let Some((x0, x1, y0, y1)) = ink_box(&ink) else {
+            if !combining {
+                laid.push(c);
+                base = None;
+            }
+            continue;
+        };
+        let (dx, dy) = if combining {
+            let Some((centre, base_top)) = base else { continue };
+            let mut dy = shift_down;
+            let mark_bottom = y1 + dy;
+            if mark_bottom < baseline && mark_bottom + gap > base_top {
+                dy -= mark_bottom + gap - base_top;
+            }
+            base = Some((centre, base_top.min(y0 + dy)));
+            (centre - (x0 + x1) / 2, dy)
+        } else {
+            let pen = width_of(&laid);
+            laid.push(c);
+            let advance = width_of(&laid) - pen;
+            let dx = pen + (advance - (x1 - x0 + 1)) / 2 - x0;
+            base = Some((dx + (x0 + x1) / 2, y0 + shift_down));
+            (dx, shift_down)
+        };
+        raster.pixels.extend(ink.into_iter().map(|(x, y, v)| (x + dx, y + dy, v)));
+    }
+    raster.width = width_of(&laid);
+    raster
+}
+
+/// Where a text raster goes: `origin` is the top-left of its line box, or for `rotated` text
+/// (reading bottom to top, for y captions) the bottom-left.
+fn draw_raster<'a>(
+    area: &Area<'a>,
+    raster: &TextRaster,
+    color: RGBColor,
+    origin: (i32, i32),
+    rotated: bool,
+) -> DrawResult<'a> {
+    let (w, h) = area.dim_in_pixel();
+    let (w, h) = (i32_from(w), i32_from(h));
+    for &(x, y, coverage) in &raster.pixels {
+        let (px, py) = if rotated { (origin.0 + y, origin.1 - x) } else { (origin.0 + x, origin.1 + y) };
+        if px >= 0 && py >= 0 && px < w && py < h {
+            area.draw_pixel((px, py), &color.mix(f64::from(coverage.min(1.0))))?;
+        }
+    }
+    Ok(())
+}
+
 // ---------------------------------------------------------------------------------------------
 // Axes
 // ---------------------------------------------------------------------------------------------
@@ -342,11 +458,15 @@ enum AxisKind {
 }
 
 impl AxisKind {
-    fn from_scale(scale: Scale, label: &str) -> Self {
+    /// `x_label` is given for the x axis only: see [`Scale::Log10`] for why a log x axis
+    /// labelled "percentile" gets percentile tick labels.
+    fn from_scale(scale: Scale, x_label: Option<&str>) -> Self {
         match scale {
             Scale::Linear => AxisKind::Linear,
             Scale::Percentile => AxisKind::Percentile,
-            Scale::Log10 if label.to_ascii_lowercase().contains("percentile") => AxisKind::Percentile,
+            Scale::Log10 if x_label.is_some_and(|l| l.to_ascii_lowercase().contains("percentile")) => {
+                AxisKind::Percentile
+            }
             Scale::Log10 => AxisKind::Log10,
         }
     }
@@ -473,13 +593,13 @@ const MAX_TICKS: f64 = 4096.0;
 /// Multiples of `step` inside `[lo, hi]`, computed as `k · step` so rounding errors do not
 /// accumulate (no `0.30000000000000004` tick).
 fn multiples(lo: f64, hi: f64, step: f64) -> Vec<f64> {
-    if !(step > 0.0) || !step.is_finite() {
+    if !step.is_finite() || step <= 0.0 {
         return Vec::new();
     }
     let eps = 1e-9;
     let first = (lo / step - eps).ceil();
     let last = (hi / step + eps).floor();
-    if !(last >= first) || last - first > MAX_TICKS {
+    if first.is_nan() || last.is_nan() || last < first || last - first > MAX_TICKS {
         return Vec::new();
     }
     let (first, last) = (first as i64, last as i64);
@@ -571,8 +691,9 @@ fn tick_labels(major: &[f64], kind: AxisKind) -> Vec<String> {
 }
 
 /// Labels for evenly spaced ticks: fixed notation with as many decimals as the step needs
-/// (`0.0 0.5 1.0`), or scientific with a trimmed mantissa (`-2e-5 0 2e-5`, `1.5e-5`) once
-/// values are tiny (< 1e-3) or large (≥ 1e5), which is where fixed notation becomes unreadable.
+/// (`0.0 0.5 1.0`), or scientific with as many mantissa digits as the step needs
+/// (`-2e-5 0 2e-5`, `1.0e-5 1.5e-5`) once values are tiny (< 1e-3) or large (≥ 1e5), which is
+/// where fixed notation becomes unreadable. Equal precision along an axis reads as a scale.
 fn linear_labels(ticks: &[f64], step: f64) -> Vec<String> {
     let step = if step.is_finite() && step > 0.0 {
         step
@@ -585,16 +706,18 @@ fn linear_labels(ticks: &[f64], step: f64) -> Vec<String> {
     ticks
         .iter()
         .map(|&t| {
-            if t.abs() < step * 1e-6 {
-                return "0".to_string();
-            }
             if scientific {
+                if t.abs() < step * 1e-6 {
+                    return "0".to_string();
+                }
                 let exp = (t.abs().log10() + 1e-9).floor() as i32;
                 let decimals = (exp - step_exp).clamp(0, 6) as usize;
                 let mantissa = t / 10f64.powi(exp);
-                format!("{}e{exp}", trim_zeros(&format!("{mantissa:.decimals$}")))
+                format!("{mantissa:.decimals$}e{exp}")
             } else {
                 let decimals = (-step_exp).clamp(0, 12) as usize;
+                // `+ 0.0` turns a `-0.0` tick into `0.0` so no "-0.0" label appears.
+                let t = if t.abs() < step * 1e-6 { 0.0 } else { t + 0.0 };
                 format!("{t:.decimals$}")
             }
         })
@@ -756,7 +879,8 @@ fn decimate(points: &[(f64, f64)], w: &Window, columns: f64) -> Vec<(f64, f64)> 
     let column = |x: f64| ((x - w.x0) * scale).floor();
     let mut out = Vec::with_capacity(points.len().min(columns as usize * 4 + 8));
     // (column, [(index, point); first, min, max, last])
-    let mut bucket: Option<(f64, [(usize, (f64, f64)); 4])> = None;
+    type Bucket = (f64, [(usize, (f64, f64)); 4]);
+    let mut bucket: Option<Bucket> = None;
     let flush = |out: &mut Vec<(f64, f64)>, picks: &mut [(usize, (f64, f64)); 4]| {
         picks.sort_by_key(|(i, _)| *i);
         let mut last = usize::MAX;
@@ -868,6 +992,9 @@ enum LegendPlace {
     Above,
 }
 
+/// One series ready to draw: colour, stroke width in pixels, visible polylines.
+type Line = (RGBColor, u32, Vec<Vec<(f64, f64)>>);
+
 /// Everything needed to draw one chart, computed before the file is opened.
 #[derive(Debug)]
 struct Prepared {
@@ -877,7 +1004,7 @@ struct Prepared {
     x: Axis,
     y: Axis,
     /// Per series: colour, stroke width, visible polylines (plotting coordinates).
-    lines: Vec<(RGBColor, u32, Vec<Vec<(f64, f64)>>)>,
+    lines: Vec<Line>,
     legend: Vec<(String, RGBColor)>,
     legend_place: LegendPlace,
     m: Metrics,
@@ -905,20 +1032,29 @@ struct Metrics {
 
 impl Metrics {
     fn new(cell: (i32, i32)) -> Self {
-        let base = (f64::from(cell.0) / 70.0).min(f64::from(cell.1) / 18.0).clamp(12.0, 18.0).round();
+        let raw = (f64::from(cell.0) / 75.0).min(f64::from(cell.1) / 22.0).clamp(12.0, 18.0);
+        // Even pixel sizes only: plotters' ab_glyph backend places each glyph at
+        // `trunc(size / 2 + top)`, which for odd or fractional sizes drops tall glyphs a pixel
+        // below short ones (a "0.5" whose dot floats above the baseline).
+        let base = (raw / 2.0).round() * 2.0;
         Metrics { base, pad: (base * 0.6).round() as i32, tick: 4 }
     }
+    /// Tick labels, axis captions and legend share one size, like most plotting tools.
     fn tick_font(&self) -> FontDesc<'static> {
-        font(self.base * 0.93, FontStyle::Normal)
+        font(self.base, FontStyle::Normal)
     }
     fn label_font(&self) -> FontDesc<'static> {
         font(self.base, FontStyle::Normal)
     }
     fn title_font(&self) -> FontDesc<'static> {
-        font(self.base * 1.2, FontStyle::Bold)
+        font(self.base + 2.0, FontStyle::Bold)
     }
     fn legend_font(&self) -> FontDesc<'static> {
-        font(self.base * 0.9, FontStyle::Normal)
+        font(self.base, FontStyle::Normal)
+    }
+    /// Space above a title: separates a chart from the x label of the one above it.
+    fn title_gap(&self) -> i32 {
+        self.base.round() as i32
     }
     fn legend_row(&self) -> i32 {
         (self.base * 1.4).round() as i32
@@ -938,8 +1074,8 @@ fn prepare(chart: &Chart<'_>, index: usize, cell: (i32, i32), path: &Path) -> Re
         high,
         reason,
     };
-    let xk = AxisKind::from_scale(chart.x_scale, chart.x_label);
-    let yk = AxisKind::from_scale(chart.y_scale, chart.y_label);
+    let xk = AxisKind::from_scale(chart.x_scale, Some(chart.x_label));
+    let yk = AxisKind::from_scale(chart.y_scale, None);
 
     // A point counts only if both coordinates are drawable.
     let drawable = |p: &(f64, f64)| xk.transform(p.0).is_some() && yk.transform(p.1).is_some();
@@ -963,10 +1099,10 @@ fn prepare(chart: &Chart<'_>, index: usize, cell: (i32, i32), path: &Path) -> Re
             padded(lo, hi, yk)
         }
     };
-    if !(x1 - x0).is_finite() || !(x1 > x0) {
+    if !(x1 - x0).is_finite() || x1 <= x0 {
         return Err(bad_range(xlo, xhi, "x data span is not representable"));
     }
-    if !(y1 - y0).is_finite() || !(y1 > y0) {
+    if !(y1 - y0).is_finite() || y1 <= y0 {
         return Err(bad_range(y0, y1, "y data span is not representable"));
     }
 
@@ -1030,9 +1166,9 @@ fn layout(
     let tick_font = m.tick_font();
     let label_font = m.label_font();
     let title_h =
-        if chart.title.is_empty() { m.pad } else { text_size(&m.title_font(), chart.title).1 + 2 * m.pad };
+        if chart.title.is_empty() { m.pad } else { line_height(&m.title_font()) + m.title_gap() + m.pad / 2 };
     let (_, tick_h) = text_size(&tick_font, "0123456789");
-    let (_, desc_h) = text_size(&label_font, "Ag");
+    let desc_h = line_height(&label_font);
     let label_dist = 2 * m.tick;
     let x_area =
         label_dist + tick_h + if chart.x_label.is_empty() { m.pad } else { m.pad + desc_h + m.pad / 2 };
@@ -1183,8 +1319,14 @@ fn draw_chart<'a>(cell: &Area<'a>, p: &Prepared) -> DrawResult<'a> {
     let (cell_w, _) = cell.dim_in_pixel();
     let (title_area, rest) = cell.split_vertically(p.title_h);
     if !p.title.is_empty() {
-        let style = TextStyle::from(p.m.title_font()).color(&TEXT).pos(Pos::new(HPos::Center, VPos::Top));
-        title_area.draw(&Text::new(p.title.clone(), (i32_from(cell_w) / 2, p.m.pad), style))?;
+        let title = rasterize(&p.m.title_font(), &p.title);
+        draw_raster(
+            &title_area,
+            &title,
+            TEXT,
+            ((i32_from(cell_w) - title.width) / 2, p.m.title_gap()),
+            false,
+        )?;
     }
     let (legend_area, rest) = rest.split_vertically(p.legend_h);
 
@@ -1198,7 +1340,6 @@ fn draw_chart<'a>(cell: &Area<'a>, p: &Prepared) -> DrawResult<'a> {
         .build_cartesian_2d(p.x.clone(), p.y.clone())?;
 
     let tick_style = TextStyle::from(p.m.tick_font()).color(&TEXT);
-    let desc_style = TextStyle::from(p.m.label_font()).color(&TEXT);
     chart
         .configure_mesh()
         .bold_line_style(GRID_MAJOR)
@@ -1206,27 +1347,51 @@ fn draw_chart<'a>(cell: &Area<'a>, p: &Prepared) -> DrawResult<'a> {
         .axis_style(FRAME)
         .set_all_tick_mark_size(p.m.tick)
         .label_style(tick_style)
-        .axis_desc_style(desc_style)
-        .x_desc(p.x_label.clone())
-        .y_desc(p.y_label.clone())
         .draw()?;
 
-    for (color, width, paths) in &p.lines {
-        let style = ShapeStyle::from(color).stroke_width(*width);
-        for path in paths {
-            match path.as_slice() {
-                [] => {}
-                [single] => {
-                    chart.draw_series(std::iter::once(Circle::new(*single, 2, color.filled()))).map(|_| ())?
-                }
-                _ => chart.draw_series(std::iter::once(PathElement::new(path.clone(), style))).map(|_| ())?,
-            }
-        }
+    // Axis captions: x centred below the tick labels, y rotated at the far left, both centred
+    // on the plot (not on the cell, which would look off-centre next to wide y labels).
+    let plot_left = p.left + p.y_area;
+    let plot_top = p.title_h + p.legend_h + p.top;
+    let caption_font = p.m.label_font();
+    if !p.x_label.is_empty() {
+        let r = rasterize(&caption_font, &p.x_label);
+        let y = plot_top + p.plot_h + 2 * p.m.tick + text_size(&p.m.tick_font(), "0").1 + p.m.pad;
+        draw_raster(cell, &r, TEXT, (plot_left + (p.plot_w - r.width) / 2, y), false)?;
+    }
+    if !p.y_label.is_empty() {
+        let r = rasterize(&caption_font, &p.y_label);
+        let bottom = plot_top + (p.plot_h + r.width) / 2;
+        draw_raster(cell, &r, TEXT, (p.left, bottom), true)?;
     }
 
+    // Lines are drawn in pixel coordinates of the plotting area so that the 1-pixel offsets
+    // below are exact integers. A 2 px line is drawn as three 1 px copies shifted right / up
+    // instead of plotters' `stroke_width(2)`: that one polygonises the path and produces
+    // spikes on the near-duplicate vertices a decimated 100k-sample trace is made of.
     let plot = chart.plotting_area().strip_coord_spec();
     let (pw, ph) = plot.dim_in_pixel();
     let (pw, ph) = (i32_from(pw), i32_from(ph));
+    let to_px = |&(x, y): &(f64, f64)| (p.x.map(&x, (0, pw - 1)), p.y.map(&y, (ph - 1, 0)));
+    for (color, width, paths) in &p.lines {
+        let style = ShapeStyle::from(color).stroke_width(1);
+        let offsets: &[(i32, i32)] = if *width >= 2 { &[(0, 0), (1, 0), (0, -1)] } else { &[(0, 0)] };
+        for path in paths {
+            let mut pixels: Vec<(i32, i32)> = path.iter().map(to_px).collect();
+            pixels.dedup();
+            match pixels.as_slice() {
+                [] => {}
+                [single] => plot.draw(&Circle::new(*single, *width + 1, color.filled()))?,
+                _ => {
+                    for &(dx, dy) in offsets {
+                        let shifted: Vec<(i32, i32)> =
+                            pixels.iter().map(|&(x, y)| (x + dx, y + dy)).collect();
+                        plot.draw(&PathElement::new(shifted, style))?;
+                    }
+                }
+            }
+        }
+    }
     plot.draw(&Rectangle::new([(0, 0), (pw - 1, ph - 1)], FRAME.stroke_width(1)))?;
 
     match p.legend_place {
@@ -1245,11 +1410,10 @@ fn draw_inside_legend<'a>(plot: &Area<'a>, p: &Prepared, bx: i32, by: i32) -> Dr
     plot.draw(&Rectangle::new([(bx, by), (bx + bw, by + bh)], WHITE.mix(0.9).filled()))?;
     plot.draw(&Rectangle::new([(bx, by), (bx + bw, by + bh)], RGBColor(170, 170, 170).stroke_width(1)))?;
     let row = p.m.legend_row();
-    let style = TextStyle::from(p.m.legend_font()).color(&TEXT).pos(Pos::new(HPos::Left, VPos::Center));
     for (i, (label, color)) in p.legend.iter().enumerate() {
         let cy = by + p.m.pad / 2 + row * i as i32 + row / 2;
         let sx = bx + p.m.pad;
-        legend_item(plot, (sx, cy), label, *color, p, &style)?;
+        legend_item(plot, (sx, cy), label, *color, p)?;
     }
     Ok(())
 }
@@ -1258,7 +1422,6 @@ fn draw_above_legend<'a>(area: &Area<'a>, p: &Prepared, plot_x: i32, plot_w: i32
     let f = p.m.legend_font();
     let gap = (p.m.base * 1.5) as i32;
     let row_h = p.m.legend_row();
-    let style = TextStyle::from(f.clone()).color(&TEXT).pos(Pos::new(HPos::Left, VPos::Center));
     for (r, row) in legend_rows(p).iter().enumerate() {
         let widths: Vec<i32> = row
             .iter()
@@ -1270,7 +1433,7 @@ fn draw_above_legend<'a>(area: &Area<'a>, p: &Prepared, plot_x: i32, plot_w: i32
         let cy = row_h * r as i32 + row_h / 2;
         for (&i, w) in row.iter().zip(&widths) {
             if let Some((label, color)) = p.legend.get(i) {
-                legend_item(area, (x, cy), label, *color, p, &style)?;
+                legend_item(area, (x, cy), label, *color, p)?;
             }
             x += w + gap;
         }
@@ -1284,12 +1447,11 @@ fn legend_item<'a>(
     label: &str,
     color: RGBColor,
     p: &Prepared,
-    style: &TextStyle<'_>,
 ) -> DrawResult<'a> {
     let swatch = p.m.swatch();
     area.draw(&PathElement::new(vec![(x, cy), (x + swatch, cy)], color.stroke_width(3)))?;
-    area.draw(&Text::new(label.to_string(), (x + swatch + p.m.pad, cy), style.clone()))?;
-    Ok(())
+    let text = rasterize(&p.m.legend_font(), label);
+    draw_raster(area, &text, TEXT, (x + swatch + p.m.pad, cy - text.height / 2), false)
 }
 
 #[cfg(test)]
@@ -1463,13 +1625,27 @@ mod tests {
     }
 
     #[test]
+    fn combining_marks_sit_over_their_letter() {
+        assert!(fonts_registered());
+        let f = font(14.0, FontStyle::Normal);
+        let plain = rasterize(&f, "B");
+        let hat = rasterize(&f, "B\u{302}");
+        assert_eq!(plain.width, hat.width, "a combining mark has no advance");
+        let (x0, x1, y0, _) = ink_box(&hat.pixels).expect("ink");
+        let (_, _, plain_top, _) = ink_box(&plain.pixels).expect("ink");
+        assert!(x0 >= 0 && x1 < hat.width, "mark inside the letter's box: {x0}..{x1} vs {}", hat.width);
+        assert!(y0 < plain_top, "mark above the letter");
+    }
+
+    #[test]
     fn tick_labels_are_compact() {
         assert_eq!(
             linear_labels(&[-2e-5, -1e-5, 0.0, 1e-5, 2e-5], 1e-5),
             ["-2e-5", "-1e-5", "0", "1e-5", "2e-5"]
         );
-        assert_eq!(linear_labels(&[1e-5, 1.5e-5, 2e-5], 5e-6), ["1e-5", "1.5e-5", "2e-5"]);
-        assert_eq!(linear_labels(&[0.0, 0.5, 1.0], 0.5), ["0", "0.5", "1.0"]);
+        assert_eq!(linear_labels(&[1e-5, 1.5e-5, 2e-5], 5e-6), ["1.0e-5", "1.5e-5", "2.0e-5"]);
+        assert_eq!(linear_labels(&[1e6, 2e6], 1e6), ["1e6", "2e6"]);
+        assert_eq!(linear_labels(&[-0.5, -1e-17, 0.5, 1.0], 0.5), ["-0.5", "0.0", "0.5", "1.0"]);
         assert_eq!(linear_labels(&[0.1, 0.2, 0.30000000000000004], 0.1), ["0.1", "0.2", "0.3"]);
         assert_eq!(compact_number(1e-5), "1e-5");
         assert_eq!(compact_number(1000.0), "1000");
@@ -1499,6 +1675,16 @@ mod tests {
         let paths = visible_paths(&zig, AxisKind::Linear, AxisKind::Linear, &w, 100.0);
         assert_eq!(paths.len(), 2);
         assert!(paths.iter().flatten().all(|p| p.1 <= 1.0 + 1e-12));
+
+        // NaN gaps and non-positive values on a log axis break the line.
+        let gappy = [(0.1, 0.5), (0.2, f64::NAN), (0.3, 0.5), (0.4, 0.5)];
+        let paths = visible_paths(&gappy, AxisKind::Linear, AxisKind::Linear, &w, 100.0);
+        assert_eq!(paths.len(), 2);
+        let log_w = Window { x0: 0.0, x1: 1.0, y0: -3.0, y1: 3.0 };
+        let with_zero = [(0.1, 1.0), (0.2, 0.0), (0.3, 10.0), (0.4, 100.0)];
+        let paths = visible_paths(&with_zero, AxisKind::Linear, AxisKind::Log10, &log_w, 100.0);
+        assert_eq!(paths.len(), 2);
+        assert_eq!(paths[1], [(0.3, 1.0), (0.4, 2.0)]);
     }
 
     #[test]

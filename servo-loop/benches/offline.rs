@@ -32,12 +32,18 @@ fn main() {
             })
             .collect(),
     );
-    println!("machine: {} cores; {REPEATS} repeats, median", std::thread::available_parallelism().map_or(0, |n| n.get()));
     println!(
-        "{:<24} {:>10} {:>14} {:>12}",
-        "loop", "10 s run", "steps/s", "vs baseline"
+        "machine: {} cores; {REPEATS} repeats, median",
+        std::thread::available_parallelism().map_or(0, |n| n.get())
     );
-    println!("{:<24} {:>8.2}ms {:>14.3e} {:>12}", "trajectory only", baseline * 1e3, steps as f64 / baseline, "1.00x");
+    println!("{:<24} {:>10} {:>14} {:>12}", "loop", "10 s run", "steps/s", "vs baseline");
+    println!(
+        "{:<24} {:>8.2}ms {:>14.3e} {:>12}",
+        "trajectory only",
+        baseline * 1e3,
+        steps as f64 / baseline,
+        "1.00x"
+    );
     for name in BUILTIN_NAMES {
         let s = Scenario::builtin(name).expect("built-in");
         let t = median(

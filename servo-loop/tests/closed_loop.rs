@@ -97,5 +97,5 @@ fn a_diverging_setting_shows_in_the_figures_not_as_a_crash() {
     f.run.duration_s = 0.5;
     let (_, report) = simulate(&Scenario::validate(f).unwrap(), 10);
     let e = report.tracking.max_abs_e.unwrap();
-    assert!(!(e < 1.0), "expected divergence, max |e| = {e}");
+    assert!(e.is_nan() || e >= 1.0, "expected divergence, max |e| = {e}");
 }

@@ -4,9 +4,12 @@
 //!
 //! Nothing here knows a control law or plant physics; those live in `controller` and `plant-sim`.
 
+pub mod cli;
 pub mod config;
 pub mod deadzone;
+pub mod driver;
 pub mod rt;
 pub mod sample;
 pub mod service;
+pub mod stop;
 pub mod trajectory;

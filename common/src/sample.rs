@@ -165,3 +165,21 @@ impl CommandSample {
         }
     }
 }
+
+/// The monitor's report of how far it has recorded, published every time it drains its
+/// buffers. Only a lockstep driver reads it: lockstep runs as fast as IPC allows and must not
+/// outrun the monitor's subscriber buffer, or the record would lose samples. In realtime the
+/// driver never waits for the monitor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servo.MonitorProgress.v1")]
+pub struct MonitorProgress {
+    /// The highest state `seq` the monitor has taken out of its buffer.
+    pub state_seq: u64,
+    /// [`LAYOUT_VERSION`] of the publisher.
+    pub layout_version: u32,
+    /// Reserved, zero.
+    pub _reserved: u32,
+}
+
+const _: () = assert!(core::mem::size_of::<MonitorProgress>() == 16);

@@ -67,7 +67,7 @@ use iceoryx2::service::builder::publish_subscribe::{
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::service::service_name::ServiceNameError;
 
-use crate::sample::{CommandSample, StateSample, LAYOUT_VERSION};
+use crate::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION};
 
 /// Default first level of every service name; tests use their own, unique prefix.
 pub const DEFAULT_PREFIX: &str = "servo";
@@ -104,6 +104,8 @@ pub const MAX_LISTENERS: usize = 8;
 pub const CONTROLLER_BUFFER_SIZE: usize = 16;
 /// Subscriber buffer for the monitor: drained about every millisecond, sized for long stalls.
 pub const MONITOR_BUFFER_SIZE: usize = SUBSCRIBER_MAX_BUFFER_SIZE;
+/// Subscriber buffer for monitor progress reports: only the newest matters.
+pub const PROGRESS_BUFFER_SIZE: usize = 4;
 
 /// How often the handshake polls the service's port lists (start-up only, not the loop clock).
 const PEER_POLL_INTERVAL: Duration = Duration::from_micros(200);
@@ -305,6 +307,7 @@ pub struct ServiceNames {
     command: ServiceName,
     state_event: ServiceName,
     command_event: ServiceName,
+    progress: ServiceName,
 }
 
 impl ServiceNames {
@@ -332,6 +335,7 @@ impl ServiceNames {
             command: name("command")?,
             state_event: name("state_event")?,
             command_event: name("command_event")?,
+            progress: name("monitor_progress")?,
         })
     }
 
@@ -368,6 +372,14 @@ impl ServiceNames {
     /// `{prefix}/{axis}/command_event`: the controller notifies after sending a command.
     pub fn command_event(&self) -> &ServiceName {
         &self.command_event
+    }
+}
+
+impl ServiceNames {
+    /// `{prefix}/{axis}/monitor_progress`: [`MonitorProgress`], monitor → plant. Lockstep only
+    /// reads it, to keep a deterministic run from outrunning the monitor's buffer.
+    pub fn progress(&self) -> &ServiceName {
+        &self.progress
     }
 }
 
@@ -458,6 +470,7 @@ impl ServoNode {
             command: self.open_pub_sub::<CommandSample>(names.command())?,
             state_event: self.open_event(names.state_event())?,
             command_event: self.open_event(names.command_event())?,
+            progress: self.open_pub_sub::<MonitorProgress>(names.progress())?,
         })
     }
 
@@ -588,9 +601,27 @@ pub struct Services {
     command: CommandService,
     state_event: EventService,
     command_event: EventService,
+    progress: ProgressService,
 }
 
+/// The monitor-progress pub/sub service.
+pub type ProgressService = publish_subscribe::PortFactory<ipc::Service, MonitorProgress, ()>;
+/// The monitor's progress publisher.
+pub type ProgressPublisher = Publisher<ipc::Service, MonitorProgress, ()>;
+/// The plant's progress subscriber.
+pub type ProgressSubscriber = Subscriber<ipc::Service, MonitorProgress, ()>;
+
 impl Services {
+    /// The monitor's progress publisher.
+    pub fn progress_publisher(&self) -> Result<ProgressPublisher, PortCreateError> {
+        Ok(self.progress.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()?)
+    }
+
+    /// A progress subscriber (the lockstep plant), holding only the latest few reports.
+    pub fn progress_subscriber(&self) -> Result<ProgressSubscriber, PortCreateError> {
+        Ok(self.progress.subscriber_builder().buffer_size(PROGRESS_BUFFER_SIZE).create()?)
+    }
+
     /// The names these services were opened with.
     pub fn names(&self) -> &ServiceNames {
         &self.names

@@ -21,6 +21,7 @@
 #![forbid(unsafe_code)]
 
 pub mod law;
+pub mod process;
 
 pub use law::{ControlLaw, Estimates, Law, LawInput, LawOutput, Pd, RobustAdaptive};
 

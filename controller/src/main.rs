@@ -1,1 +1,60 @@
-fn main() {}
+//! `controller`: the control law as a process — waits for each state, steps the law, publishes
+//! the command. Exit codes: 0 ok, 2 invalid input, 1 failure at run time.
+
+use clap::Parser;
+use common::cli::{LoopArgs, Mode};
+use common::rt::RtSettings;
+use common::service::ServiceOpenError;
+use controller::process::{run, ControllerOptions, ControllerRunError};
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "controller",
+    version,
+    about = "servo-loop controller: PD or the robust adaptive deadzone compensator"
+)]
+struct Args {
+    #[command(flatten)]
+    common: LoopArgs,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let (scenario, names) = match args.common.resolve() {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("controller: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    common::stop::install();
+    let rt = scenario.rt();
+    let lc = scenario.loop_config();
+    // Sleeping part of every period is what makes SCHED_FIFO safe; lockstep and `spin` never
+    // sleep, so they run under normal scheduling (DESIGN.md: RT throttling).
+    let sleeps = args.common.mode == Mode::Realtime && lc.wait != common::config::WaitKind::Spin;
+    let opts = ControllerOptions {
+        names,
+        mode: args.common.mode,
+        wait: lc.wait,
+        spin_margin_ns: (lc.spin_margin_us * 1e3).round() as u64,
+        start_timeout: args.common.start_timeout(),
+        rt: RtSettings {
+            core: rt.controller_core,
+            fifo_priority: (sleeps && rt.fifo_priority > 0).then_some(rt.fifo_priority),
+            lock_memory: rt.lock_memory,
+        },
+    };
+    match run(&scenario, &opts) {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e @ ControllerRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {
+            eprintln!("controller: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("controller: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -8,6 +8,7 @@ pub mod figures;
 pub mod latency;
 pub mod output;
 pub mod plot;
+pub mod process;
 pub mod recorder;
 pub mod report;
 pub mod trace;

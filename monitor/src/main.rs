@@ -1,1 +1,61 @@
-fn main() {}
+//! `monitor`: the passive recorder process. Subscribes to states and commands, records
+//! tracking, estimates and latency, and writes the report folder at the end of the run (or on
+//! SIGINT/SIGTERM). Exit codes: 0 ok, 2 invalid input, 1 failure at run time.
+
+use clap::Parser;
+use common::cli::LoopArgs;
+use common::service::ServiceOpenError;
+use monitor::process::{run, MonitorOptions, MonitorRunError};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(name = "monitor", version, about = "servo-loop monitor: records the loop and writes the report")]
+struct Args {
+    #[command(flatten)]
+    common: LoopArgs,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Keep every N-th step in trace.csv (1 keeps all).
+    #[arg(long, default_value_t = 10)]
+    trace_every: u64,
+    /// Print the summary on stdout at the end.
+    #[arg(long)]
+    summary: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let (scenario, names) = match args.common.resolve() {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("monitor: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    common::stop::install();
+    let opts = MonitorOptions {
+        names,
+        mode: args.common.mode,
+        out: args.out,
+        trace_every: args.trace_every,
+        start_timeout: args.common.start_timeout(),
+    };
+    match run(&scenario, &opts) {
+        Ok((_, report)) => {
+            if args.summary {
+                print!("{}", report.summary());
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e @ MonitorRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {
+            eprintln!("monitor: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("monitor: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -51,7 +51,17 @@ pub fn write_plots(dir: &Path, recorder: &Recorder, report: &Report) -> Result<(
     Ok(())
 }
 
-/// [`write_data`] then [`write_plots`].
+/// Everything but the trace (which a monitor writes as it goes): `report.json` and the plots.
+pub fn write_report_files(dir: &Path, recorder: &Recorder, report: &Report) -> Result<(), OutputWriteError> {
+    let json = dir.join("report.json");
+    report.write_json(&json).map_err(io(&json))?;
+    if recorder.rows().is_empty() {
+        return Ok(());
+    }
+    write_plots(dir, recorder, report)
+}
+
+/// The whole folder of an offline run: [`write_data`] then [`write_plots`].
 pub fn write_run(dir: &Path, recorder: &Recorder, report: &Report) -> Result<(), OutputWriteError> {
     write_data(dir, recorder, report)?;
     write_plots(dir, recorder, report)

@@ -48,6 +48,7 @@ pub struct Recorder {
     counters: Counters,
     latency: LatencySet,
     end_of_run: bool,
+    realtime: bool,
 }
 
 impl Recorder {
@@ -81,7 +82,14 @@ impl Recorder {
             counters: Counters::default(),
             latency: LatencySet::default(),
             end_of_run: false,
+            realtime: false,
         }
+    }
+
+    /// Records the periodic metrics too (period jitter, deadline misses): only a free-running
+    /// loop has a period to miss. Lockstep and offline runs leave this off.
+    pub fn set_realtime(&mut self, realtime: bool) {
+        self.realtime = realtime;
     }
 
     /// A state sample from the driver.
@@ -136,7 +144,7 @@ impl Recorder {
         match self.current {
             Some(state) if state.seq == cmd.seq => {
                 self.current = None;
-                if cmd.t_state_rx_ns != 0 && state.t_publish_ns != 0 {
+                if cmd.t_state_rx_ns != 0 && state.t_publish_ns != 0 && cmd.seq != 0 {
                     let rx = cmd.t_state_rx_ns;
                     self.latency.record(Metric::CtrlLatency, rx.saturating_sub(state.t_publish_ns), cmd.seq);
                     self.latency.record(Metric::Compute, cmd.t_publish_ns.saturating_sub(rx), cmd.seq);
@@ -150,21 +158,26 @@ impl Recorder {
     }
 
     fn record_state_timing(&mut self, s: &StateSample) {
+        // Step 0 is start-up (the controller creates its command publisher on the first state):
+        // its latencies say nothing about the loop.
         if s.t_deadline_ns != 0 && s.t_wake_ns != 0 {
             self.latency.record(Metric::WakeLatency, s.t_wake_ns.saturating_sub(s.t_deadline_ns), s.seq);
         }
         let Some(prev) = self.prev_state else { return };
-        if s.t_publish_ns != 0 && prev.t_publish_ns != 0 && s.seq == prev.seq + 1 {
+        if self.realtime && s.t_publish_ns != 0 && prev.t_publish_ns != 0 && s.seq == prev.seq + 1 {
             let gap = s.t_publish_ns.saturating_sub(prev.t_publish_ns);
             self.latency.record(Metric::PeriodJitter, gap.abs_diff(self.period_ns), s.seq);
         }
-        if s.t_cmd_rx_ns != NONE && prev.t_publish_ns != 0 && s.cmd_seq_applied == prev.seq {
+        if prev.t_publish_ns == 0 || prev.seq == 0 {
+            return;
+        }
+        if s.t_cmd_rx_ns != NONE && s.cmd_seq_applied == prev.seq {
             let io = s.t_cmd_rx_ns.saturating_sub(prev.t_publish_ns);
             self.latency.record(Metric::IoLatency, io, prev.seq);
-            if io > self.period_ns {
+            if self.realtime && io > self.period_ns {
                 self.counters.deadline_misses += 1;
             }
-        } else if prev.t_publish_ns != 0 && s.t_cmd_rx_ns != 0 {
+        } else if self.realtime && !s.is_end_of_run() {
             // The previous state's command did not reach the plant within its period.
             self.counters.deadline_misses += 1;
         }

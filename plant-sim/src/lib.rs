@@ -24,6 +24,7 @@ pub use servo::DcServo;
 
 use common::config::{AmplifierConfig, DisturbanceConfig, Scenario};
 use common::deadzone::{dead_zone, saturate};
+use common::driver::{Driver, Measurement};
 use common::sample::{StateSample, NONE};
 
 /// The amplifier: optional symmetric limit, then the deadzone of eq. (1).
@@ -135,6 +136,86 @@ impl Emulator {
     }
 }
 
+/// The emulator as a [`Driver`]: `read` integrates the rest of the previous period with the
+/// voltage it was last given, `apply` splits the period at the moment a command arrives, so a
+/// late command shows in the physics exactly as it would on a real motor.
+///
+/// With every command applied at the start of its period (lockstep), each period is one
+/// `hold(u, seq, k·dt, dt)`: the same call, with the same numbers, as the offline runner makes.
+#[derive(Debug, Clone)]
+pub struct EmulatedDriver {
+    plant: Emulator,
+    dt_s: f64,
+    /// Sim time of the last read, and its `seq`.
+    read_t_s: f64,
+    read_seq: u64,
+    /// The voltage held since `held_from_s` after the last read.
+    held_u_v: f64,
+    held_seq: u64,
+    held_from_s: f64,
+}
+
+impl EmulatedDriver {
+    /// The scenario's plant at rest, amplifier at zero.
+    pub fn new(scenario: &Scenario) -> Self {
+        Self {
+            plant: Emulator::new(scenario),
+            dt_s: scenario.dt_s(),
+            read_t_s: 0.0,
+            read_seq: 0,
+            held_u_v: 0.0,
+            held_seq: NONE,
+            held_from_s: 0.0,
+        }
+    }
+}
+
+impl Driver for EmulatedDriver {
+    #[inline]
+    fn read(&mut self, seq: u64, t_sim_s: f64) -> Measurement {
+        if seq > self.read_seq {
+            // One period exactly when none was skipped (dt, not t − t_prev, so that lockstep
+            // integrates with the very numbers the offline runner uses).
+            let periods = seq - self.read_seq;
+            let span_s = if periods == 1 { self.dt_s } else { periods as f64 * self.dt_s };
+            self.plant.hold(
+                self.held_u_v,
+                self.held_seq,
+                self.read_t_s + self.held_from_s,
+                span_s - self.held_from_s,
+            );
+        }
+        self.read_seq = seq;
+        self.read_t_s = t_sim_s;
+        self.held_from_s = 0.0;
+        let s = self.plant.state(seq, t_sim_s);
+        Measurement {
+            theta_rad: s.theta_rad,
+            omega_rad_s: s.omega_rad_s,
+            u_applied_v: s.u_applied_v,
+            torque_v: s.torque_v,
+            cmd_seq_applied: s.cmd_seq_applied,
+        }
+    }
+
+    #[inline]
+    fn apply(&mut self, u_v: f64, cmd_seq: u64, since_read_s: f64) {
+        let since = since_read_s.clamp(0.0, self.dt_s);
+        if since > self.held_from_s {
+            // The old voltage acted until now.
+            self.plant.hold(
+                self.held_u_v,
+                self.held_seq,
+                self.read_t_s + self.held_from_s,
+                since - self.held_from_s,
+            );
+            self.held_from_s = since;
+        }
+        self.held_u_v = u_v;
+        self.held_seq = cmd_seq;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -155,6 +236,52 @@ mod tests {
         assert_eq!(d.at(1.9999), 0.0);
         assert_eq!(d.at(2.0), 0.4);
         assert_eq!(d.at(5.0), 0.4);
+    }
+
+    #[test]
+    fn lockstep_driver_matches_hold_per_period_to_the_bit() {
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        let mut plain = Emulator::new(&s);
+        let mut driver = EmulatedDriver::new(&s);
+        for k in 0..500u64 {
+            let t = s.t_of_step(k);
+            let m = driver.read(k, t);
+            let p = plain.state(k, t);
+            assert_eq!(
+                (m.theta_rad, m.omega_rad_s, m.u_applied_v),
+                (p.theta_rad, p.omega_rad_s, p.u_applied_v)
+            );
+            let u = (k as f64 * 0.37).sin();
+            driver.apply(u, k, 0.0);
+            plain.hold(u, k, t, s.dt_s());
+        }
+    }
+
+    #[test]
+    fn a_late_command_acts_only_from_its_arrival() {
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        let dt = s.dt_s();
+        let (mut early, mut late) = (EmulatedDriver::new(&s), EmulatedDriver::new(&s));
+        early.read(0, 0.0);
+        late.read(0, 0.0);
+        early.apply(1.0, 0, 0.0);
+        late.apply(1.0, 0, 0.5 * dt);
+        let (e, l) = (early.read(1, dt), late.read(1, dt));
+        assert!(l.omega_rad_s > 0.0 && l.omega_rad_s < e.omega_rad_s);
+        assert!((l.omega_rad_s / e.omega_rad_s - 0.5).abs() < 1e-3, "about half the impulse");
+    }
+
+    #[test]
+    fn skipped_periods_integrate_the_held_voltage_over_the_gap() {
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        let dt = s.dt_s();
+        let mut d = EmulatedDriver::new(&s);
+        d.read(0, 0.0);
+        d.apply(1.0, 0, 0.0);
+        let m = d.read(3, 3.0 * dt);
+        let mut reference = Emulator::new(&s);
+        reference.hold(1.0, 0, 0.0, 3.0 * dt);
+        assert_eq!(m.omega_rad_s, reference.state(3, 3.0 * dt).omega_rad_s);
     }
 
     #[test]

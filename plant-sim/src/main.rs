@@ -1,1 +1,77 @@
-fn main() {}
+//! `plant-sim`: the DC servo + deadzone amplifier emulator as a driver process, the clock
+//! master of the loop. Exit codes: 0 ok, 2 invalid input, 1 failure at run time.
+
+use clap::Parser;
+use common::cli::LoopArgs;
+use common::driver::{run_driver, DriverOptions, DriverRunError};
+use common::rt::RtSettings;
+use common::service::ServiceOpenError;
+use plant_sim::EmulatedDriver;
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "plant-sim",
+    version,
+    about = "DC servo + deadzone amplifier emulator (the loop's clock master)"
+)]
+struct Args {
+    #[command(flatten)]
+    common: LoopArgs,
+    /// Start without waiting for a monitor (nothing will be recorded unless one is running).
+    #[arg(long)]
+    no_monitor: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let (scenario, names) = match args.common.resolve() {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("plant-sim: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    common::stop::install();
+    let rt = scenario.rt();
+    let realtime = args.common.mode == common::cli::Mode::Realtime;
+    let opts = DriverOptions {
+        node_name: "plant-sim".into(),
+        mode: args.common.mode,
+        names,
+        steps: scenario.steps(),
+        dt_s: scenario.dt_s(),
+        watchdog_periods: scenario.loop_config().watchdog_periods,
+        wait_for_monitor: !args.no_monitor,
+        start_timeout: args.common.start_timeout(),
+        lockstep_timeout: Duration::from_secs(5),
+        rt: RtSettings {
+            core: rt.plant_core,
+            // A lockstep loop spins all the time: under SCHED_FIFO the kernel would throttle it.
+            fifo_priority: (realtime && rt.fifo_priority > 0).then_some(rt.fifo_priority),
+            lock_memory: rt.lock_memory,
+        },
+        u_limit_v: 1e3,
+    };
+    let mut driver = EmulatedDriver::new(&scenario);
+    match run_driver(&mut driver, &opts) {
+        Ok(summary) => {
+            if summary.commands_rejected > 0 || summary.watchdog_trips > 0 {
+                eprintln!(
+                    "plant-sim: {} periods, {} commands rejected, {} watchdog trips, {} periods lost to overruns",
+                    summary.periods, summary.commands_rejected, summary.watchdog_trips, summary.overrun_periods
+                );
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e @ DriverRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {
+            eprintln!("plant-sim: {e}");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("plant-sim: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -3,7 +3,9 @@
 //! Exit codes: 0 ok, 2 invalid input, 1 failure at run time (after writing what was recorded).
 
 use clap::{Parser, Subcommand};
+use common::cli::Mode;
 use common::config::{Scenario, ScenarioFile, BUILTIN_NAMES};
+use servo_loop::launch::{launch, LaunchOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -37,6 +39,30 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
+        /// Keep every N-th step in trace.csv.
+        #[arg(long, default_value_t = 10)]
+        trace_every: u64,
+    },
+    /// Run the loop across three processes: plant-sim, controller, monitor over iceoryx2.
+    Run {
+        /// A built-in scenario name or a .toml file.
+        #[arg(long)]
+        scenario: String,
+        /// lockstep (deterministic, as fast as IPC allows) or realtime (on the wall clock).
+        #[arg(long, value_enum, default_value = "lockstep")]
+        mode: Mode,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Run length in seconds (default: the scenario's).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// The axis (service namespace).
+        #[arg(long, default_value = common::service::DEFAULT_AXIS)]
+        axis: String,
+        /// The service prefix.
+        #[arg(long, default_value = common::service::DEFAULT_PREFIX)]
+        prefix: String,
         /// Keep every N-th step in trace.csv.
         #[arg(long, default_value_t = 10)]
         trace_every: u64,
@@ -95,6 +121,23 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 "wrote {0}/fig3.png … fig7.png, {0}/summary.md and one folder per scenario",
                 out.display()
             );
+        }
+        Command::Run { scenario, mode, out, duration, axis, prefix, trace_every } => {
+            let mut scenario = load(&scenario)?;
+            if let Some(d) = duration {
+                scenario =
+                    scenario.with_duration(d).map_err(|e| Failure::Input(format!("--duration: {e}")))?;
+            }
+            common::service::ServiceNames::new(&prefix, &axis)
+                .map_err(|e| Failure::Input(format!("--axis/--prefix: {e}")))?;
+            let bin_dir = std::env::current_exe()
+                .ok()
+                .and_then(|p| p.parent().map(PathBuf::from))
+                .unwrap_or_else(|| PathBuf::from("."));
+            common::stop::install();
+            let opts = LaunchOptions { scenario, mode, out: out.clone(), axis, prefix, trace_every, bin_dir };
+            launch(&opts).map_err(|e| Failure::Runtime(e.to_string()))?;
+            println!("  wrote {}", out.display());
         }
         Command::Scenarios => {
             for name in BUILTIN_NAMES {

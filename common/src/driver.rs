@@ -1,0 +1,400 @@
+//! The driver side of the contract: the [`Driver`] trait a plant emulator or a real amplifier
+//! implements, and [`run_driver`], the loop every driver gets — the clock, the state publisher,
+//! command reception, the watchdog and the start-up handshake. A real driver is one `impl` of
+//! three methods plus a `main` that calls [`run_driver`].
+//!
+//! Timing model (DESIGN.md): the driver is the clock master. In `realtime` it wakes on an
+//! absolute-deadline grid every period, reads the sensors, publishes the state, then polls for
+//! the answering command and applies it the moment it arrives. In `lockstep` it publishes a
+//! state, waits for the command answering it, applies it at the start of the period, and only
+//! then advances one period: deterministic, and bit-identical to the offline runner.
+
+use crate::cli::Mode;
+use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
+use crate::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION, NONE};
+use crate::service::{
+    CommandSubscriber, EventNotifier, NodeCreateError, PeerCounts, PortCreateError, ProgressSubscriber,
+    PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode, StatePublisher, CONTROLLER_BUFFER_SIZE,
+};
+use iceoryx2::port::notifier::NotifierNotifyError;
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use std::time::{Duration, Instant};
+
+/// What a driver reads at the start of a period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    /// Motor angle θ (rad).
+    pub theta_rad: f64,
+    /// Motor speed θ̇ (rad/s).
+    pub omega_rad_s: f64,
+    /// The voltage the amplifier puts out now (V).
+    pub u_applied_v: f64,
+    /// The torque the amplifier produces, D_d(u) (V); the emulator knows it exactly, a real
+    /// driver that cannot measure it reports 0.0 and says so.
+    pub torque_v: f64,
+    /// `seq` of the command being applied, or [`NONE`].
+    pub cmd_seq_applied: u64,
+}
+
+/// A plant, emulated or real, driven by [`run_driver`].
+pub trait Driver {
+    /// Reads the sensors at the start of period `seq`, sim time `t_sim_s = seq·dt`. An emulator
+    /// advances its physics up to here first, with the voltage it was last given.
+    fn read(&mut self, seq: u64, t_sim_s: f64) -> Measurement;
+    /// Puts out `u_v` from now on; `since_read_s` is the time since this period's `read` (0 in
+    /// lockstep). `cmd_seq` is the command's `seq`, [`NONE`] for the safe zero.
+    fn apply(&mut self, u_v: f64, cmd_seq: u64, since_read_s: f64);
+    /// Puts out zero volts now (watchdog, invalid command, shutdown).
+    fn go_safe(&mut self, since_read_s: f64) {
+        self.apply(0.0, NONE, since_read_s);
+    }
+}
+
+/// How [`run_driver`] runs.
+#[derive(Debug, Clone)]
+pub struct DriverOptions {
+    /// The iceoryx2 node name (e.g. `plant-sim`).
+    pub node_name: String,
+    /// lockstep or realtime.
+    pub mode: Mode,
+    /// The services of the axis.
+    pub names: ServiceNames,
+    /// Periods to run; the state after the last one carries `END_OF_RUN`.
+    pub steps: u64,
+    /// The period dt (s).
+    pub dt_s: f64,
+    /// A command older than this many periods makes the output zero (realtime).
+    pub watchdog_periods: u32,
+    /// Wait for a monitor at start-up (two state subscribers, two command subscribers).
+    pub wait_for_monitor: bool,
+    /// How long to wait for the peers at start-up.
+    pub start_timeout: Duration,
+    /// lockstep: how long a missing command may take before the controller is declared dead.
+    pub lockstep_timeout: Duration,
+    /// Core, SCHED_FIFO, mlockall for the loop thread.
+    pub rt: RtSettings,
+    /// Largest |u| a command may ask for (V); beyond it the command is rejected.
+    pub u_limit_v: f64,
+}
+
+/// What a driver run did.
+#[derive(Debug, Clone, Default)]
+pub struct DriverSummary {
+    /// Periods run (states published, the final one included).
+    pub periods: u64,
+    /// Commands applied.
+    pub commands_applied: u64,
+    /// Commands rejected (non-finite, out of range, wrong layout, not answering a state).
+    pub commands_rejected: u64,
+    /// Times the watchdog put the output to zero.
+    pub watchdog_trips: u64,
+    /// Periods lost to overruns (realtime).
+    pub overrun_periods: u64,
+    /// The run ended on a stop request (SIGINT/SIGTERM) before its last period.
+    pub stopped_early: bool,
+    /// What the real-time settings did.
+    pub rt: RtReport,
+    /// The `seq` the next state would carry (that of the end-of-run state).
+    pub next_seq: u64,
+}
+
+/// Why a driver run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DriverRunError {
+    /// The node could not be created.
+    #[error(transparent)]
+    Node(#[from] NodeCreateError),
+    /// The services could not be opened (a layout version mismatch lands here).
+    #[error(transparent)]
+    Open(#[from] ServiceOpenError),
+    /// A port could not be created.
+    #[error(transparent)]
+    Port(#[from] PortCreateError),
+    /// The peers did not connect in time.
+    #[error(transparent)]
+    Connect(#[from] PublisherConnectError),
+    /// Sending a state failed.
+    #[error("cannot send a state: {0}")]
+    Send(#[from] SendError),
+    /// Loaning a sample failed.
+    #[error("cannot loan a state sample: {0}")]
+    Loan(#[from] LoanError),
+    /// Notifying the state event failed.
+    #[error("cannot notify the state event: {0}")]
+    Notify(#[from] NotifierNotifyError),
+    /// Receiving a command failed.
+    #[error("cannot receive commands: {0}")]
+    Receive(#[from] ReceiveError),
+    /// lockstep: the controller stopped answering.
+    #[error("no command answered state {seq} within {waited:?}: the controller is gone (output set to 0 V)")]
+    ControllerGone {
+        /// The unanswered state.
+        seq: u64,
+        /// How long the driver waited.
+        waited: Duration,
+    },
+}
+
+/// Whether a command may reach the amplifier.
+#[inline]
+fn is_valid_command(c: &CommandSample, u_limit_v: f64) -> bool {
+    c.layout_version == LAYOUT_VERSION && c.u_v.is_finite() && c.u_v.abs() <= u_limit_v
+}
+
+struct Ports {
+    states: StatePublisher,
+    state_event: EventNotifier,
+    commands: CommandSubscriber,
+    progress: ProgressSubscriber,
+}
+
+impl Ports {
+    #[inline]
+    fn publish(&self, state: StateSample) -> Result<(), DriverRunError> {
+        let mut state = state;
+        state.t_publish_ns = monotonic_ns();
+        self.states.loan_uninit()?.write_payload(state).send()?;
+        // Wakes a controller using the `event` strategy; without listeners it costs nothing.
+        self.state_event.notify()?;
+        Ok(())
+    }
+}
+
+/// Runs `driver` until its last period or a stop request, then publishes an `END_OF_RUN`
+/// state and leaves the output at zero. Errors leave the output at zero too.
+pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<DriverSummary, DriverRunError> {
+    let node = ServoNode::create(&opts.node_name)?;
+    let services = node.open_services(&opts.names)?;
+    let commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE)?;
+    let progress = services.progress_subscriber()?;
+    let monitor = usize::from(opts.wait_for_monitor);
+    let need = PeerCounts {
+        state_subscribers: 1 + monitor,
+        command_publishers: 1,
+        command_subscribers: 1 + monitor,
+        ..PeerCounts::NONE
+    };
+    let states = services.connect_state_publisher(need, Instant::now() + opts.start_timeout)?;
+    // Created after the handshake: a notifier made earlier could miss a listener (service.rs).
+    let state_event = services.state_notifier()?;
+    let ports = Ports { states, state_event, commands, progress };
+    let mut summary = DriverSummary { rt: apply_rt(&opts.rt), ..DriverSummary::default() };
+    if let Some(line) = summary.rt.warning_line(&opts.node_name) {
+        eprintln!("{line}");
+    }
+    let result = match opts.mode {
+        Mode::Lockstep => lockstep(driver, opts, &ports, &mut summary),
+        Mode::Realtime => realtime(driver, opts, &ports, &mut summary),
+    };
+    driver.go_safe(0.0);
+    let last = summary.next_seq;
+    let t = last as f64 * opts.dt_s;
+    let m = driver.read(last, t);
+    let mut end = state_of(last, t, &m);
+    end.flags |= flags::END_OF_RUN | flags::SAFE_OUTPUT;
+    end.t_wake_ns = monotonic_ns();
+    // Best effort: the peers may be gone already.
+    let _ = ports.publish(end);
+    summary.periods += 1;
+    result.map(|()| summary)
+}
+
+#[inline]
+fn state_of(seq: u64, t_sim_s: f64, m: &Measurement) -> StateSample {
+    StateSample {
+        seq,
+        t_sim_s,
+        theta_rad: m.theta_rad,
+        omega_rad_s: m.omega_rad_s,
+        u_applied_v: m.u_applied_v,
+        torque_v: m.torque_v,
+        cmd_seq_applied: m.cmd_seq_applied,
+        ..StateSample::zeroed()
+    }
+}
+
+/// How far a lockstep run may get ahead of the monitor's buffer (states).
+const MONITOR_LEAD_LIMIT: u64 = 4096;
+/// How often lockstep looks at the monitor's progress (states).
+const PROGRESS_CHECK_EVERY: u64 = 512;
+/// How long lockstep waits for a monitor that makes no progress before going on without it.
+const MONITOR_STALL_LIMIT: Duration = Duration::from_secs(2);
+
+fn lockstep<D: Driver>(
+    driver: &mut D,
+    opts: &DriverOptions,
+    ports: &Ports,
+    summary: &mut DriverSummary,
+) -> Result<(), DriverRunError> {
+    let mut monitor_seq = 0u64;
+    let mut monitor_alive = opts.wait_for_monitor;
+    let mut cmd_rx_ns = NONE;
+    for k in 0..opts.steps {
+        if crate::stop::requested() {
+            summary.stopped_early = true;
+            return Ok(());
+        }
+        if monitor_alive && k % PROGRESS_CHECK_EVERY == 0 {
+            monitor_alive = wait_for_monitor(ports, k, &mut monitor_seq)?;
+        }
+        let t = k as f64 * opts.dt_s;
+        let m = driver.read(k, t);
+        let mut state = state_of(k, t, &m);
+        state.t_wake_ns = monotonic_ns();
+        state.t_cmd_rx_ns = cmd_rx_ns;
+        ports.publish(state)?;
+        summary.periods += 1;
+        let waited_from = Instant::now();
+        let mut polls = 0u32;
+        let cmd = loop {
+            if let Some(sample) = ports.commands.receive()? {
+                let c = *sample;
+                if c.seq == k && is_valid_command(&c, opts.u_limit_v) {
+                    cmd_rx_ns = monotonic_ns();
+                    break c;
+                }
+                summary.commands_rejected += 1;
+                continue;
+            }
+            polls = polls.wrapping_add(1);
+            // Look at the wall clock only now and then: the common case answers in µs.
+            if polls % 1024 == 0 {
+                if crate::stop::requested() {
+                    summary.stopped_early = true;
+                    return Ok(());
+                }
+                let waited = waited_from.elapsed();
+                if waited > opts.lockstep_timeout {
+                    return Err(DriverRunError::ControllerGone { seq: k, waited });
+                }
+            }
+            core::hint::spin_loop();
+        };
+        driver.apply(cmd.u_v, cmd.seq, 0.0);
+        summary.commands_applied += 1;
+        summary.next_seq = k + 1;
+    }
+    Ok(())
+}
+
+/// Holds a lockstep run back while the monitor is more than [`MONITOR_LEAD_LIMIT`] states
+/// behind. Returns whether the monitor is still taken into account (one that makes no progress
+/// for [`MONITOR_STALL_LIMIT`] is dropped from the reckoning, with a warning).
+fn wait_for_monitor(ports: &Ports, k: u64, monitor_seq: &mut u64) -> Result<bool, DriverRunError> {
+    let mut last_progress = Instant::now();
+    loop {
+        while let Some(p) = ports.progress.receive()? {
+            if p.state_seq > *monitor_seq {
+                *monitor_seq = p.state_seq;
+                last_progress = Instant::now();
+            }
+        }
+        if k < *monitor_seq + MONITOR_LEAD_LIMIT {
+            return Ok(true);
+        }
+        if last_progress.elapsed() > MONITOR_STALL_LIMIT {
+            eprintln!(
+                "plant: the monitor stopped recording at state {monitor_seq}; lockstep goes on without it"
+            );
+            return Ok(false);
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+}
+
+fn realtime<D: Driver>(
+    driver: &mut D,
+    opts: &DriverOptions,
+    ports: &Ports,
+    summary: &mut DriverSummary,
+) -> Result<(), DriverRunError> {
+    let period_ns = ((opts.dt_s * 1e9).round() as u64).max(1);
+    // The controller may burn at most half a period of our spinning before we sleep: a FIFO
+    // thread must sleep part of every period or the kernel throttles it.
+    let poll_spin_ns = period_ns / 2;
+    let watchdog = u64::from(opts.watchdog_periods);
+    let mut clock = PeriodicClock::new(monotonic_ns() + 10 * period_ns, period_ns);
+    let strategy = WaitStrategy::Hybrid { spin_margin_ns: period_ns / 5 };
+    let mut k = 0u64;
+    let mut last_cmd_period: Option<u64> = None;
+    let mut last_cmd_seq: Option<u64> = None;
+    let mut cmd_rx_ns = NONE;
+    let mut safe = true;
+    while k < opts.steps {
+        if crate::stop::requested() {
+            summary.stopped_early = true;
+            return Ok(());
+        }
+        let tick = clock.wait(strategy);
+        if tick.overrun_periods > 0 {
+            summary.overrun_periods += tick.overrun_periods;
+            k += tick.overrun_periods;
+            summary.next_seq = k;
+            if k >= opts.steps {
+                break;
+            }
+        }
+        let t = k as f64 * opts.dt_s;
+        let m = driver.read(k, t);
+        let mut state = state_of(k, t, &m);
+        state.t_deadline_ns = tick.deadline_ns;
+        state.t_wake_ns = tick.wake_ns;
+        state.t_cmd_rx_ns = cmd_rx_ns;
+        if tick.overrun_periods > 0 {
+            state.flags |= flags::OVERRUN;
+        }
+        let stale = last_cmd_period.map_or(k >= watchdog, |p| k - p > watchdog);
+        if stale {
+            if !safe {
+                driver.go_safe(0.0);
+                summary.watchdog_trips += 1;
+                safe = true;
+            }
+            state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
+        }
+        ports.publish(state)?;
+        summary.periods += 1;
+        cmd_rx_ns = NONE;
+        // Poll for the command answering this state: spin for up to half a period, then one
+        // last look just before the next deadline.
+        let read_ns = tick.wake_ns;
+        let spin_until = read_ns + poll_spin_ns;
+        let last_look = clock.next_deadline_ns().saturating_sub(period_ns / 10);
+        let mut looked_last = false;
+        loop {
+            let mut applied = false;
+            while let Some(sample) = ports.commands.receive()? {
+                let c = *sample;
+                let fresh = last_cmd_seq.is_none_or(|s| c.seq > s) && c.seq <= k;
+                if !fresh || !is_valid_command(&c, opts.u_limit_v) {
+                    summary.commands_rejected += 1;
+                    continue;
+                }
+                let now = monotonic_ns();
+                let since_s = (now.saturating_sub(read_ns) as f64 * 1e-9).min(opts.dt_s);
+                driver.apply(c.u_v, c.seq, since_s);
+                summary.commands_applied += 1;
+                last_cmd_seq = Some(c.seq);
+                last_cmd_period = Some(k);
+                if c.seq == k {
+                    cmd_rx_ns = now;
+                }
+                safe = false;
+                applied = true;
+            }
+            if applied || looked_last {
+                break;
+            }
+            let now = monotonic_ns();
+            if now >= spin_until {
+                wait_until_ns(last_look, WaitStrategy::Sleep);
+                looked_last = true;
+            } else {
+                core::hint::spin_loop();
+            }
+        }
+        k += 1;
+        summary.next_seq = k;
+    }
+    Ok(())
+}

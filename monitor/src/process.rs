@@ -1,0 +1,216 @@
+//! The monitor process's loop: passive. It wakes every millisecond, drains its subscriber
+//! buffers (sized for thousands of samples), feeds the [`Recorder`] in stream order, flushes the
+//! trace every second, and reports its progress (read only by a lockstep driver). It never
+//! publishes anything the loop waits for in realtime, so it can never slow the loop.
+
+use crate::output::{write_report_files, OutputWriteError};
+use crate::trace::TraceWriter;
+use crate::{Recorder, Report};
+use common::cli::Mode;
+use common::config::Scenario;
+use common::rt::{monotonic_ns, sleep_until_ns};
+use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION};
+use common::service::{
+    CommandSubscriber, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, ProgressPublisher,
+    ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, MONITOR_BUFFER_SIZE,
+};
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// How the monitor runs.
+#[derive(Debug, Clone)]
+pub struct MonitorOptions {
+    /// The services of the axis.
+    pub names: ServiceNames,
+    /// lockstep or realtime (as written in the report).
+    pub mode: Mode,
+    /// The output folder.
+    pub out: PathBuf,
+    /// Keep every N-th step in `trace.csv`.
+    pub trace_every: u64,
+    /// How long to wait for the driver at start-up.
+    pub start_timeout: Duration,
+}
+
+/// Why a monitor run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum MonitorRunError {
+    /// The node could not be created.
+    #[error(transparent)]
+    Node(#[from] NodeCreateError),
+    /// The services could not be opened (a layout version mismatch lands here).
+    #[error(transparent)]
+    Open(#[from] ServiceOpenError),
+    /// A port could not be created.
+    #[error(transparent)]
+    Port(#[from] PortCreateError),
+    /// No driver appeared in time.
+    #[error(transparent)]
+    Wait(#[from] PeersWaitError),
+    /// Receiving samples failed.
+    #[error("cannot receive samples: {0}")]
+    Receive(#[from] ReceiveError),
+    /// Publishing progress failed.
+    #[error("cannot publish progress: {0}")]
+    Send(#[from] SendError),
+    /// Loaning a progress sample failed.
+    #[error("cannot loan a progress sample: {0}")]
+    Loan(#[from] LoanError),
+    /// The output could not be written.
+    #[error(transparent)]
+    Output(#[from] OutputWriteError),
+}
+
+/// How often the monitor drains its buffers.
+const DRAIN_INTERVAL_NS: u64 = 1_000_000;
+/// How often the trace reaches the file.
+const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
+/// A state whose command has not come while this many newer states wait is recorded as
+/// unanswered (the plant held the previous command).
+const ANSWER_WAIT_STATES: usize = 4;
+
+struct Ports {
+    states: StateSubscriber,
+    commands: CommandSubscriber,
+    progress: ProgressPublisher,
+}
+
+/// Samples taken out of iceoryx2, waiting to be fed in stream order.
+struct Queues {
+    states: VecDeque<StateSample>,
+    commands: VecDeque<CommandSample>,
+    highest_state_seq: u64,
+    first_publish_ns: Option<u64>,
+    last_publish_ns: u64,
+    end_seen: bool,
+}
+
+impl Queues {
+    fn drain(&mut self, ports: &Ports, recorder: &mut Recorder) -> Result<(), MonitorRunError> {
+        while let Some(s) = ports.states.receive()? {
+            let s = *s;
+            if s.layout_version != LAYOUT_VERSION {
+                recorder.counters_mut().rejected_samples += 1;
+                continue;
+            }
+            self.highest_state_seq = self.highest_state_seq.max(s.seq);
+            self.first_publish_ns.get_or_insert(s.t_publish_ns);
+            self.last_publish_ns = s.t_publish_ns;
+            self.end_seen |= s.is_end_of_run();
+            self.states.push_back(s);
+        }
+        // Commands after states: a command answering a drained state was sent before the next
+        // state was, so it is here already unless it is truly late.
+        while let Some(c) = ports.commands.receive()? {
+            let c = *c;
+            if c.layout_version != LAYOUT_VERSION {
+                recorder.counters_mut().rejected_samples += 1;
+                continue;
+            }
+            self.commands.push_back(c);
+        }
+        Ok(())
+    }
+
+    /// Feeds the recorder state k, command k, state k+1, …; `all` feeds every state even if
+    /// its command has not come (end of the run).
+    fn feed(&mut self, recorder: &mut Recorder, all: bool) {
+        while let Some(s) = self.states.front().copied() {
+            while self.commands.front().is_some_and(|c| c.seq < s.seq) {
+                if let Some(c) = self.commands.pop_front() {
+                    recorder.on_command(&c);
+                }
+            }
+            let answered = self.commands.front().is_some_and(|c| c.seq == s.seq);
+            if !(answered || s.is_end_of_run() || all || self.states.len() > ANSWER_WAIT_STATES) {
+                return;
+            }
+            self.states.pop_front();
+            recorder.on_state(&s);
+            if answered {
+                if let Some(c) = self.commands.pop_front() {
+                    recorder.on_command(&c);
+                }
+            }
+        }
+        if all {
+            while let Some(c) = self.commands.pop_front() {
+                recorder.on_command(&c);
+            }
+        }
+    }
+}
+
+/// Runs the monitor until the driver's end of run or a stop request, then writes the report.
+/// Whatever was recorded is written even when the run ends early.
+pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Report), MonitorRunError> {
+    let node = ServoNode::create("monitor")?;
+    let services = node.open_services(&opts.names)?;
+    let ports = Ports {
+        states: services.state_subscriber(MONITOR_BUFFER_SIZE)?,
+        commands: services.command_subscriber(MONITOR_BUFFER_SIZE)?,
+        progress: services.progress_publisher()?,
+    };
+    std::fs::create_dir_all(&opts.out)
+        .map_err(|source| OutputWriteError::Io { path: opts.out.clone(), source })?;
+    let trace_path = opts.out.join("trace.csv");
+    let io = |source| OutputWriteError::Io { path: trace_path.clone(), source };
+    let mut trace = TraceWriter::create(&trace_path).map_err(io)?;
+    let mut recorder = Recorder::new(scenario, opts.trace_every);
+    recorder.set_realtime(opts.mode == Mode::Realtime);
+    services.wait_for_peers(
+        PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
+        Instant::now() + opts.start_timeout,
+    )?;
+    let capacity = 2 * MONITOR_BUFFER_SIZE;
+    let mut queues = Queues {
+        states: VecDeque::with_capacity(capacity),
+        commands: VecDeque::with_capacity(capacity),
+        highest_state_seq: 0,
+        first_publish_ns: None,
+        last_publish_ns: 0,
+        end_seen: false,
+    };
+    let mut flushed_rows = 0usize;
+    let mut last_flush = Instant::now();
+    let mut next_drain_ns = monotonic_ns();
+    loop {
+        queues.drain(&ports, &mut recorder)?;
+        let done = queues.end_seen || common::stop::requested();
+        queues.feed(&mut recorder, done);
+        let progress = MonitorProgress {
+            state_seq: queues.highest_state_seq,
+            layout_version: LAYOUT_VERSION,
+            _reserved: 0,
+        };
+        ports.progress.loan_uninit()?.write_payload(progress).send()?;
+        if done || last_flush.elapsed() >= FLUSH_INTERVAL {
+            let rows = recorder.rows();
+            trace.write_rows(&rows[flushed_rows..]).map_err(io)?;
+            trace.flush().map_err(io)?;
+            flushed_rows = rows.len();
+            last_flush = Instant::now();
+        }
+        if done {
+            break;
+        }
+        next_drain_ns += DRAIN_INTERVAL_NS;
+        let now = monotonic_ns();
+        if next_drain_ns < now {
+            next_drain_ns = now;
+        }
+        sleep_until_ns(next_drain_ns);
+    }
+    recorder.finish();
+    let rows = recorder.rows();
+    trace.write_rows(&rows[flushed_rows..]).map_err(io)?;
+    trace.flush().map_err(io)?;
+    let loop_s = queues
+        .first_publish_ns
+        .map_or(0.0, |first| queues.last_publish_ns.saturating_sub(first) as f64 * 1e-9);
+    let report = recorder.report(opts.mode.name(), loop_s);
+    write_report_files(&opts.out, &recorder, &report)?;
+    Ok((recorder, report))
+}

@@ -1,0 +1,201 @@
+//! `servo-loop run`: spawns `plant-sim`, `controller` and `monitor` for one scenario, forwards a
+//! stop, waits for them with a deadline and reports a child that died.
+
+use common::cli::Mode;
+use common::config::Scenario;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant};
+
+/// The three processes, in the order they are started.
+pub const PROCESSES: [&str; 3] = ["monitor", "controller", "plant-sim"];
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct LaunchOptions {
+    /// The scenario (already validated, `--duration` applied).
+    pub scenario: Scenario,
+    /// lockstep or realtime.
+    pub mode: Mode,
+    /// Output folder.
+    pub out: PathBuf,
+    /// The axis.
+    pub axis: String,
+    /// The service prefix.
+    pub prefix: String,
+    /// Keep every N-th step in `trace.csv`.
+    pub trace_every: u64,
+    /// Where the binaries are (default: beside this executable).
+    pub bin_dir: PathBuf,
+}
+
+/// Why a launch failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// A binary is missing.
+    #[error("{name} not found in {dir}: build it with `cargo build --release --workspace`")]
+    MissingBinary {
+        /// The binary.
+        name: &'static str,
+        /// Where it was looked for.
+        dir: String,
+    },
+    /// The output folder or the scenario file could not be written.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A child could not be started.
+    #[error("cannot start {name}: {source}")]
+    Spawn {
+        /// The binary.
+        name: &'static str,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A child failed; the others were stopped.
+    #[error("{name} {status}; see its message above (what the monitor recorded is in the output folder)")]
+    ChildFailed {
+        /// The binary.
+        name: &'static str,
+        /// How it ended.
+        status: String,
+    },
+    /// The run did not end in time; the children were killed.
+    #[error("the run did not end within {0:?}; the processes were killed")]
+    Timeout(Duration),
+}
+
+struct Children(Vec<(&'static str, Child)>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, child) in &mut self.0 {
+            if child.try_wait().ok().flatten().is_none() {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+}
+
+fn signal(child: &Child, sig: libc::c_int) {
+    if let Ok(pid) = libc::pid_t::try_from(child.id()) {
+        // SAFETY: kill has no memory preconditions; the pid is our own live child.
+        unsafe { libc::kill(pid, sig) };
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exited with code {code}"),
+        (None, Some(sig)) => format!("was killed by signal {sig}"),
+        _ => "ended".to_owned(),
+    }
+}
+
+/// Runs the loop; returns when all three have ended.
+pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
+    for name in PROCESSES {
+        if !opts.bin_dir.join(name).is_file() {
+            return Err(LaunchError::MissingBinary { name, dir: opts.bin_dir.display().to_string() });
+        }
+    }
+    let io = |path: &Path| {
+        let path = path.to_owned();
+        move |source| LaunchError::Io { path, source }
+    };
+    std::fs::create_dir_all(&opts.out).map_err(io(&opts.out))?;
+    // The exact scenario every process runs, kept with the results.
+    let scenario_file = opts.out.join("scenario.toml");
+    std::fs::write(&scenario_file, opts.scenario.file().to_toml()).map_err(io(&scenario_file))?;
+    let mut children = Children(Vec::new());
+    for name in PROCESSES {
+        let mut cmd = Command::new(opts.bin_dir.join(name));
+        cmd.arg("--scenario").arg(&scenario_file).args([
+            "--mode",
+            opts.mode.name(),
+            "--axis",
+            &opts.axis,
+            "--prefix",
+            &opts.prefix,
+        ]);
+        if name == "monitor" {
+            cmd.arg("--out").arg(&opts.out).args([
+                "--trace-every",
+                &opts.trace_every.to_string(),
+                "--summary",
+            ]);
+        }
+        let child = cmd.spawn().map_err(|source| LaunchError::Spawn { name, source })?;
+        children.0.push((name, child));
+    }
+    let sim_s = opts.scenario.steps() as f64 * opts.scenario.dt_s();
+    // Lockstep runs far faster than real time; realtime takes the run's length. Either way a
+    // run still going after this is hung.
+    let limit = Duration::from_secs_f64(60.0 + 3.0 * sim_s);
+    let start = Instant::now();
+    let live = std::io::stderr().is_terminal();
+    let mut forwarded = false;
+    let mut last_line = Instant::now();
+    loop {
+        let mut running = 0;
+        for (name, child) in &mut children.0 {
+            match child.try_wait() {
+                Ok(Some(status)) if !status.success() => {
+                    let name = *name;
+                    let status = describe(status);
+                    stop_all(&mut children, Duration::from_secs(5));
+                    return Err(LaunchError::ChildFailed { name, status });
+                }
+                Ok(Some(_)) => {}
+                _ => running += 1,
+            }
+        }
+        if running == 0 {
+            break;
+        }
+        if common::stop::requested() && !forwarded {
+            // The plant ends the run: its end-of-run state lets controller and monitor finish.
+            if let Some((_, plant)) = children.0.iter().find(|(n, _)| *n == "plant-sim") {
+                signal(plant, libc::SIGINT);
+            }
+            forwarded = true;
+        }
+        if start.elapsed() > limit {
+            return Err(LaunchError::Timeout(limit));
+        }
+        if live && last_line.elapsed() >= Duration::from_secs(1) {
+            let t = start.elapsed().as_secs_f64();
+            match opts.mode {
+                Mode::Realtime => eprint!("\r  running {} {t:5.1} / {sim_s:.1} s ", opts.scenario.name()),
+                Mode::Lockstep => eprint!("\r  running {} (lockstep) {t:5.1} s ", opts.scenario.name()),
+            }
+            last_line = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    if live {
+        eprint!("\r\x1b[K");
+    }
+    Ok(())
+}
+
+/// Asks every child to stop (SIGINT), then kills whatever is left after `grace`.
+fn stop_all(children: &mut Children, grace: Duration) {
+    for (_, child) in &children.0 {
+        signal(child, libc::SIGINT);
+    }
+    let until = Instant::now() + grace;
+    while Instant::now() < until {
+        if children.0.iter_mut().all(|(_, c)| c.try_wait().ok().flatten().is_some()) {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}

@@ -258,7 +258,7 @@ fn lockstep<D: Driver>(
             }
             polls = polls.wrapping_add(1);
             // Look at the wall clock only now and then: the common case answers in µs.
-            if polls % 1024 == 0 {
+            if polls.is_multiple_of(1024) {
                 if crate::stop::requested() {
                     summary.stopped_early = true;
                     return Ok(());

@@ -174,7 +174,7 @@ fn next_state(
             listener.timed_wait(|_| {}, Duration::from_nanos(period_ns.max(1_000) * 10))?;
         } else {
             polls = polls.wrapping_add(1);
-            if polls % 4096 != 0 {
+            if !polls.is_multiple_of(4096) {
                 core::hint::spin_loop();
                 continue;
             }

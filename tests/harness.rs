@@ -1,0 +1,124 @@
+//! Shared helpers of the multi-process tests: find the built binaries, give every test its own
+//! service prefix, kill children on drop, and wait on conditions with deadlines (never sleeps
+//! that synchronise, never wall-clock maxima asserted).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+/// Where cargo put the binaries of this build (`target/<profile>`), found from the test
+/// executable itself (`target/<profile>/deps/<test>`). `cargo test --workspace` builds every
+/// binary of the workspace before running any test.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent().and_then(Path::parent).expect("target/<profile>/deps/<test>").to_path_buf()
+}
+
+/// The path of a workspace binary; panics with how to build it.
+pub fn bin(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(path.is_file(), "{} missing: run `cargo build --release --workspace` first", path.display());
+    path
+}
+
+/// A service prefix no other test, run or user on this machine uses.
+pub fn unique_prefix(test: &str) -> String {
+    static NEXT: AtomicUsize = AtomicUsize::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("servo-test/{test}-{}-{nanos}-{n}", std::process::id())
+}
+
+/// A fresh temporary folder for one test.
+pub fn temp_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(unique_prefix(test).replace('/', "_"));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing behind.
+#[derive(Debug)]
+pub struct Proc {
+    /// The child.
+    pub child: Child,
+    /// Its name, for messages.
+    pub name: String,
+}
+
+impl Proc {
+    /// Spawns `bin(name)` with `args`, stdout and stderr piped to files in `log_dir`.
+    pub fn spawn(name: &str, args: &[&str], log_dir: &Path) -> Self {
+        let log = |ext: &str| std::fs::File::create(log_dir.join(format!("{name}.{ext}"))).expect("log file");
+        let child = Command::new(bin(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(log("out"))
+            .stderr(log("err"))
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Self { child, name: name.to_owned() }
+    }
+
+    /// Sends `sig` to the child.
+    pub fn signal(&self, sig: libc::c_int) {
+        let pid = libc::pid_t::try_from(self.child.id()).expect("pid fits");
+        // SAFETY: kill has no memory preconditions; the pid is our live child.
+        unsafe { libc::kill(pid, sig) };
+    }
+
+    /// Waits for the child to exit, at most `limit` (a generous deadline against a hang, not
+    /// a timing assertion).
+    pub fn wait(&mut self, limit: Duration) -> ExitStatus {
+        let until = Instant::now() + limit;
+        loop {
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                return status;
+            }
+            assert!(Instant::now() < until, "{} did not exit within {limit:?}", self.name);
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Runs a command to completion (deadline `limit`), returning its status and stderr.
+pub fn run(name: &str, args: &[&str], log_dir: &Path, limit: Duration) -> (ExitStatus, String) {
+    let mut p = Proc::spawn(name, args, log_dir);
+    let status = p.wait(limit);
+    let err = std::fs::read_to_string(log_dir.join(format!("{name}.err"))).unwrap_or_default();
+    (status, err)
+}
+
+/// Polls `cond` until it holds or `limit` passes; returns whether it held.
+pub fn wait_for(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let until = Instant::now() + limit;
+    while Instant::now() < until {
+        if cond() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    cond()
+}
+
+/// `report.json` of a run folder.
+pub fn report(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("report.json"))
+        .unwrap_or_else(|e| panic!("{}/report.json: {e}", dir.display()));
+    serde_json::from_str(&text).expect("report.json is JSON")
+}
+
+/// The generous deadline of one multi-process run on a loaded 2-core machine.
+pub const RUN_LIMIT: Duration = Duration::from_secs(120);

@@ -1,0 +1,223 @@
+//! The loop across real processes: lockstep equivalence with the offline run, realtime, start
+//! orders, axes side by side, Ctrl-C, and bad input.
+
+use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
+use std::path::Path;
+
+const SCENARIOS: [&str; 5] =
+    ["paper-pd", "paper-adaptive", "paper-disturbance", "paper-disturbance-neg", "paper-saturated"];
+
+fn servo_loop(args: &[&str], logs: &Path) -> String {
+    let (status, err) = run("servo-loop", args, logs, RUN_LIMIT);
+    assert!(status.success(), "servo-loop {args:?}: {status}\n{err}");
+    err
+}
+
+#[test]
+fn lockstep_is_bit_identical_to_the_offline_run_for_every_builtin_scenario() {
+    let dir = temp_dir("lockstep-eq");
+    for name in SCENARIOS {
+        let prefix = unique_prefix(name);
+        let (ipc, sim) = (dir.join(format!("{name}-lockstep")), dir.join(format!("{name}-sim")));
+        let (ipc_s, sim_s) = (ipc.to_str().unwrap(), sim.to_str().unwrap());
+        servo_loop(
+            &["run", "--scenario", name, "--mode", "lockstep", "--out", ipc_s, "--prefix", &prefix],
+            &dir,
+        );
+        servo_loop(&["sim", "--scenario", name, "--out", sim_s], &dir);
+        let a = std::fs::read(ipc.join("trace.csv")).unwrap();
+        let b = std::fs::read(sim.join("trace.csv")).unwrap();
+        assert!(a.len() > 100_000, "{name}: a real trace");
+        assert!(a == b, "{name}: lockstep trace.csv differs from sim");
+        let (ra, rb) = (report(&ipc), report(&sim));
+        assert_eq!(ra["tracking"], rb["tracking"], "{name}");
+        assert_eq!(ra["estimates"], rb["estimates"], "{name}");
+        assert_eq!(ra["steps"], 100_000, "{name}");
+        assert_eq!(ra["mode"], "lockstep");
+        assert_eq!(ra["counters"]["lost_samples"], 0, "{name}");
+    }
+}
+
+#[test]
+fn realtime_one_second_reports_every_latency_metric_and_accounts_for_every_period() {
+    let dir = temp_dir("realtime");
+    let out = dir.join("out");
+    let prefix = unique_prefix("realtime");
+    let out_s = out.to_str().unwrap();
+    let args = ["run", "--scenario", "paper-adaptive", "--mode", "realtime", "--duration", "1"];
+    servo_loop(&[&args[..], &["--out", out_s, "--prefix", &prefix]].concat(), &dir);
+    let r = report(&out);
+    assert_eq!(r["mode"], "realtime");
+    let steps = r["steps"].as_u64().unwrap();
+    let lost = r["counters"]["lost_samples"].as_u64().unwrap();
+    // Every period of the 1 s run (10 000 at 100 µs) is either a recorded step or a period
+    // lost to an overrun, and nothing else.
+    assert_eq!(steps + lost, 10_000, "steps {steps} + lost {lost}");
+    for metric in ["wake_latency", "period_jitter", "ctrl_latency", "compute", "io_latency"] {
+        let m = &r["latency_ns"][metric];
+        let count = m["count"].as_u64().unwrap_or(0);
+        assert!(count > 0 && count <= steps + 1, "{metric}: count {count} for {steps} steps");
+        let (p50, p99, max) =
+            (m["p50"].as_u64().unwrap(), m["p99"].as_u64().unwrap(), m["max"].as_u64().unwrap());
+        assert!(p50 <= p99 && p99 <= max, "{metric}: percentiles ordered");
+        assert!(m["max_at_step"].as_u64().unwrap() <= steps + lost, "{metric}: worst step within the run");
+    }
+    let misses = r["counters"]["deadline_misses"].as_u64().unwrap();
+    assert!(misses <= steps, "deadline misses {misses} cannot exceed steps {steps}");
+    for file in ["trace.csv", "scenario.toml", "tracking.png"] {
+        assert!(out.join(file).is_file(), "{file}");
+    }
+}
+
+fn start_by_hand(order: [&str; 3], dir: &Path, prefix: &str) {
+    let out = dir.join(order.join("-"));
+    let out_s = out.to_str().unwrap().to_owned();
+    let mut procs = Vec::new();
+    for name in order {
+        let mut args = vec![
+            "--scenario",
+            "paper-adaptive",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.2",
+            "--prefix",
+            prefix,
+        ];
+        if name == "monitor" {
+            args.extend(["--out", &out_s]);
+        }
+        procs.push(Proc::spawn(name, &args, dir));
+    }
+    for p in &mut procs {
+        let status = p.wait(RUN_LIMIT);
+        assert!(status.success(), "order {order:?}: {} {status}", p.name);
+    }
+    let r = report(&out);
+    assert_eq!(r["steps"], 2_000, "order {order:?}");
+    assert_eq!(r["counters"]["lost_samples"], 0, "order {order:?}");
+}
+
+#[test]
+fn the_three_processes_find_each_other_in_every_start_order() {
+    let dir = temp_dir("orders");
+    let names = ["plant-sim", "controller", "monitor"];
+    for (a, b, c) in [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)] {
+        let order = [names[a], names[b], names[c]];
+        start_by_hand(order, &dir, &unique_prefix(&order.join("-")));
+    }
+}
+
+#[test]
+fn two_axes_side_by_side_do_not_see_each_other() {
+    let dir = temp_dir("axes");
+    let prefix = unique_prefix("axes");
+    // Same prefix, two axes, different scenarios: each monitor must record its own.
+    let mut runs = Vec::new();
+    for (axis, scenario) in [("x", "paper-pd"), ("y", "paper-adaptive")] {
+        let out = dir.join(axis);
+        let args: Vec<String> = ["run", "--scenario", scenario, "--mode", "lockstep", "--duration", "0.5"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain(
+                ["--axis", axis, "--prefix", &prefix, "--out", out.to_str().unwrap()]
+                    .iter()
+                    .map(|s| s.to_string()),
+            )
+            .collect();
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let logs = dir.join(format!("logs-{axis}"));
+        std::fs::create_dir_all(&logs).unwrap();
+        runs.push((Proc::spawn("servo-loop", &args, &logs), out, scenario));
+    }
+    for (p, out, scenario) in &mut runs {
+        assert!(p.wait(RUN_LIMIT).success(), "{scenario}");
+        let r = report(out);
+        assert_eq!(r["scenario"], *scenario);
+        assert_eq!(r["steps"], 5_000);
+        assert_eq!(r["counters"]["unmatched_commands"], 0, "{scenario}: a foreign command arrived");
+        assert_eq!(r["counters"]["rejected_samples"], 0);
+    }
+    // PD has no estimates; had the y-axis commands leaked into x, Ĵ would be non-zero there.
+    assert_eq!(report(&dir.join("x"))["estimates"]["j_hat"], 0.0);
+    assert!(report(&dir.join("y"))["estimates"]["j_hat"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn sigint_to_the_launcher_stops_all_three_and_the_report_is_written() {
+    let dir = temp_dir("sigint");
+    let prefix = unique_prefix("sigint");
+    let out = dir.join("out");
+    let out_s = out.to_str().unwrap().to_owned();
+    let args = [
+        "run",
+        "--scenario",
+        "paper-adaptive",
+        "--mode",
+        "realtime",
+        "--duration",
+        "30",
+        "--out",
+        &out_s,
+        "--prefix",
+        &prefix,
+    ];
+    let mut launcher = Proc::spawn("servo-loop", &args, &dir);
+    // Wait until the loop is really running: the monitor flushes the trace every second.
+    let trace = out.join("trace.csv");
+    assert!(
+        wait_for(RUN_LIMIT, || std::fs::read_to_string(&trace)
+            .map(|t| t.lines().count() > 50)
+            .unwrap_or(false)),
+        "the loop never started"
+    );
+    launcher.signal(libc::SIGINT);
+    let status = launcher.wait(RUN_LIMIT);
+    assert!(status.success(), "launcher after SIGINT: {status}");
+    let r = report(&out);
+    let steps = r["steps"].as_u64().unwrap();
+    assert!(steps > 0 && steps < 300_000, "stopped early with a record: {steps} steps");
+    // Nothing stale blocks the next run on the same services.
+    let out2 = dir.join("again");
+    let again = [
+        "run",
+        "--scenario",
+        "paper-adaptive",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "0.1",
+        "--out",
+        out2.to_str().unwrap(),
+        "--prefix",
+        &prefix,
+    ];
+    servo_loop(&again, &dir);
+    assert_eq!(report(&out2)["steps"], 1_000);
+}
+
+#[test]
+fn an_invalid_scenario_is_refused_before_any_process_starts() {
+    let dir = temp_dir("invalid");
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[controller]\nphi_rad_s = 0.0\n").unwrap();
+    let out = dir.join("out");
+    let (status, err) = run(
+        "servo-loop",
+        &["run", "--scenario", bad.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        &dir,
+        RUN_LIMIT,
+    );
+    assert_eq!(status.code(), Some(2), "{err}");
+    assert!(err.contains("controller.phi_rad_s"), "{err}");
+    assert_eq!(err.lines().count(), 1, "one line: {err}");
+    assert!(!out.exists(), "nothing written");
+    let out_s = out.to_str().unwrap();
+    for (name, extra) in [("plant-sim", &[][..]), ("controller", &[]), ("monitor", &["--out", out_s])] {
+        let args = [&["--scenario", "no-such-scenario"][..], extra].concat();
+        let (status, err) = run(name, &args, &dir, RUN_LIMIT);
+        assert_eq!(status.code(), Some(2), "{name}: {err}");
+        assert!(err.contains("paper-adaptive"), "{name} lists the known names: {err}");
+    }
+    assert!(!out.exists(), "nothing written");
+}

@@ -52,9 +52,15 @@ pub struct Proc {
 impl Proc {
     /// Spawns `bin(name)` with `args`, stdout and stderr piped to files in `log_dir`.
     pub fn spawn(name: &str, args: &[&str], log_dir: &Path) -> Self {
+        Self::spawn_env(name, args, &[], log_dir)
+    }
+
+    /// [`Proc::spawn`] with extra environment variables `envs`.
+    pub fn spawn_env(name: &str, args: &[&str], envs: &[(&str, &str)], log_dir: &Path) -> Self {
         let log = |ext: &str| std::fs::File::create(log_dir.join(format!("{name}.{ext}"))).expect("log file");
         let child = Command::new(bin(name))
             .args(args)
+            .envs(envs.iter().copied())
             .stdin(Stdio::null())
             .stdout(log("out"))
             .stderr(log("err"))

@@ -153,6 +153,7 @@ impl Ports {
     fn publish(&self, state: StateSample) -> Result<(), DriverRunError> {
         let mut state = state;
         state.t_publish_ns = monotonic_ns();
+        crate::alloc_count::note_loan();
         self.states.loan_uninit()?.write_payload(state).send()?;
         // Wakes a controller using the `event` strategy; without listeners it costs nothing.
         self.state_event.notify()?;
@@ -186,6 +187,7 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
         Mode::Lockstep => lockstep(driver, opts, &ports, &mut summary),
         Mode::Realtime => realtime(driver, opts, &ports, &mut summary),
     };
+    crate::alloc_count::loop_finished();
     driver.go_safe(0.0);
     let last = summary.next_seq;
     let t = last as f64 * opts.dt_s;
@@ -230,6 +232,10 @@ fn lockstep<D: Driver>(
     let mut monitor_alive = opts.wait_for_monitor;
     let mut cmd_rx_ns = NONE;
     for k in 0..opts.steps {
+        if k == 1 {
+            // The first command is applied: start-up is over.
+            crate::alloc_count::loop_started();
+        }
         if crate::stop::requested() {
             summary.stopped_early = true;
             return Ok(());
@@ -395,6 +401,10 @@ fn realtime<D: Driver>(
         }
         k += 1;
         summary.next_seq = k;
+        if summary.periods == 1 {
+            // The first period is over: start-up is too.
+            crate::alloc_count::loop_started();
+        }
     }
     Ok(())
 }

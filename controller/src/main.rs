@@ -8,6 +8,10 @@ use common::service::ServiceOpenError;
 use controller::process::{run, ControllerOptions, ControllerRunError};
 use std::process::ExitCode;
 
+/// Counts allocations, so a run can prove its loop makes none (`common::alloc_count`).
+#[global_allocator]
+static ALLOC: common::alloc_count::CountingAllocator = common::alloc_count::CountingAllocator;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "controller",
@@ -46,7 +50,7 @@ fn main() -> ExitCode {
             lock_memory: rt.lock_memory,
         },
     };
-    match run(&scenario, &opts) {
+    let code = match run(&scenario, &opts) {
         Ok(_) => ExitCode::SUCCESS,
         Err(e @ ControllerRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {
             eprintln!("controller: {e}");
@@ -56,5 +60,7 @@ fn main() -> ExitCode {
             eprintln!("controller: {e}");
             ExitCode::from(1)
         }
-    }
+    };
+    common::alloc_count::report_if_requested("controller");
+    code
 }

@@ -146,7 +146,11 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         next_due_ns = Some(state.t_publish_ns + period_ns);
         answer(&commands, &mut law, &trajectory, &state, rx_ns)?;
         summary.answered += 1;
+        if summary.answered == 1 {
+            common::alloc_count::loop_started();
+        }
     }
+    common::alloc_count::loop_finished();
     Ok(summary)
 }
 
@@ -197,6 +201,7 @@ fn answer<L: ControlLaw>(
     let mut cmd: CommandSample = respond(law, trajectory, state, true);
     cmd.t_state_rx_ns = rx_ns;
     cmd.flags &= !flags::SAFE_OUTPUT;
+    common::alloc_count::note_loan();
     let sample = publisher.loan_uninit()?;
     cmd.t_publish_ns = monotonic_ns();
     sample.write_payload(cmd).send()?;

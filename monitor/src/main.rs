@@ -9,6 +9,10 @@ use monitor::process::{run, MonitorOptions, MonitorRunError};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// Counts allocations, so a run can prove its loop makes none (`common::alloc_count`).
+#[global_allocator]
+static ALLOC: common::alloc_count::CountingAllocator = common::alloc_count::CountingAllocator;
+
 #[derive(Parser, Debug)]
 #[command(name = "monitor", version, about = "servo-loop monitor: records the loop and writes the report")]
 struct Args {
@@ -42,7 +46,7 @@ fn main() -> ExitCode {
         trace_every: args.trace_every,
         start_timeout: args.common.start_timeout(),
     };
-    match run(&scenario, &opts) {
+    let code = match run(&scenario, &opts) {
         Ok((_, report)) => {
             if args.summary {
                 print!("{}", report.summary());
@@ -57,5 +61,7 @@ fn main() -> ExitCode {
             eprintln!("monitor: {e}");
             ExitCode::from(1)
         }
-    }
+    };
+    common::alloc_count::report_if_requested("monitor");
+    code
 }

@@ -179,13 +179,22 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     loop {
         queues.drain(&ports, &mut recorder)?;
         let done = queues.end_seen || common::stop::requested();
+        let queued = queues.states.len();
         queues.feed(&mut recorder, done);
-        let progress = MonitorProgress {
-            state_seq: queues.highest_state_seq,
-            layout_version: LAYOUT_VERSION,
-            _reserved: 0,
-        };
-        ports.progress.loan_uninit()?.write_payload(progress).send()?;
+        if queues.states.len() < queued {
+            // A drain fed a state: start-up is over (only the first call counts).
+            common::alloc_count::loop_started();
+        }
+        if opts.mode == Mode::Lockstep {
+            // Only a lockstep driver reads it (to stay within the monitor's buffer).
+            let progress = MonitorProgress {
+                state_seq: queues.highest_state_seq,
+                layout_version: LAYOUT_VERSION,
+                _reserved: 0,
+            };
+            common::alloc_count::note_loan();
+            ports.progress.loan_uninit()?.write_payload(progress).send()?;
+        }
         if done || last_flush.elapsed() >= FLUSH_INTERVAL {
             let rows = recorder.rows();
             trace.write_rows(&rows[flushed_rows..]).map_err(io)?;
@@ -203,6 +212,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
         }
         sleep_until_ns(next_drain_ns);
     }
+    common::alloc_count::loop_finished();
     recorder.finish();
     let rows = recorder.rows();
     trace.write_rows(&rows[flushed_rows..]).map_err(io)?;

@@ -158,8 +158,6 @@ impl Recorder {
     }
 
     fn record_state_timing(&mut self, s: &StateSample) {
-        // Step 0 is start-up (the controller creates its command publisher on the first state):
-        // its latencies say nothing about the loop.
         if s.t_deadline_ns != 0 && s.t_wake_ns != 0 {
             self.latency.record(Metric::WakeLatency, s.t_wake_ns.saturating_sub(s.t_deadline_ns), s.seq);
         }
@@ -168,6 +166,8 @@ impl Recorder {
             let gap = s.t_publish_ns.saturating_sub(prev.t_publish_ns);
             self.latency.record(Metric::PeriodJitter, gap.abs_diff(self.period_ns), s.seq);
         }
+        // Step 0 is start-up (first touch of every page and cache line of the IPC path): its
+        // round trip says nothing about the loop.
         if prev.t_publish_ns == 0 || prev.seq == 0 {
             return;
         }

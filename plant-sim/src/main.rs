@@ -10,6 +10,10 @@ use plant_sim::EmulatedDriver;
 use std::process::ExitCode;
 use std::time::Duration;
 
+/// Counts allocations, so a run can prove its loop makes none (`common::alloc_count`).
+#[global_allocator]
+static ALLOC: common::alloc_count::CountingAllocator = common::alloc_count::CountingAllocator;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "plant-sim",
@@ -55,7 +59,7 @@ fn main() -> ExitCode {
         u_limit_v: 1e3,
     };
     let mut driver = EmulatedDriver::new(&scenario);
-    match run_driver(&mut driver, &opts) {
+    let code = match run_driver(&mut driver, &opts) {
         Ok(summary) => {
             if summary.commands_rejected > 0 || summary.watchdog_trips > 0 {
                 eprintln!(
@@ -73,5 +77,7 @@ fn main() -> ExitCode {
             eprintln!("plant-sim: {e}");
             ExitCode::from(1)
         }
-    }
+    };
+    common::alloc_count::report_if_requested("plant-sim");
+    code
 }

@@ -262,6 +262,26 @@ impl Default for LoopConfig {
     }
 }
 
+/// `[limits]`: the physical range of every sample; a value outside is rejected as invalid
+/// (counted, never passed on): the controller goes safe on such a state, the driver on such a
+/// command.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsConfig {
+    /// Largest |θ| a state may report (rad).
+    pub theta_max_rad: f64,
+    /// Largest |θ̇| a state may report (rad/s).
+    pub omega_max_rad_s: f64,
+    /// Largest |u| a command may ask for (V).
+    pub u_max_cmd_v: f64,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        Self { theta_max_rad: 100.0, omega_max_rad_s: 100.0, u_max_cmd_v: 10.0 }
+    }
+}
+
 /// `[rt]`: real-time settings, each applied where the OS allows (a warning names what is not).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -309,6 +329,8 @@ pub struct ScenarioFile {
     /// `[loop]`
     #[serde(rename = "loop")]
     pub loop_: LoopConfig,
+    /// `[limits]`
+    pub limits: LimitsConfig,
     /// `[rt]`
     pub rt: RtConfig,
 }
@@ -459,6 +481,11 @@ impl Scenario {
         check("loop.watchdog_periods", wd, l.watchdog_periods >= 1, "must be >= 1")?;
         non_negative("loop.spin_margin_us", l.spin_margin_us)?;
 
+        let lim = &file.limits;
+        positive("limits.theta_max_rad", lim.theta_max_rad)?;
+        positive("limits.omega_max_rad_s", lim.omega_max_rad_s)?;
+        positive("limits.u_max_cmd_v", lim.u_max_cmd_v)?;
+
         let rt = &file.rt;
         let prio = f64::from(rt.fifo_priority);
         check("rt.fifo_priority", prio, (0..=99).contains(&rt.fifo_priority), "must be 0 (off) to 99")?;
@@ -561,6 +588,10 @@ impl Scenario {
     pub fn loop_config(&self) -> &LoopConfig {
         &self.file.loop_
     }
+    /// `[limits]`
+    pub fn limits(&self) -> &LimitsConfig {
+        &self.file.limits
+    }
     /// `[rt]`
     pub fn rt(&self) -> &RtConfig {
         &self.file.rt
@@ -610,6 +641,7 @@ mod tests {
             ("[amplifier]\nu_max_v = 0.0", "amplifier.u_max_v"),
             ("[loop]\nwatchdog_periods = 0", "loop.watchdog_periods"),
             ("[rt]\nfifo_priority = 100", "rt.fifo_priority"),
+            ("[limits]\nomega_max_rad_s = 0.0", "limits.omega_max_rad_s"),
         ];
         for (text, field) in table {
             assert_eq!(field_of(text).as_deref(), Ok(*field), "{text}");

@@ -56,7 +56,7 @@ fn main() -> ExitCode {
             fifo_priority: (realtime && rt.fifo_priority > 0).then_some(rt.fifo_priority),
             lock_memory: rt.lock_memory,
         },
-        u_limit_v: 1e3,
+        u_limit_v: scenario.limits().u_max_cmd_v,
     };
     let mut driver = EmulatedDriver::new(&scenario);
     let code = match run_driver(&mut driver, &opts) {

@@ -6,7 +6,7 @@
 //! through validation, so holding one means the numbers are usable.
 
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 pub use crate::trajectory::Trajectory;
 
@@ -258,7 +258,8 @@ pub struct LoopConfig {
 
 impl Default for LoopConfig {
     fn default() -> Self {
-        Self { watchdog_periods: 3, wait: WaitKind::Hybrid, spin_margin_us: 30.0 }
+        // 50 µs: about the p90 of how late an absolute sleep wakes on the 2-core VM (rt.rs).
+        Self { watchdog_periods: 3, wait: WaitKind::Hybrid, spin_margin_us: 50.0 }
     }
 }
 
@@ -304,6 +305,43 @@ impl Default for RtConfig {
     }
 }
 
+/// The longest sensor-to-actuator delay the offline simulation models, in periods of
+/// `run.dt_s` (`delay.fixed_us` above it is invalid; a longer draw from a log is clamped to it).
+pub const MAX_DELAY_PERIODS: f64 = 1000.0;
+
+/// `[delay]`: the sensor-to-actuator delay of the **offline** simulation (`servo-loop sim`,
+/// `servo-loop study`): each command is applied this long after the state it answers was
+/// sampled, and the plant is integrated exactly across the split period (the old voltage up to
+/// the arrival, the new one after). Across processes the delay is the real one; this section is
+/// not used there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DelayConfig {
+    /// A fixed delay (µs), resolved to 1 ns; 0 = the command acts from the instant its state was
+    /// sampled (INTERPRETATION #5, and the very same loop as without this section).
+    pub fixed_us: f64,
+    /// Draw each command's delay from the `io_latency` histograms of a recorded `latency.hlog`
+    /// (HdrHistogram interval log, the output of a realtime run); relative to the working
+    /// directory. Absent = no drawn delay.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub from_hlog: Option<PathBuf>,
+    /// Seed of the draws: the same seed and log give the same run, bit for bit.
+    pub seed: u64,
+}
+
+impl Default for DelayConfig {
+    fn default() -> Self {
+        Self { fixed_us: 0.0, from_hlog: None, seed: 0 }
+    }
+}
+
+impl DelayConfig {
+    /// No delay at all: the offline loop runs exactly as without this section.
+    pub fn is_zero(&self) -> bool {
+        self.fixed_us == 0.0 && self.from_hlog.is_none()
+    }
+}
+
 /// A scenario file as written: every section optional (defaults of the paper scenarios).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -333,6 +371,8 @@ pub struct ScenarioFile {
     pub limits: LimitsConfig,
     /// `[rt]`
     pub rt: RtConfig,
+    /// `[delay]` (offline simulation only)
+    pub delay: DelayConfig,
 }
 
 /// A validated scenario. Built only by [`Scenario::validate`], [`Scenario::load`] or
@@ -490,6 +530,23 @@ impl Scenario {
         let prio = f64::from(rt.fifo_priority);
         check("rt.fifo_priority", prio, (0..=99).contains(&rt.fifo_priority), "must be 0 (off) to 99")?;
 
+        let dl = &file.delay;
+        let max_delay_us = MAX_DELAY_PERIODS * r.dt_s * 1e6;
+        let rule = "must be finite, >= 0 and <= 1000 periods of run.dt_s";
+        check("delay.fixed_us", dl.fixed_us, dl.fixed_us >= 0.0 && dl.fixed_us <= max_delay_us, rule)?;
+        if let Some(path) = &dl.from_hlog {
+            if path.as_os_str().is_empty() {
+                let rule = "must be the path of a latency.hlog";
+                return Err(InvalidField { field: "delay.from_hlog", value: "\"\"".into(), rule });
+            }
+            let rule = "must be 0 when delay.from_hlog is set (the drawn delay is the whole delay)";
+            check("delay.fixed_us", dl.fixed_us, dl.fixed_us == 0.0, rule)?;
+        }
+        if i64::try_from(dl.seed).is_err() {
+            let rule = "must be <= 9223372036854775807 (a TOML integer)";
+            return Err(InvalidField { field: "delay.seed", value: dl.seed.to_string(), rule });
+        }
+
         Ok(Self { file, steps: steps as u64 })
     }
 
@@ -596,6 +653,10 @@ impl Scenario {
     pub fn rt(&self) -> &RtConfig {
         &self.file.rt
     }
+    /// `[delay]` (offline simulation only)
+    pub fn delay(&self) -> &DelayConfig {
+        &self.file.delay
+    }
 }
 
 #[cfg(test)]
@@ -642,6 +703,11 @@ mod tests {
             ("[loop]\nwatchdog_periods = 0", "loop.watchdog_periods"),
             ("[rt]\nfifo_priority = 100", "rt.fifo_priority"),
             ("[limits]\nomega_max_rad_s = 0.0", "limits.omega_max_rad_s"),
+            ("[delay]\nfixed_us = -1.0", "delay.fixed_us"),
+            ("[delay]\nfixed_us = nan", "delay.fixed_us"),
+            ("[delay]\nfixed_us = 100001.0", "delay.fixed_us"),
+            ("[delay]\nfixed_us = 5.0\nfrom_hlog = \"run/latency.hlog\"", "delay.fixed_us"),
+            ("[delay]\nfrom_hlog = \"\"", "delay.from_hlog"),
         ];
         for (text, field) in table {
             assert_eq!(field_of(text).as_deref(), Ok(*field), "{text}");
@@ -674,6 +740,21 @@ mod tests {
         let file = ScenarioFile::from_toml("[plant]\nj = -1.5", "t").unwrap();
         let e = Scenario::validate(file).unwrap_err().to_string();
         assert_eq!(e, "invalid scenario: plant.j = -1.5 (must be finite and > 0)");
+    }
+
+    #[test]
+    fn delay_section_defaults_to_none_and_round_trips() {
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        assert!(s.delay().is_zero());
+        let text = "[delay]\nfixed_us = 100000.0\nseed = 7\n";
+        let s = Scenario::validate(ScenarioFile::from_toml(text, "t").unwrap()).unwrap();
+        assert_eq!((s.delay().fixed_us, s.delay().seed), (1e5, 7), "1000 periods is the limit, inclusive");
+        let f = ScenarioFile::from_toml("[delay]\nfrom_hlog = \"run/latency.hlog\"\n", "t").unwrap();
+        let again = ScenarioFile::from_toml(&f.to_toml(), "t").unwrap();
+        assert_eq!(again.delay.from_hlog.as_deref(), Some(Path::new("run/latency.hlog")));
+        let mut f = ScenarioFile::default();
+        f.delay.seed = u64::MAX;
+        assert_eq!(Scenario::validate(f).unwrap_err().field, "delay.seed");
     }
 
     #[test]

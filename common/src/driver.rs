@@ -11,11 +11,12 @@
 
 use crate::cli::Mode;
 use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
-use crate::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION, NONE};
+use crate::sample::{flags, CommandSample, StateSample, NONE};
 use crate::service::{
     CommandSubscriber, EventNotifier, NodeCreateError, PeerCounts, PortCreateError, ProgressSubscriber,
     PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode, StatePublisher, CONTROLLER_BUFFER_SIZE,
 };
+use crate::validate::is_valid_command;
 use iceoryx2::port::notifier::NotifierNotifyError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::time::{Duration, Instant};
@@ -75,6 +76,49 @@ pub struct DriverOptions {
     pub rt: RtSettings,
     /// Largest |u| a command may ask for (V); beyond it the command is rejected.
     pub u_limit_v: f64,
+    /// Corrupt some published states on purpose (tests and demos), or `None`.
+    pub inject: Option<Injection>,
+}
+
+/// What [`Injection`] puts in a state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    /// θ = NaN.
+    Nan,
+    /// θ̇ = +∞.
+    Inf,
+    /// θ far outside any physical range (1e9 rad).
+    OutOfRange,
+    /// `seq` repeats the previous state's (realtime only: lockstep would wait for an answer to
+    /// a state that was never sent).
+    FrozenSeq,
+}
+
+/// Fault injection: every `every`-th published state (k = every−1, 2·every−1, …) is corrupted
+/// with `kind`. The plant itself is not affected: only what it publishes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Injection {
+    /// What to corrupt.
+    pub kind: FaultKind,
+    /// One state in this many (≥ 2).
+    pub every: u64,
+}
+
+impl Injection {
+    /// Corrupts `state` if step `k` is due; returns whether it did.
+    #[inline]
+    fn apply(&self, k: u64, state: &mut StateSample) -> bool {
+        if k % self.every != self.every - 1 {
+            return false;
+        }
+        match self.kind {
+            FaultKind::Nan => state.theta_rad = f64::NAN,
+            FaultKind::Inf => state.omega_rad_s = f64::INFINITY,
+            FaultKind::OutOfRange => state.theta_rad = 1e9,
+            FaultKind::FrozenSeq => state.seq = k.saturating_sub(1),
+        }
+        true
+    }
 }
 
 /// What a driver run did.
@@ -96,6 +140,8 @@ pub struct DriverSummary {
     pub rt: RtReport,
     /// The `seq` the next state would carry (that of the end-of-run state).
     pub next_seq: u64,
+    /// States corrupted on purpose ([`DriverOptions::inject`]).
+    pub injected: u64,
 }
 
 /// Why a driver run failed.
@@ -133,12 +179,6 @@ pub enum DriverRunError {
         /// How long the driver waited.
         waited: Duration,
     },
-}
-
-/// Whether a command may reach the amplifier.
-#[inline]
-fn is_valid_command(c: &CommandSample, u_limit_v: f64) -> bool {
-    c.layout_version == LAYOUT_VERSION && c.u_v.is_finite() && c.u_v.abs() <= u_limit_v
 }
 
 struct Ports {
@@ -231,6 +271,7 @@ fn lockstep<D: Driver>(
     let mut monitor_seq = 0u64;
     let mut monitor_alive = opts.wait_for_monitor;
     let mut cmd_rx_ns = NONE;
+    let mut pending_flags = 0u32;
     for k in 0..opts.steps {
         if k == 1 {
             // The first command is applied: start-up is over.
@@ -248,6 +289,11 @@ fn lockstep<D: Driver>(
         let mut state = state_of(k, t, &m);
         state.t_wake_ns = monotonic_ns();
         state.t_cmd_rx_ns = cmd_rx_ns;
+        state.flags |= pending_flags;
+        pending_flags = 0;
+        if opts.inject.is_some_and(|i| i.apply(k, &mut state)) {
+            summary.injected += 1;
+        }
         ports.publish(state)?;
         summary.periods += 1;
         let waited_from = Instant::now();
@@ -255,12 +301,18 @@ fn lockstep<D: Driver>(
         let cmd = loop {
             if let Some(sample) = ports.commands.receive()? {
                 let c = *sample;
-                if c.seq == k && is_valid_command(&c, opts.u_limit_v) {
-                    cmd_rx_ns = monotonic_ns();
+                if c.seq != k {
+                    summary.commands_rejected += 1;
+                    continue;
+                }
+                cmd_rx_ns = monotonic_ns();
+                if is_valid_command(&c, opts.u_limit_v) {
                     break c;
                 }
+                // The answer to this state is unusable: zero volts for this period, flagged.
                 summary.commands_rejected += 1;
-                continue;
+                pending_flags |= flags::INVALID_COMMAND | flags::SAFE_OUTPUT;
+                break CommandSample { u_v: 0.0, seq: NONE, ..c };
             }
             polls = polls.wrapping_add(1);
             // Look at the wall clock only now and then: the common case answers in µs.
@@ -325,6 +377,7 @@ fn realtime<D: Driver>(
     let mut last_cmd_period: Option<u64> = None;
     let mut last_cmd_seq: Option<u64> = None;
     let mut cmd_rx_ns = NONE;
+    let mut pending_flags = 0u32;
     let mut safe = true;
     while k < opts.steps {
         if crate::stop::requested() {
@@ -341,22 +394,30 @@ fn realtime<D: Driver>(
             }
         }
         let t = k as f64 * opts.dt_s;
-        let m = driver.read(k, t);
+        let mut m = driver.read(k, t);
+        let stale = last_cmd_period.map_or(k >= watchdog, |p| k - p > watchdog);
+        if stale && !safe {
+            // The watchdog: no fresh command for `watchdog_periods`. Zero volts now, and the
+            // state says so (read again: no time has passed, the output has changed).
+            driver.go_safe(0.0);
+            summary.watchdog_trips += 1;
+            safe = true;
+            m = driver.read(k, t);
+        }
         let mut state = state_of(k, t, &m);
         state.t_deadline_ns = tick.deadline_ns;
         state.t_wake_ns = tick.wake_ns;
         state.t_cmd_rx_ns = cmd_rx_ns;
+        state.flags |= pending_flags;
+        pending_flags = 0;
         if tick.overrun_periods > 0 {
             state.flags |= flags::OVERRUN;
         }
-        let stale = last_cmd_period.map_or(k >= watchdog, |p| k - p > watchdog);
         if stale {
-            if !safe {
-                driver.go_safe(0.0);
-                summary.watchdog_trips += 1;
-                safe = true;
-            }
             state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
+        }
+        if opts.inject.is_some_and(|i| i.apply(k, &mut state)) {
+            summary.injected += 1;
         }
         ports.publish(state)?;
         summary.periods += 1;
@@ -372,12 +433,22 @@ fn realtime<D: Driver>(
             while let Some(sample) = ports.commands.receive()? {
                 let c = *sample;
                 let fresh = last_cmd_seq.is_none_or(|s| c.seq > s) && c.seq <= k;
-                if !fresh || !is_valid_command(&c, opts.u_limit_v) {
+                if !fresh {
                     summary.commands_rejected += 1;
                     continue;
                 }
                 let now = monotonic_ns();
                 let since_s = (now.saturating_sub(read_ns) as f64 * 1e-9).min(opts.dt_s);
+                if !is_valid_command(&c, opts.u_limit_v) {
+                    // Never reaches the amplifier: zero volts from now, flagged. The watchdog
+                    // is not fed: only a valid command counts as fresh.
+                    summary.commands_rejected += 1;
+                    driver.go_safe(since_s);
+                    safe = true;
+                    last_cmd_seq = Some(c.seq);
+                    pending_flags |= flags::INVALID_COMMAND | flags::SAFE_OUTPUT;
+                    continue;
+                }
                 driver.apply(c.u_v, c.seq, since_s);
                 summary.commands_applied += 1;
                 last_cmd_seq = Some(c.seq);
@@ -393,7 +464,9 @@ fn realtime<D: Driver>(
             }
             let now = monotonic_ns();
             if now >= spin_until {
-                wait_until_ns(last_look, WaitStrategy::Sleep);
+                // Hybrid, as the clock: a plain sleep wakes ~20 µs late, which would make the
+                // next period late too.
+                wait_until_ns(last_look, strategy);
                 looked_last = true;
             } else {
                 core::hint::spin_loop();

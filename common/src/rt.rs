@@ -447,16 +447,17 @@ mod tests {
         let period = 200_000;
         let start = monotonic_ns() + period;
         let mut clock = PeriodicClock::new(start, period);
-        let mut last_deadline = None;
+        let mut last: Option<Tick> = None;
         for _ in 0..20 {
             let tick = clock.wait(WaitStrategy::Sleep);
             assert!(tick.wake_ns >= tick.deadline_ns);
             assert_eq!((tick.deadline_ns - start) % period, 0);
-            if let Some(last) = last_deadline {
-                assert_eq!(tick.deadline_ns, last + (tick.overrun_periods + 1) * period);
+            if let Some(last) = last {
+                // The periods the previous wake-up found already passed are skipped.
+                assert_eq!(tick.deadline_ns, last.deadline_ns + (last.overrun_periods + 1) * period);
             }
             assert!(clock.next_deadline_ns() >= tick.wake_ns);
-            last_deadline = Some(tick.deadline_ns);
+            last = Some(tick);
         }
     }
 

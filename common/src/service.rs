@@ -172,6 +172,14 @@ pub enum ServiceNamesCreateError {
 /// Failure to create the process's iceoryx2 node.
 #[derive(Debug, thiserror::Error)]
 pub enum NodeCreateError {
+    /// iceoryx2's root folder is not safe to use.
+    #[error("refusing to run: iceoryx2's folder {root}: {problem}")]
+    RootAccess {
+        /// The folder.
+        root: String,
+        /// What is wrong, and the fix.
+        problem: String,
+    },
     /// The node name is empty or blank: iceoryx2 accepts it, but tools and logs then cannot
     /// tell the processes apart.
     #[error("node name must not be empty")]
@@ -419,6 +427,42 @@ pub fn quiet_iceoryx2_logging() -> &'static Config {
     config
 }
 
+/// iceoryx2 keeps its services under one root folder (`/tmp/iceoryx2/` by default). Anyone who
+/// can write there can create, remove or impersonate servo-loop's services, so servo-loop
+/// creates it owner-only (0700) when it is first, and refuses to run when it belongs to another
+/// user or others may write to it. (Any process of the *same* user can still publish on the
+/// services: run the loop under a user of its own on a shared machine.) iceoryx2 itself
+/// creates the folder 0750; group read access is reported but accepted.
+fn check_root_access(root: &str) -> Result<(), NodeCreateError> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+    let path = std::path::Path::new(root);
+    if !path.exists() {
+        // Another process may create it at the same moment: then the checks below judge theirs.
+        let _ = std::fs::DirBuilder::new().mode(0o700).create(path);
+    }
+    let meta = std::fs::metadata(path)
+        .map_err(|e| NodeCreateError::RootAccess { root: root.to_owned(), problem: e.to_string() })?;
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::geteuid() };
+    if meta.uid() != uid {
+        return Err(NodeCreateError::RootAccess {
+            root: root.to_owned(),
+            problem: format!(
+                "owned by uid {}, not by this user (uid {uid}): remove it or run as its owner",
+                meta.uid()
+            ),
+        });
+    }
+    let mode = meta.permissions().mode() & 0o777;
+    if mode & 0o022 != 0 {
+        return Err(NodeCreateError::RootAccess {
+            root: root.to_owned(),
+            problem: format!("mode {mode:o} lets others write there: chmod 700 {root}"),
+        });
+    }
+    Ok(())
+}
+
 /// The process's iceoryx2 node, created the one way every servo-loop process needs.
 #[derive(Debug)]
 pub struct ServoNode {
@@ -442,6 +486,7 @@ impl ServoNode {
         let node_name = NodeName::new(name)
             .map_err(|source| NodeCreateError::InvalidName { name: name.to_owned(), source })?;
         let mut config = quiet_iceoryx2_logging().clone();
+        check_root_access(&config.global.root_path().to_string())?;
         config.global.node.cleanup_dead_nodes_on_creation = false;
         let node = NodeBuilder::new()
             .name(&node_name)
@@ -766,6 +811,23 @@ mod tests {
 
     fn deadline() -> Instant {
         Instant::now() + Duration::from_secs(20)
+    }
+
+    #[test]
+    fn the_root_folder_must_be_ours_and_closed_to_writers() {
+        use std::os::unix::fs::PermissionsExt;
+        let base = std::env::temp_dir().join(unique_prefix("root").replace('/', "_"));
+        let fresh = base.join("iceoryx2");
+        std::fs::create_dir_all(&base).unwrap();
+        check_root_access(fresh.to_str().unwrap()).expect("a missing folder is created");
+        let mode = std::fs::metadata(&fresh).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o700);
+        std::fs::set_permissions(&fresh, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let err = check_root_access(fresh.to_str().unwrap()).unwrap_err().to_string();
+        assert!(err.contains("chmod 700") && err.contains("777"), "{err}");
+        std::fs::set_permissions(&fresh, std::fs::Permissions::from_mode(0o750)).unwrap();
+        assert!(check_root_access(fresh.to_str().unwrap()).is_ok(), "iceoryx2's own 0750 is accepted");
+        std::fs::remove_dir_all(&base).unwrap();
     }
 
     #[test]

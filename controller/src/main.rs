@@ -21,6 +21,9 @@ static ALLOC: common::alloc_count::CountingAllocator = common::alloc_count::Coun
 struct Args {
     #[command(flatten)]
     common: LoopArgs,
+    /// Write what the real-time settings did here (JSON lines), for the run's report.
+    #[arg(long)]
+    rt_report: Option<std::path::PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -51,7 +54,10 @@ fn main() -> ExitCode {
         },
     };
     let code = match run(&scenario, &opts) {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(summary) => {
+            common::rt_report::write_if_asked(args.rt_report.as_deref(), "controller", &summary.rt);
+            ExitCode::SUCCESS
+        }
         Err(e @ ControllerRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {
             eprintln!("controller: {e}");
             ExitCode::from(2)

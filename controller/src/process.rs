@@ -5,14 +5,15 @@
 
 use crate::{respond, ControlLaw, Law};
 use common::cli::Mode;
-use common::config::{Scenario, WaitKind};
+use common::config::{LimitsConfig, Scenario, WaitKind};
 use common::rt::{apply_rt, monotonic_ns, sleep_until_ns, RtReport, RtSettings};
-use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION};
+use common::sample::{flags, CommandSample, StateSample};
 use common::service::{
     CommandPublisher, EventListener, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
     ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
 };
 use common::trajectory::Trajectory;
+use common::validate::{check_state, StateFault};
 use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::time::{Duration, Instant};
@@ -41,8 +42,13 @@ pub struct ControllerSummary {
     pub answered: u64,
     /// States skipped because a newer one was already waiting (the controller fell behind).
     pub skipped: u64,
-    /// States rejected (wrong layout, non-finite, `seq` not increasing).
+    /// States rejected (wrong layout, non-finite, out of range, `seq` not increasing), each
+    /// answered by a safe command when its `seq` is new.
     pub rejected: u64,
+    /// Times no state came within the watchdog limit (a safe command was published).
+    pub stale_trips: u64,
+    /// Times the driver restarted (`seq` started again after a stale spell).
+    pub driver_restarts: u64,
     /// The run ended on a stop request rather than the driver's end of run.
     pub stopped_early: bool,
     /// What the real-time settings did.
@@ -78,16 +84,6 @@ pub enum ControllerRunError {
     Listen(#[from] ListenerWaitError),
 }
 
-/// Whether a state may reach the law.
-#[inline]
-pub fn is_valid_state(s: &StateSample, last_seq: Option<u64>) -> bool {
-    s.layout_version == LAYOUT_VERSION
-        && s.theta_rad.is_finite()
-        && s.omega_rad_s.is_finite()
-        && s.t_sim_s.is_finite()
-        && last_seq.is_none_or(|last| s.seq > last)
-}
-
 struct Ports {
     states: StateSubscriber,
     listener: Option<EventListener>,
@@ -117,10 +113,20 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     }
     let mut law = Law::new(scenario.controller(), scenario.dt_s());
     let trajectory = *scenario.reference();
+    let limits = *scenario.limits();
     let period_ns = scenario.period_ns();
     let hybrid = opts.wait == WaitKind::Hybrid && opts.mode == Mode::Realtime;
+    // How long without a state before going safe: the watchdog in realtime; in lockstep, where
+    // a period has no wall-clock length, long enough for any scheduling hiccup.
+    let stale_after_ns = match opts.mode {
+        Mode::Realtime => u64::from(scenario.loop_config().watchdog_periods) * period_ns,
+        Mode::Lockstep => 1_000_000_000,
+    };
     let mut last_seq: Option<u64> = None;
+    let mut last_t_sim_s = 0.0;
     let mut next_due_ns: Option<u64> = None;
+    let mut last_rx_ns = monotonic_ns();
+    let mut stale = false;
     loop {
         if hybrid {
             if let Some(due) = next_due_ns {
@@ -130,61 +136,144 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
                 }
             }
         }
-        let Some(state) = next_state(&mut ports, &mut summary, period_ns)? else {
-            summary.stopped_early = true;
-            break;
+        // While stale, look once per period (after the hybrid sleep) instead of spinning.
+        let stale_at_ns = if stale { monotonic_ns() } else { last_rx_ns + stale_after_ns };
+        let state = match next_state(&mut ports, &mut summary, stale_at_ns, last_seq, &limits)? {
+            Next::State(state) => state,
+            Next::Stop => {
+                summary.stopped_early = true;
+                break;
+            }
+            Next::Stale => {
+                if !stale {
+                    // The driver is gone or hung: say so once, with a safe command; nothing is
+                    // learnt until states return.
+                    stale = true;
+                    summary.stale_trips += 1;
+                    let seq = last_seq.unwrap_or(0);
+                    publish_safe(&commands, seq, last_t_sim_s, flags::STALE_STATE)?;
+                }
+                // Look again once a period, sleeping in between (a FIFO thread must not spin).
+                next_due_ns = Some(monotonic_ns() + period_ns + opts.spin_margin_ns);
+                continue;
+            }
         };
         let rx_ns = monotonic_ns();
         if state.is_end_of_run() {
             break;
         }
-        if !is_valid_state(&state, last_seq) {
-            summary.rejected += 1;
-            continue;
+        let mut fault = check_state(&state, last_seq, &limits);
+        if fault == Some(StateFault::SeqNotIncreasing) && stale {
+            // After a stale spell a lower seq is a restarted driver, not a replay.
+            eprintln!(
+                "controller: the driver restarted (state {} after {}); resuming",
+                state.seq,
+                last_seq.unwrap_or(0)
+            );
+            summary.driver_restarts += 1;
+            last_seq = None;
+            fault = None;
         }
-        last_seq = Some(state.seq);
-        next_due_ns = Some(state.t_publish_ns + period_ns);
-        answer(&commands, &mut law, &trajectory, &state, rx_ns)?;
-        summary.answered += 1;
-        if summary.answered == 1 {
-            common::alloc_count::loop_started();
+        last_rx_ns = rx_ns;
+        stale = false;
+        // The next state is due on the driver's deadline grid, not one period after this one
+        // was published: a late wake-up of the driver must not make the controller late too.
+        let base_ns = if state.t_deadline_ns != 0 { state.t_deadline_ns } else { state.t_publish_ns };
+        next_due_ns = Some(base_ns + period_ns);
+        match fault {
+            None => {
+                last_seq = Some(state.seq);
+                last_t_sim_s = state.t_sim_s;
+                answer(&commands, &mut law, &trajectory, &state, rx_ns)?;
+                summary.answered += 1;
+                if summary.answered == 1 {
+                    common::alloc_count::loop_started();
+                }
+            }
+            Some(StateFault::SeqNotIncreasing) => summary.rejected += 1,
+            Some(_) => {
+                // Answer it, so the driver is not left waiting, with zero volts and no learning.
+                summary.rejected += 1;
+                last_seq = Some(state.seq);
+                publish_safe(&commands, state.seq, last_t_sim_s, flags::INVALID_STATE)?;
+            }
         }
     }
     common::alloc_count::loop_finished();
     Ok(summary)
 }
 
-/// Waits for states and returns the newest (older ones waiting behind it are skipped), or
-/// `None` on a stop request.
+/// What waiting for a state brought.
+enum Next {
+    /// The newest state.
+    State(StateSample),
+    /// None came before the deadline.
+    Stale,
+    /// A stop was requested.
+    Stop,
+}
+
+/// Publishes a zero-volt command flagged `SAFE_OUTPUT | ADAPTATION_FROZEN | why`.
+fn publish_safe(
+    publisher: &CommandPublisher,
+    seq: u64,
+    t_sim_s: f64,
+    why: u32,
+) -> Result<(), ControllerRunError> {
+    let cmd = CommandSample {
+        seq,
+        t_sim_s,
+        flags: why | flags::SAFE_OUTPUT | flags::ADAPTATION_FROZEN,
+        t_state_rx_ns: monotonic_ns(),
+        t_publish_ns: monotonic_ns(),
+        ..CommandSample::zeroed()
+    };
+    common::alloc_count::note_loan();
+    publisher.loan_uninit()?.write_payload(cmd).send()?;
+    Ok(())
+}
+
+/// Waits for states until `stale_at_ns` and returns the newest; an older one waiting behind it
+/// is skipped (the controller fell behind), and counted as rejected if it was invalid anyway.
 #[inline]
 fn next_state(
     ports: &mut Ports,
     summary: &mut ControllerSummary,
-    period_ns: u64,
-) -> Result<Option<StateSample>, ControllerRunError> {
+    stale_at_ns: u64,
+    last_seq: Option<u64>,
+    limits: &LimitsConfig,
+) -> Result<Next, ControllerRunError> {
     let mut polls = 0u32;
     loop {
         let mut newest: Option<StateSample> = None;
         while let Some(sample) = ports.states.receive()? {
-            if newest.is_some() {
-                summary.skipped += 1;
+            if let Some(older) = newest {
+                if check_state(&older, last_seq, limits).is_some() {
+                    summary.rejected += 1;
+                } else {
+                    summary.skipped += 1;
+                }
             }
             newest = Some(*sample);
         }
-        if newest.is_some() {
-            return Ok(newest);
+        if let Some(state) = newest {
+            return Ok(Next::State(state));
         }
         if let Some(listener) = &ports.listener {
-            listener.timed_wait(|_| {}, Duration::from_nanos(period_ns.max(1_000) * 10))?;
+            let left = stale_at_ns.saturating_sub(monotonic_ns()).max(1_000);
+            listener.timed_wait(|_| {}, Duration::from_nanos(left))?;
         } else {
             polls = polls.wrapping_add(1);
-            if !polls.is_multiple_of(4096) {
+            if !polls.is_multiple_of(256) {
                 core::hint::spin_loop();
                 continue;
             }
         }
         if common::stop::requested() {
-            return Ok(None);
+            return Ok(Next::Stop);
+        }
+        if monotonic_ns() >= stale_at_ns {
+            return Ok(Next::Stale);
         }
     }
 }

@@ -1,8 +1,10 @@
 //! The PNG figures of a run folder and of the paper reproduction, drawn from trace rows.
 
-use crate::plot::{write_png, Chart, Color, PlotError, Scale, Series};
+use crate::latency::{LatencySet, Metric, METRICS};
+use crate::plot::{percentile_x, write_png, Chart, Color, PlotError, Scale, Series};
 use crate::report::Truth;
 use crate::trace::TraceRow;
+use hdrhistogram::Histogram;
 use std::path::Path;
 
 const WIDTH: u32 = 1200;
@@ -110,4 +112,124 @@ pub fn error_with_zoom(
         HEIGHT,
         &[chart(title, "e = θd − θ (rad)", &full), chart(&zoom_title, "e = θd − θ (rad)", &zoom)],
     )
+}
+
+/// The colour of each latency metric, the same in every figure.
+pub const fn metric_color(metric: Metric) -> Color {
+    match metric {
+        Metric::WakeLatency => Color::Blue,
+        Metric::PeriodJitter => Color::Orange,
+        Metric::CtrlLatency => Color::Green,
+        Metric::Compute => Color::Purple,
+        Metric::IoLatency => Color::Red,
+    }
+}
+
+/// The percentile curve of `h` in µs against `percentile_x(p)` (HdrHistogram's plot), ending
+/// at the max, placed at the last sample's rank.
+fn percentile_curve(h: &Histogram<u64>) -> Vec<(f64, f64)> {
+    let mut points: Vec<(f64, f64)> = h
+        .iter_quantiles(5)
+        .map(|v| (v.quantile_iterated_to(), h.highest_equivalent(v.value_iterated_to())))
+        .filter(|&(q, _)| q < 1.0)
+        .map(|(q, v)| (percentile_x(q), v as f64 * 1e-3))
+        .collect();
+    if !h.is_empty() {
+        points.push((h.len().max(2) as f64, h.max() as f64 * 1e-3));
+    }
+    points
+}
+
+/// `latency.png`: the percentile curve of each recorded metric (x = percentile on HdrHistogram's
+/// log scale, y = µs on a log scale), with the period as a reference line in `realtime`.
+pub fn latency_percentiles(
+    path: &Path,
+    title: &str,
+    set: &LatencySet,
+    period_us: Option<f64>,
+) -> Result<(), PlotError> {
+    let recorded: Vec<Metric> = METRICS.iter().copied().filter(|&m| !set.histogram(m).is_empty()).collect();
+    let curves: Vec<Vec<(f64, f64)>> = recorded.iter().map(|&m| percentile_curve(set.histogram(m))).collect();
+    let x_max = curves.iter().flatten().map(|p| p.0).fold(10.0, f64::max);
+    let period_line = period_us.map(|p| vec![(1.0, p), (x_max, p)]).unwrap_or_default();
+    let period_label = period_us.map(|p| format!("period ({p} µs)")).unwrap_or_default();
+    let mut series: Vec<Series<'_>> = recorded
+        .iter()
+        .zip(&curves)
+        .map(|(&m, points)| Series { label: m.name(), points, color: metric_color(m) })
+        .collect();
+    if period_us.is_some() {
+        series.push(Series { label: &period_label, points: &period_line, color: Color::Gray });
+    }
+    let chart = Chart {
+        title,
+        x_label: "percentile",
+        y_label: "latency (µs)",
+        series: &series,
+        x_scale: Scale::Percentile,
+        y_scale: Scale::Log10,
+        y_range: None,
+    };
+    write_png(path, WIDTH, 560, &[chart])
+}
+
+/// `timeline.png`, two stacked charts over sim time: the worst sample of each metric per
+/// timeline bin (µs, log scale; the period as a reference line in `realtime`), and the tracking
+/// error, so a stall can be matched with what it did to tracking.
+pub fn timeline(
+    path: &Path,
+    title: &str,
+    set: &LatencySet,
+    rows: &[TraceRow],
+    period_us: Option<f64>,
+) -> Result<(), PlotError> {
+    let (bins, steps_per_bin) = set.timeline();
+    let bin_s = steps_per_bin as f64 * set.dt_s();
+    let recorded: Vec<Metric> = METRICS.iter().copied().filter(|&m| !set.histogram(m).is_empty()).collect();
+    let worst: Vec<Vec<(f64, f64)>> = recorded
+        .iter()
+        .map(|&m| {
+            bins.iter()
+                .enumerate()
+                .map(|(i, b)| {
+                    let v = b[m.index()];
+                    (i as f64 * bin_s, if v == 0 { f64::NAN } else { v as f64 * 1e-3 })
+                })
+                .collect()
+        })
+        .collect();
+    let t_end = (bins.len() as f64 * bin_s).max(rows.last().map_or(0.0, |r| r.t_s));
+    let period_line = period_us.map(|p| vec![(0.0, p), (t_end, p)]).unwrap_or_default();
+    let period_label = period_us.map(|p| format!("period ({p} µs)")).unwrap_or_default();
+    let mut series: Vec<Series<'_>> = recorded
+        .iter()
+        .zip(&worst)
+        .map(|(&m, points)| Series { label: m.name(), points, color: metric_color(m) })
+        .collect();
+    if period_us.is_some() {
+        series.push(Series { label: &period_label, points: &period_line, color: Color::Gray });
+    }
+    let latency_title = format!("{title}: worst latency per {} ms of sim time", bin_s * 1e3);
+    let latency_chart = Chart {
+        title: &latency_title,
+        x_label: "t (s)",
+        y_label: "latency (µs)",
+        series: &series,
+        x_scale: Scale::Linear,
+        y_scale: Scale::Log10,
+        y_range: None,
+    };
+    // |e| on a log scale: the start-up transient (radians) and the converged error (µrad) on
+    // one chart, so what a stall does to a settled loop shows.
+    let e = points(rows, |r| r.e_rad.abs());
+    let e_series = [Series { label: "|e|", points: &e, color: Color::Black }];
+    let error_title = format!("{title}: tracking error |e| (trace rows)");
+    let mut charts = vec![latency_chart];
+    if !rows.is_empty() {
+        charts
+            .push(Chart {
+                y_scale: Scale::Log10, ..chart(&error_title, "|e| = |θd − θ| (rad)", &e_series)
+            });
+    }
+    write_png(path, WIDTH, HEIGHT, &charts)
 }

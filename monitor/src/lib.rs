@@ -5,12 +5,14 @@
 #![forbid(unsafe_code)]
 
 pub mod figures;
+pub mod hlog;
 pub mod latency;
 pub mod output;
 pub mod plot;
 pub mod process;
 pub mod recorder;
 pub mod report;
+pub mod table;
 pub mod trace;
 
 pub use recorder::Recorder;

@@ -1,7 +1,10 @@
 //! The output folder of one run (**contract**, DESIGN.md "Output folder"): `trace.csv`,
-//! `report.json` and the PNG plots. Files servo-loop did not write are never touched.
+//! `report.json`, the PNG plots, and for `lockstep` and `realtime` runs the latency files
+//! (`latency.hlog`, `latency.txt`, `latency.png`, `timeline.png`). Files servo-loop did not write
+//! are never touched.
 
 use crate::figures;
+use crate::hlog::HlogWriteError;
 use crate::plot::PlotError;
 use crate::trace::TraceWriter;
 use crate::{Recorder, Report};
@@ -21,6 +24,9 @@ pub enum OutputWriteError {
     /// A plot could not be drawn.
     #[error(transparent)]
     Plot(#[from] PlotError),
+    /// The interval log could not be written.
+    #[error(transparent)]
+    Hlog(#[from] HlogWriteError),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> OutputWriteError + '_ {
@@ -51,10 +57,36 @@ pub fn write_plots(dir: &Path, recorder: &Recorder, report: &Report) -> Result<(
     Ok(())
 }
 
-/// Everything but the trace (which a monitor writes as it goes): `report.json` and the plots.
+/// The latency files of a `lockstep` or `realtime` run: `latency.hlog` (HdrHistogram interval
+/// log, one tag per metric), `latency.txt` (the percentile table), and when anything was
+/// recorded `latency.png` (percentile curves) and `timeline.png` (worst latency per 10 ms of sim
+/// time above the tracking error).
+pub fn write_latency_files(dir: &Path, recorder: &Recorder, report: &Report) -> Result<(), OutputWriteError> {
+    let set = recorder.latency();
+    set.write_hlog(&dir.join("latency.hlog"), &report.scenario, &report.mode)?;
+    let txt = dir.join("latency.txt");
+    std::fs::write(&txt, crate::table::latency_text(set, report)).map_err(io(&txt))?;
+    if set.is_empty() {
+        return Ok(());
+    }
+    // Only a free-running loop has a period to hold; lockstep's latencies have none.
+    let period_us = (report.mode == "realtime").then_some(report.dt_s * 1e6);
+    let name = &report.scenario;
+    let title = format!("{name} ({}): latency by percentile", report.mode);
+    figures::latency_percentiles(&dir.join("latency.png"), &title, set, period_us)?;
+    let title = format!("{name} ({})", report.mode);
+    figures::timeline(&dir.join("timeline.png"), &title, set, recorder.rows(), period_us)?;
+    Ok(())
+}
+
+/// Everything but the trace (which a monitor writes as it goes): `report.json`, the latency
+/// files (not for `sim`: an offline run has no latency) and the plots.
 pub fn write_report_files(dir: &Path, recorder: &Recorder, report: &Report) -> Result<(), OutputWriteError> {
     let json = dir.join("report.json");
     report.write_json(&json).map_err(io(&json))?;
+    if report.mode != "sim" {
+        write_latency_files(dir, recorder, report)?;
+    }
     if recorder.rows().is_empty() {
         return Ok(());
     }

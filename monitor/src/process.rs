@@ -7,13 +7,14 @@ use crate::output::{write_report_files, OutputWriteError};
 use crate::trace::TraceWriter;
 use crate::{Recorder, Report};
 use common::cli::Mode;
-use common::config::Scenario;
+use common::config::{LimitsConfig, Scenario};
 use common::rt::{monotonic_ns, sleep_until_ns};
 use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION};
 use common::service::{
     CommandSubscriber, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, ProgressPublisher,
     ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, MONITOR_BUFFER_SIZE,
 };
+use common::validate::check_state;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -85,13 +86,16 @@ struct Queues {
     first_publish_ns: Option<u64>,
     last_publish_ns: u64,
     end_seen: bool,
+    limits: LimitsConfig,
 }
 
 impl Queues {
     fn drain(&mut self, ports: &Ports, recorder: &mut Recorder) -> Result<(), MonitorRunError> {
         while let Some(s) = ports.states.receive()? {
             let s = *s;
-            if s.layout_version != LAYOUT_VERSION {
+            // A state the controller would reject is not the plant's: never recorded. (A `seq`
+            // that does not increase is the recorder's to reject.)
+            if check_state(&s, None, &self.limits).is_some() {
                 recorder.counters_mut().rejected_samples += 1;
                 continue;
             }
@@ -172,6 +176,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
         first_publish_ns: None,
         last_publish_ns: 0,
         end_seen: false,
+        limits: *scenario.limits(),
     };
     let mut flushed_rows = 0usize;
     let mut last_flush = Instant::now();

@@ -49,6 +49,8 @@ pub struct Recorder {
     latency: LatencySet,
     end_of_run: bool,
     realtime: bool,
+    periods_since_command: Option<u64>,
+    in_safe_spell: bool,
 }
 
 impl Recorder {
@@ -80,9 +82,11 @@ impl Recorder {
             stats: Stats::default(),
             rows: Vec::with_capacity(rows),
             counters: Counters::default(),
-            latency: LatencySet::default(),
+            latency: LatencySet::for_run(scenario.dt_s(), steps),
             end_of_run: false,
             realtime: false,
+            periods_since_command: None,
+            in_safe_spell: false,
         }
     }
 
@@ -96,12 +100,22 @@ impl Recorder {
     #[inline]
     pub fn on_state(&mut self, state: &StateSample) {
         if let Some(prev) = self.prev_state {
-            if state.seq <= prev.seq {
+            if state.seq == 0 && prev.seq >= 2 {
+                // A restarted driver begins again at 0: close what was open, record on.
+                self.counters.driver_restarts += 1;
+                self.finish();
+                self.current = None;
+                self.prev_state = None;
+                self.periods_since_command = None;
+            } else if state.seq <= prev.seq {
                 self.counters.rejected_samples += 1;
                 return;
+            } else {
+                self.counters.lost_samples += state.seq - prev.seq - 1;
             }
-            self.counters.lost_samples += state.seq - prev.seq - 1;
         }
+        // Every 1 s of sim time: the interval log's snapshot (no allocation).
+        self.latency.roll_interval(state.seq);
         // The previous state never got its command: the plant held the last one.
         if let Some(unanswered) = self.current.take() {
             self.counters.unanswered_states += 1;
@@ -110,17 +124,13 @@ impl Recorder {
             }
         }
         if let Some((ps, pc)) = self.pending.take() {
-            let (u, torque) = if state.seq == ps.seq + 1 {
-                (state.u_applied_v, state.torque_v)
-            } else {
-                (pc.u_v, f64::NAN)
-            };
-            self.record_row(&ps, &pc, u, torque);
+            // What the amplifier put out over [t_k, t_k+1) — or across a gap of lost periods, in
+            // which the driver did not run and so held its output — is what it reports now,
+            // before this period applies anything.
+            self.record_row(&ps, &pc, state.u_applied_v, state.torque_v);
         }
         self.record_state_timing(state);
-        if state.flags & flags::STALE_COMMAND != 0 {
-            self.counters.stale_command_states += 1;
-        }
+        self.record_time_to_safe(state);
         if state.flags & flags::OVERRUN != 0 {
             self.counters.overruns += 1;
         }
@@ -154,6 +164,37 @@ impl Recorder {
             }
             // A command for a state this recorder never saw (or a duplicate): not a row.
             _ => self.counters.unmatched_commands += 1,
+        }
+    }
+
+    /// The driver watchdog's figures: how many periods after the last command arrived the
+    /// output went to zero, and whether every stale-flagged state really shows zero volts.
+    /// Periods are those the driver ran (states it published): a period lost to an overrun is
+    /// one in which nothing was put out at all.
+    fn record_time_to_safe(&mut self, s: &StateSample) {
+        let prev_cmd = self.prev_state.map(|p| p.cmd_seq_applied);
+        if s.cmd_seq_applied != NONE && prev_cmd != Some(s.cmd_seq_applied) {
+            // A new command arrived during the period before this state: count from here.
+            self.periods_since_command = Some(0);
+        }
+        if let Some(n) = self.periods_since_command.as_mut() {
+            *n += 1;
+        }
+        if s.flags & flags::STALE_COMMAND == 0 {
+            self.in_safe_spell = false;
+            return;
+        }
+        self.counters.stale_command_states += 1;
+        if s.u_applied_v != 0.0 {
+            self.counters.stale_states_with_output += 1;
+        }
+        if !self.in_safe_spell {
+            self.in_safe_spell = true;
+            self.counters.watchdog_trips += 1;
+            if let Some(periods) = self.periods_since_command {
+                self.counters.worst_time_to_safe_periods =
+                    self.counters.worst_time_to_safe_periods.max(periods);
+            }
         }
     }
 
@@ -252,7 +293,7 @@ impl Recorder {
         &self.latency
     }
 
-    /// Mutable latency histograms (to reset the interval after writing a log entry).
+    /// Mutable latency histograms (a caller may record samples of its own).
     pub fn latency_mut(&mut self) -> &mut LatencySet {
         &mut self.latency
     }

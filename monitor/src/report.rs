@@ -1,13 +1,13 @@
 //! `report.json` (**contract**, DESIGN.md "Output folder") and the short human summary.
 
 use crate::latency::LatencySummary;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
 
 /// Tracking figures over every step (not the decimated trace). `None` (JSON null) where there is
 /// nothing to compute (no step, no late step, never settled).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Tracking {
     /// max |e| (rad).
     pub max_abs_e: Option<f64>,
@@ -26,7 +26,7 @@ pub struct Tracking {
 }
 
 /// The plant's true parameters, as the emulator knows them.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Truth {
     /// J.
     pub j: f64,
@@ -39,7 +39,7 @@ pub struct Truth {
 }
 
 /// The estimates used at the last recorded step, against the truth.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EstimatesReport {
     /// Ĵ.
     pub j_hat: f64,
@@ -54,7 +54,7 @@ pub struct EstimatesReport {
 }
 
 /// The voltage the amplifier applied.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct InputReport {
     /// max |u| (V).
     pub max_abs_u: Option<f64>,
@@ -63,7 +63,7 @@ pub struct InputReport {
 }
 
 /// Fault and timing counters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Counters {
     /// Commands that reached the plant more than one period after their state (or never).
     pub deadline_misses: u64,
@@ -71,8 +71,15 @@ pub struct Counters {
     pub lost_samples: u64,
     /// Samples rejected by the monitor (non-increasing `seq`, wrong layout, non-finite).
     pub rejected_samples: u64,
-    /// Watchdog trips (driver or controller going safe).
+    /// Driver watchdog trips: spells of states flagged `stale_command`.
     pub watchdog_trips: u64,
+    /// The longest a trip took: periods from the last command's arrival to the first state
+    /// showing zero volts (the contract: at most `watchdog_periods + 1`); 0 if none.
+    pub worst_time_to_safe_periods: u64,
+    /// States flagged `stale_command` whose output was not zero volts (must stay 0).
+    pub stale_states_with_output: u64,
+    /// Times the driver restarted (its `seq` began again at 0).
+    pub driver_restarts: u64,
     /// States flagged `stale_command` (the driver output zero volts).
     pub stale_command_states: u64,
     /// Commands flagged `stale_state` (the controller went safe).
@@ -88,7 +95,7 @@ pub struct Counters {
 }
 
 /// Wall time of the loop alone.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Wall {
     /// The loop's wall time, without start-up or file output (s).
     pub loop_s: f64,
@@ -97,7 +104,7 @@ pub struct Wall {
 }
 
 /// What one real-time setting did in one process.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RtItem {
     /// `plant`, `controller`, `monitor`.
     pub process: String,
@@ -110,7 +117,7 @@ pub struct RtItem {
 }
 
 /// `report.json`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// Scenario name.
     pub scenario: String,
@@ -141,6 +148,12 @@ impl Report {
     pub fn write_json(&self, path: &Path) -> std::io::Result<()> {
         let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
         std::fs::write(path, text + "\n")
+    }
+
+    /// Reads a `report.json` written by [`Self::write_json`].
+    pub fn read_json(path: &Path) -> std::io::Result<Self> {
+        let text = std::fs::read_to_string(path)?;
+        serde_json::from_str(&text).map_err(std::io::Error::other)
     }
 
     /// A few lines for a person.

@@ -189,12 +189,15 @@ impl Driver for EmulatedDriver {
         self.read_t_s = t_sim_s;
         self.held_from_s = 0.0;
         let s = self.plant.state(seq, t_sim_s);
+        // What the amplifier puts out *now*: the held command. After a full period this is
+        // what the last hold applied; after a `go_safe` at this instant it is already zero.
+        let now = self.plant.amplifier.apply(self.held_u_v);
         Measurement {
             theta_rad: s.theta_rad,
             omega_rad_s: s.omega_rad_s,
-            u_applied_v: s.u_applied_v,
-            torque_v: s.torque_v,
-            cmd_seq_applied: s.cmd_seq_applied,
+            u_applied_v: now.u_v,
+            torque_v: now.torque_v,
+            cmd_seq_applied: self.held_seq,
         }
     }
 
@@ -255,6 +258,20 @@ mod tests {
             driver.apply(u, k, 0.0);
             plain.hold(u, k, t, s.dt_s());
         }
+    }
+
+    #[test]
+    fn going_safe_shows_at_once_in_a_second_read_of_the_same_period() {
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        let mut d = EmulatedDriver::new(&s);
+        d.read(0, 0.0);
+        d.apply(1.0, 0, 0.0);
+        let before = d.read(1, s.dt_s());
+        assert_eq!(before.u_applied_v, 1.0);
+        d.go_safe(0.0);
+        let after = d.read(1, s.dt_s());
+        assert_eq!((after.u_applied_v, after.torque_v, after.cmd_seq_applied), (0.0, 0.0, NONE));
+        assert_eq!(after.theta_rad, before.theta_rad, "no time passed");
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use clap::Parser;
 use common::cli::LoopArgs;
-use common::driver::{run_driver, DriverOptions, DriverRunError};
+use common::driver::{run_driver, DriverOptions, DriverRunError, FaultKind, Injection};
 use common::rt::RtSettings;
 use common::service::ServiceOpenError;
 use plant_sim::EmulatedDriver;
@@ -26,6 +26,35 @@ struct Args {
     /// Start without waiting for a monitor (nothing will be recorded unless one is running).
     #[arg(long)]
     no_monitor: bool,
+    /// Write what the real-time settings did here (JSON lines), for the run's report.
+    #[arg(long)]
+    rt_report: Option<std::path::PathBuf>,
+    /// Fault injection (tests, demos): publish corrupted states — nan, inf, out-of-range or
+    /// frozen-seq (realtime only). The plant itself is not affected.
+    #[arg(long, value_enum)]
+    inject: Option<InjectArg>,
+    /// With --inject: corrupt one state in this many (≥ 2).
+    #[arg(long, default_value_t = 10)]
+    inject_every: u64,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum InjectArg {
+    Nan,
+    Inf,
+    OutOfRange,
+    FrozenSeq,
+}
+
+impl From<InjectArg> for FaultKind {
+    fn from(a: InjectArg) -> Self {
+        match a {
+            InjectArg::Nan => Self::Nan,
+            InjectArg::Inf => Self::Inf,
+            InjectArg::OutOfRange => Self::OutOfRange,
+            InjectArg::FrozenSeq => Self::FrozenSeq,
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -37,6 +66,17 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let inject = args.inject.map(|kind| Injection { kind: kind.into(), every: args.inject_every });
+    if let Some(i) = inject {
+        if i.every < 2 {
+            eprintln!("plant-sim: --inject-every = {} (must be >= 2)", i.every);
+            return ExitCode::from(2);
+        }
+        if i.kind == FaultKind::FrozenSeq && args.common.mode != common::cli::Mode::Realtime {
+            eprintln!("plant-sim: --inject frozen-seq needs --mode realtime (lockstep waits for an answer to every seq)");
+            return ExitCode::from(2);
+        }
+    }
     common::stop::install();
     let rt = scenario.rt();
     let realtime = args.common.mode == common::cli::Mode::Realtime;
@@ -57,14 +97,20 @@ fn main() -> ExitCode {
             lock_memory: rt.lock_memory,
         },
         u_limit_v: scenario.limits().u_max_cmd_v,
+        inject,
     };
     let mut driver = EmulatedDriver::new(&scenario);
     let code = match run_driver(&mut driver, &opts) {
         Ok(summary) => {
-            if summary.commands_rejected > 0 || summary.watchdog_trips > 0 {
+            common::rt_report::write_if_asked(args.rt_report.as_deref(), "plant-sim", &summary.rt);
+            if summary.commands_rejected > 0 || summary.watchdog_trips > 0 || summary.injected > 0 {
                 eprintln!(
-                    "plant-sim: {} periods, {} commands rejected, {} watchdog trips, {} periods lost to overruns",
-                    summary.periods, summary.commands_rejected, summary.watchdog_trips, summary.overrun_periods
+                    "plant-sim: {} periods, {} commands rejected, {} watchdog trips, {} periods lost to overruns, {} states injected",
+                    summary.periods,
+                    summary.commands_rejected,
+                    summary.watchdog_trips,
+                    summary.overrun_periods,
+                    summary.injected
                 );
             }
             ExitCode::SUCCESS

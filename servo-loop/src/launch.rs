@@ -132,6 +132,10 @@ pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
                 "--summary",
             ]);
         }
+        if crate::rt_report::PROCESSES.contains(&name) {
+            // What its real-time settings did, merged into report.json after the run.
+            cmd.arg("--rt-report").arg(crate::rt_report::path(&opts.out, name));
+        }
         let child = cmd.spawn().map_err(|source| LaunchError::Spawn { name, source })?;
         children.0.push((name, child));
     }

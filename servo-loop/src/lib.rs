@@ -1,6 +1,12 @@
 //! The servo-loop launcher: the offline runner and the paper reproduction. The `servo-loop`
 //! binary is thin glue over this.
 
+pub mod bench;
+pub mod check_rt;
+pub mod conform;
+pub mod faults;
 pub mod launch;
 pub mod paper;
+pub mod rt_report;
 pub mod sim;
+pub mod study;

@@ -67,6 +67,55 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         trace_every: u64,
     },
+    /// Sweep scenario keys over a grid, or run the paper controller's ablations, offline and in
+    /// parallel: DIR/study.csv, DIR/study.md and a plot.
+    Study {
+        /// The base scenario: a built-in name or a .toml file.
+        #[arg(long)]
+        scenario: String,
+        /// KEY=VALUES, repeatable (the grid is their product): a dotted scenario key, a key name
+        /// unique across sections, or an alias (lambda, k, k_star, phi, gamma, delay_us, seed,
+        /// disturbance, d_plus, d_minus, u_max, coulomb, dt, duration, law); values as a list
+        /// `5,10,20` or a range `5..50:5`.
+        #[arg(long = "vary", value_name = "KEY=VALUES")]
+        vary: Vec<String>,
+        /// The built-in ablations of the paper's controller, each without and with the disturbance.
+        #[arg(long)]
+        ablation: bool,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// The figure to plot (a study.csv column).
+        #[arg(long, default_value = "max_abs_e_late")]
+        plot: String,
+        /// The varied key on the plot's x axis (default: the first numeric one).
+        #[arg(long)]
+        plot_x: Option<String>,
+        /// Draw each command's delay from the io_latency of this latency.hlog (sets delay.from_hlog).
+        #[arg(long, value_name = "FILE")]
+        delay_from: Option<PathBuf>,
+        /// Worker threads (default: every core).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Check a driver process against the driver contract (docs/driver-contract.md): one
+    /// PASS/FAIL line per check; exit 0 all pass, 1 one failed, 2 bad arguments.
+    Conform(servo_loop::conform::ConformArgs),
+    /// The loop's latencies beside this machine's best, in one run on the loop's cores and
+    /// priority: a calibration loop (and cyclictest if installed), raw iceoryx2 and Unix-socket
+    /// ping-pongs, the realtime loop; one table with the target ratios; DIR/bench.json.
+    Bench(servo_loop::bench::BenchArgs),
+    /// Preflight: which real-time settings of a scenario take effect on this machine (cores,
+    /// isolation, SCHED_FIFO, RT throttling, mlockall, timer slack, governor, cpu_dma_latency).
+    CheckRt(servo_loop::check_rt::CheckRtArgs),
+    /// One side of a `bench` measurement (started by `servo-loop bench`).
+    #[command(hide = true)]
+    BenchPeer {
+        #[command(subcommand)]
+        role: servo_loop::bench::peer::PeerRole,
+    },
+    /// The fault-injection matrix (kills, stops, restarts, NaN states) many times, with figures.
+    Faults(servo_loop::faults::FaultsArgs),
     /// List the built-in scenarios.
     Scenarios,
     /// Print a built-in scenario as TOML, to copy and edit.
@@ -137,7 +186,51 @@ fn run(cli: Cli) -> Result<(), Failure> {
             common::stop::install();
             let opts = LaunchOptions { scenario, mode, out: out.clone(), axis, prefix, trace_every, bin_dir };
             launch(&opts).map_err(|e| Failure::Runtime(e.to_string()))?;
+            // What the real-time settings did in plant-sim and controller, into report.json.
+            servo_loop::rt_report::merge_into_report(&out).map_err(|e| Failure::Runtime(e.to_string()))?;
             println!("  wrote {}", out.display());
+        }
+        Command::Study { scenario, vary, ablation, out, plot, plot_x, delay_from, threads } => {
+            use servo_loop::study::{run_study, StudyError, StudyOptions};
+            let base = load(&scenario)?;
+            let opts = StudyOptions { vary, ablation, plot, plot_x, delay_from, threads, progress: true };
+            let outcome = run_study(&base, &opts, &out).map_err(|e| match e {
+                StudyError::Input(e) => Failure::Input(e.to_string()),
+                StudyError::Write(e) => Failure::Runtime(e.to_string()),
+            })?;
+            print!("{}", outcome.summary());
+        }
+        Command::Conform(args) => {
+            let bin_dir = std::env::current_exe()
+                .ok()
+                .and_then(|p| p.parent().map(PathBuf::from))
+                .unwrap_or_else(|| PathBuf::from("."));
+            servo_loop::conform::main(&args, &bin_dir).map_err(|e| match e {
+                servo_loop::conform::ConformError::Args(e) => Failure::Input(e.to_string()),
+                e => Failure::Runtime(e.to_string()),
+            })?;
+        }
+        Command::Bench(args) => {
+            let exe = std::env::current_exe()
+                .map_err(|e| Failure::Runtime(format!("cannot find this executable: {e}")))?;
+            let report = servo_loop::bench::main(&args, exe).map_err(|e| match e.is_input() {
+                true => Failure::Input(e.to_string()),
+                false => Failure::Runtime(e.to_string()),
+            })?;
+            print!("{}", servo_loop::bench::table(&report));
+            println!("wrote {0}/bench.json, {0}/bench.txt", args.out.display());
+            if report.failures > 0 {
+                return Err(Failure::Runtime(format!("{} part(s) of the bench failed", report.failures)));
+            }
+        }
+        Command::CheckRt(args) => {
+            print!("{}", servo_loop::check_rt::main(&args).map_err(|e| Failure::Input(e.to_string()))?);
+        }
+        Command::BenchPeer { role } => {
+            servo_loop::bench::peer::run(&role).map_err(|e| Failure::Runtime(e.to_string()))?;
+        }
+        Command::Faults(args) => {
+            servo_loop::faults::run(&args).map_err(|e| Failure::Runtime(e.to_string()))?;
         }
         Command::Scenarios => {
             for name in BUILTIN_NAMES {

@@ -1,30 +1,63 @@
 //! The offline runner: the closed loop in one process, feeding the same [`Recorder`] the
 //! monitor feeds, with the same functions the plant and controller processes call, so `run
 //! --mode lockstep` can be checked bit for bit against it.
+//!
+//! Without a `[delay]` the loop is [`OfflineLoop`]: each command acts from the instant its state
+//! was sampled (INTERPRETATION #5). With one it is [`DelayedLoop`]: each command reaches the
+//! amplifier a sensor-to-actuator delay after its state was sampled — fixed, or drawn from the
+//! `io_latency` histograms of a recorded `latency.hlog` ([`DelayTable`]) — and the plant is
+//! integrated exactly over every piece of a period the voltage is held, by the very
+//! [`EmulatedDriver`] the `plant-sim` process runs.
+//!
+//! ```
+//! use common::config::{Scenario, ScenarioFile};
+//! use servo_loop::sim::simulate;
+//!
+//! let mut file = ScenarioFile::builtin("paper-adaptive").unwrap();
+//! file.run.duration_s = 1.0;
+//! let (_, prompt) = simulate(&Scenario::validate(file.clone()).unwrap(), 100);
+//! file.delay.fixed_us = 250.0; // 2.5 periods
+//! let (_, late) = simulate(&Scenario::validate(file).unwrap(), 100);
+//! assert!(late.tracking.rms_e != prompt.tracking.rms_e);
+//! ```
 
-use common::config::Scenario;
-use common::sample::flags;
-use controller::{respond, Law};
+use common::config::{Scenario, MAX_DELAY_PERIODS};
+use common::driver::{Driver, Measurement};
+use common::sample::{flags, StateSample};
+use controller::{respond, ControlLaw, Law};
+use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+use hdrhistogram::serialization::Deserializer;
+use hdrhistogram::Histogram;
 use monitor::{Recorder, Report};
-use plant_sim::Emulator;
+use plant_sim::{EmulatedDriver, Emulator};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Everything the loop needs, built before the first step.
 #[derive(Debug)]
-pub struct OfflineLoop {
+pub struct OfflineLoop<L = Law> {
     scenario: Scenario,
     plant: Emulator,
-    law: Law,
+    law: L,
     recorder: Recorder,
 }
 
 impl OfflineLoop {
-    /// Builds plant, law and recorder (all allocation happens here).
+    /// Builds plant, the scenario's law and recorder (all allocation happens here).
     pub fn new(scenario: &Scenario, trace_every: u64) -> Self {
+        Self::with_law(scenario, Law::new(scenario.controller(), scenario.dt_s()), trace_every)
+    }
+}
+
+impl<L: ControlLaw> OfflineLoop<L> {
+    /// Builds plant and recorder around another law (e.g. an ablation's).
+    pub fn with_law(scenario: &Scenario, law: L, trace_every: u64) -> Self {
         Self {
             scenario: scenario.clone(),
             plant: Emulator::new(scenario),
-            law: Law::new(scenario.controller(), scenario.dt_s()),
+            law,
             recorder: Recorder::new(scenario, trace_every),
         }
     }
@@ -54,12 +87,513 @@ impl OfflineLoop {
     pub fn recorder(&self) -> &Recorder {
         &self.recorder
     }
+
+    /// The recorder, given up.
+    pub fn into_recorder(self) -> Recorder {
+        self.recorder
+    }
+}
+
+/// Why a scenario's delay could not be set up: its `latency.hlog` could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum DelayLoadError {
+    /// The file could not be read.
+    #[error("delay.from_hlog: cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A line is not an HdrHistogram interval log line.
+    #[error("delay.from_hlog: {path} is not an HdrHistogram interval log (unreadable from byte {offset})")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// Where parsing stopped.
+        offset: usize,
+    },
+    /// An interval's histogram could not be decoded.
+    #[error(
+        "delay.from_hlog: {path}: the {tag} histogram of interval {interval} cannot be decoded: {reason}"
+    )]
+    Decode {
+        /// The file.
+        path: PathBuf,
+        /// The tag.
+        tag: &'static str,
+        /// 0-based index of the interval among those with the tag.
+        interval: usize,
+        /// What failed (base64 or the histogram encoding).
+        reason: String,
+    },
+    /// No interval carries the tag, or all are empty.
+    #[error("delay.from_hlog: {path} has no recorded {tag} values (tags present: {found})")]
+    NoSamples {
+        /// The file.
+        path: PathBuf,
+        /// The tag looked for.
+        tag: &'static str,
+        /// The tags that are there, comma-separated.
+        found: String,
+    },
+}
+
+/// The tag of the sensor-to-actuator latency in a monitor's `latency.hlog` (DESIGN.md, "Jitter
+/// metrics"): state published → its command received by the plant.
+pub const IO_LATENCY_TAG: &str = "io_latency";
+
+/// A recorded delay distribution to draw from: the buckets of an HdrHistogram (3 significant
+/// digits), each drawn with its recorded frequency and uniformly within its value range.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DelayTable {
+    /// (cumulative count up to and including the bucket, lowest value, highest value), in ns.
+    buckets: Vec<(u64, u64, u64)>,
+    total: u64,
+    max_ns: u64,
+}
+
+impl DelayTable {
+    /// The non-empty buckets of `histogram` (ns); `None` if it recorded nothing.
+    pub fn from_histogram(histogram: &Histogram<u64>) -> Option<Self> {
+        let mut buckets = Vec::new();
+        let mut total = 0u64;
+        for v in histogram.iter_recorded() {
+            let value = v.value_iterated_to();
+            total += v.count_at_value();
+            let lo = histogram.lowest_equivalent(value);
+            buckets.push((total, lo, histogram.highest_equivalent(value).max(lo)));
+        }
+        (total > 0).then(|| Self { buckets, total, max_ns: histogram.max() })
+    }
+
+    /// Reads every interval tagged `io_latency` of an HdrHistogram interval log (as written by
+    /// the monitor, or by HdrHistogram's own tools) and merges them.
+    pub fn read_hlog(path: &Path) -> Result<Self, DelayLoadError> {
+        use base64::Engine as _;
+        let bytes =
+            std::fs::read(path).map_err(|source| DelayLoadError::Read { path: path.to_owned(), source })?;
+        let mut merged = Histogram::<u64>::new(3).map_err(|e| DelayLoadError::Decode {
+            path: path.to_owned(),
+            tag: IO_LATENCY_TAG,
+            interval: 0,
+            reason: e.to_string(),
+        })?;
+        let mut found: Vec<String> = Vec::new();
+        let mut interval = 0usize;
+        for entry in IntervalLogIterator::new(&bytes) {
+            let entry = entry.map_err(|e| {
+                let hdrhistogram::serialization::interval_log::LogIteratorError::ParseError { offset } = e;
+                DelayLoadError::Parse { path: path.to_owned(), offset }
+            })?;
+            let LogEntry::Interval(h) = entry else { continue };
+            let tag = h.tag().map_or("", |t| t.as_str());
+            if tag != IO_LATENCY_TAG {
+                if !found.iter().any(|f| f == tag) {
+                    found.push(tag.to_owned());
+                }
+                continue;
+            }
+            let decode_error = |reason: String| DelayLoadError::Decode {
+                path: path.to_owned(),
+                tag: IO_LATENCY_TAG,
+                interval,
+                reason,
+            };
+            let raw = base64::engine::general_purpose::STANDARD
+                .decode(h.encoded_histogram())
+                .map_err(|e| decode_error(format!("base64: {e}")))?;
+            let histogram: Histogram<u64> = Deserializer::new()
+                .deserialize(&mut raw.as_slice())
+                .map_err(|e| decode_error(format!("{e:?}")))?;
+            merged.add(&histogram).map_err(|e| decode_error(format!("{e:?}")))?;
+            interval += 1;
+        }
+        Self::from_histogram(&merged).ok_or_else(|| DelayLoadError::NoSamples {
+            path: path.to_owned(),
+            tag: IO_LATENCY_TAG,
+            found: if found.is_empty() { "none".to_owned() } else { found.join(", ") },
+        })
+    }
+
+    /// Values recorded.
+    pub fn count(&self) -> u64 {
+        self.total
+    }
+
+    /// The largest value recorded (ns).
+    pub fn max_ns(&self) -> u64 {
+        self.max_ns
+    }
+
+    /// One draw (ns).
+    #[inline]
+    pub fn draw(&self, rng: &mut SplitMix64) -> u64 {
+        let r = rng.below(self.total);
+        let i = self.buckets.partition_point(|&(cum, _, _)| cum <= r).min(self.buckets.len() - 1);
+        let (_, lo, hi) = self.buckets[i];
+        lo + rng.below(hi - lo + 1)
+    }
+}
+
+/// SplitMix64 (Steele, Lea, Flood 2014): a tiny, fast, well-mixed generator; any seed, 0
+/// included, gives a full-period stream. Seeded, so a drawn delay is reproducible.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    /// A generator seeded with `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+
+    /// The next 64 random bits.
+    #[inline]
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `0..n` (`n ≥ 1`), by Lemire's multiply-shift (bias below 2⁻⁶⁴·n, negligible).
+    #[inline]
+    pub fn below(&mut self, n: u64) -> u64 {
+        ((u128::from(self.next_u64()) * u128::from(n)) >> 64) as u64
+    }
+}
+
+/// Where each command's delay comes from.
+#[derive(Debug, Clone)]
+pub enum DelaySource {
+    /// The same delay for every command (ns).
+    Fixed(u64),
+    /// A draw per command from a recorded distribution (shared between runs of a study).
+    Drawn {
+        /// The distribution.
+        table: Arc<DelayTable>,
+        /// The seeded generator.
+        rng: SplitMix64,
+    },
+}
+
+impl DelaySource {
+    /// The scenario's `[delay]`; `table` must be the distribution of its `from_hlog` if it has
+    /// one (read once with [`DelayTable::read_hlog`], shared by every run that uses it).
+    pub fn for_scenario(scenario: &Scenario, table: Option<Arc<DelayTable>>) -> Self {
+        let d = scenario.delay();
+        match (&d.from_hlog, table) {
+            (Some(_), Some(table)) => Self::Drawn { table, rng: SplitMix64::new(d.seed) },
+            _ => Self::Fixed((d.fixed_us * 1e3).round() as u64),
+        }
+    }
+
+    #[inline]
+    fn next_ns(&mut self) -> u64 {
+        match self {
+            Self::Fixed(ns) => *ns,
+            Self::Drawn { table, rng } => table.draw(rng),
+        }
+    }
+}
+
+/// What the delay did over a run.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DelayStats {
+    /// Commands that reached the amplifier.
+    pub applied: u64,
+    /// Commands overtaken by a newer one that arrived first (the driver keeps only the newest,
+    /// as `run_driver` does): never applied.
+    pub superseded: u64,
+    /// Commands applied more than one period after their state, plus those never applied
+    /// (DESIGN.md's deadline miss).
+    pub deadline_misses: u64,
+    /// Times the driver's watchdog set the output to zero (no fresh command for more than
+    /// `loop.watchdog_periods` periods).
+    pub watchdog_trips: u64,
+    /// Draws longer than [`MAX_DELAY_PERIODS`] periods, clamped to it.
+    pub clamped: u64,
+    /// Mean delay over all commands (ns).
+    pub mean_ns: f64,
+    /// Largest delay of a command (ns).
+    pub max_ns: u64,
+}
+
+/// A command on its way to the amplifier.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    /// Absolute arrival time on the period grid (ns since t = 0).
+    arrival_ns: u64,
+    seq: u64,
+    u_v: f64,
+}
+
+/// The closed loop with a sensor-to-actuator delay: state k is sampled at `t_k`, its command
+/// reaches the amplifier at `t_k + delay_k` and acts from then on, the plant integrated exactly
+/// (RK4 over each piece a voltage is held) by [`EmulatedDriver`]. Commands in flight wait in a
+/// queue sized once for the longest delay ([`MAX_DELAY_PERIODS`]); a command overtaken by a
+/// newer one that arrives first is dropped, and the driver's watchdog zeroes the output when no
+/// command arrived for more than `loop.watchdog_periods` periods — the same rules as
+/// `common::driver::run_driver` in realtime.
+///
+/// Row k of the trace keeps the voltage held at the end of period k (`u_applied` of state k+1).
+#[derive(Debug)]
+pub struct DelayedLoop<L = Law> {
+    scenario: Scenario,
+    driver: EmulatedDriver,
+    law: L,
+    recorder: Recorder,
+    delay: DelaySource,
+    queue: VecDeque<Pending>,
+    max_delay_ns: u64,
+    stats: DelayStats,
+}
+
+impl DelayedLoop {
+    /// The scenario's law, delayed by `delay`.
+    pub fn new(scenario: &Scenario, delay: DelaySource, trace_every: u64) -> Self {
+        Self::with_law(scenario, Law::new(scenario.controller(), scenario.dt_s()), delay, trace_every)
+    }
+}
+
+impl<L: ControlLaw> DelayedLoop<L> {
+    /// Another law, delayed by `delay`. All allocation happens here.
+    pub fn with_law(scenario: &Scenario, law: L, delay: DelaySource, trace_every: u64) -> Self {
+        Self {
+            scenario: scenario.clone(),
+            driver: EmulatedDriver::new(scenario),
+            law,
+            recorder: Recorder::new(scenario, trace_every),
+            delay,
+            queue: VecDeque::with_capacity(MAX_DELAY_PERIODS as usize + 2),
+            max_delay_ns: (MAX_DELAY_PERIODS as u64) * scenario.period_ns(),
+            stats: DelayStats::default(),
+        }
+    }
+
+    /// Runs every step and returns the wall time of the loop alone (s). Allocation-free.
+    pub fn run(&mut self) -> f64 {
+        let steps = self.scenario.steps();
+        let period_ns = self.scenario.period_ns();
+        let watchdog = u64::from(self.scenario.loop_config().watchdog_periods);
+        let trajectory = *self.scenario.reference();
+        let mut last_arrival_period: Option<u64> = None;
+        let mut safe = true;
+        let mut sum_delay_ns = 0.0;
+        let start = Instant::now();
+        for k in 0..steps {
+            let t_s = self.scenario.t_of_step(k);
+            let mut state = state_of(k, t_s, &self.driver.read(k, t_s));
+            // The driver's watchdog, checked at the read as `run_driver` does.
+            let stale = last_arrival_period.map_or(k >= watchdog, |p| k - p > watchdog);
+            if stale {
+                state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
+                if !safe {
+                    self.driver.go_safe(0.0);
+                    self.stats.watchdog_trips += 1;
+                    safe = true;
+                }
+            }
+            self.recorder.on_state(&state);
+            let cmd = respond(&mut self.law, &trajectory, &state, true);
+            self.recorder.on_command(&cmd);
+
+            let mut delay_ns = self.delay.next_ns();
+            if delay_ns > self.max_delay_ns {
+                delay_ns = self.max_delay_ns;
+                self.stats.clamped += 1;
+            }
+            sum_delay_ns += delay_ns as f64;
+            self.stats.max_ns = self.stats.max_ns.max(delay_ns);
+            let period_start_ns = k * period_ns;
+            let arrival_ns = period_start_ns + delay_ns;
+            // A command in flight that would arrive no earlier than this one is overtaken: the
+            // driver keeps only the newest, so it will never act. The queue stays ordered by
+            // arrival and by seq, and holds at most MAX_DELAY_PERIODS + 2 entries.
+            while self.queue.back().is_some_and(|p| p.arrival_ns >= arrival_ns) {
+                self.queue.pop_back();
+                self.stats.superseded += 1;
+            }
+            self.queue.push_back(Pending { arrival_ns, seq: cmd.seq, u_v: cmd.u_v });
+            let period_end_ns = period_start_ns + period_ns;
+            while let Some(p) = self.queue.front().copied().filter(|p| p.arrival_ns < period_end_ns) {
+                self.queue.pop_front();
+                let since_read_s = (p.arrival_ns - period_start_ns) as f64 * 1e-9;
+                self.driver.apply(p.u_v, p.seq, since_read_s);
+                self.stats.applied += 1;
+                if p.arrival_ns - p.seq * period_ns > period_ns {
+                    self.stats.deadline_misses += 1;
+                }
+                last_arrival_period = Some(k);
+                safe = false;
+            }
+        }
+        let t_end = self.scenario.t_of_step(steps);
+        let mut last = state_of(steps, t_end, &self.driver.read(steps, t_end));
+        last.flags |= flags::END_OF_RUN;
+        self.recorder.on_state(&last);
+        self.recorder.finish();
+        let loop_s = start.elapsed().as_secs_f64();
+        // Overtaken commands never acted; those still in flight at the end count by their delay.
+        let late_in_flight =
+            self.queue.iter().filter(|p| p.arrival_ns - p.seq * period_ns > period_ns).count();
+        self.stats.deadline_misses += self.stats.superseded + late_in_flight as u64;
+        self.stats.mean_ns = if steps > 0 { sum_delay_ns / steps as f64 } else { 0.0 };
+        let counters = self.recorder.counters_mut();
+        counters.watchdog_trips += self.stats.watchdog_trips;
+        counters.deadline_misses += self.stats.deadline_misses;
+        loop_s
+    }
+
+    /// The recorder, with what the run recorded.
+    pub fn recorder(&self) -> &Recorder {
+        &self.recorder
+    }
+
+    /// What the delay did.
+    pub fn stats(&self) -> &DelayStats {
+        &self.stats
+    }
+
+    /// The recorder, given up.
+    pub fn into_recorder(self) -> Recorder {
+        self.recorder
+    }
+}
+
+#[inline]
+fn state_of(seq: u64, t_sim_s: f64, m: &Measurement) -> StateSample {
+    StateSample {
+        seq,
+        t_sim_s,
+        theta_rad: m.theta_rad,
+        omega_rad_s: m.omega_rad_s,
+        u_applied_v: m.u_applied_v,
+        torque_v: m.torque_v,
+        cmd_seq_applied: m.cmd_seq_applied,
+        ..StateSample::zeroed()
+    }
+}
+
+/// One offline run of `scenario` with `law`: [`OfflineLoop`] when the scenario has no delay
+/// (exactly the loop `sim` always ran), else [`DelayedLoop`] with `table` as the distribution of
+/// its `delay.from_hlog`. Returns the recorder, the report and what the delay did.
+pub fn simulate_with<L: ControlLaw>(
+    scenario: &Scenario,
+    law: L,
+    table: Option<Arc<DelayTable>>,
+    trace_every: u64,
+) -> (Recorder, Report, DelayStats) {
+    if scenario.delay().is_zero() {
+        let mut run = OfflineLoop::with_law(scenario, law, trace_every);
+        let loop_s = run.run();
+        let report = run.recorder.report("sim", loop_s);
+        (run.recorder, report, DelayStats::default())
+    } else {
+        let delay = DelaySource::for_scenario(scenario, table);
+        let mut run = DelayedLoop::with_law(scenario, law, delay, trace_every);
+        let loop_s = run.run();
+        let report = run.recorder.report("sim", loop_s);
+        (run.recorder, report, run.stats)
+    }
+}
+
+/// The distribution a scenario's `delay.from_hlog` names, read; `None` without one.
+pub fn delay_table(scenario: &Scenario) -> Result<Option<Arc<DelayTable>>, DelayLoadError> {
+    scenario.delay().from_hlog.as_deref().map(|p| DelayTable::read_hlog(p).map(Arc::new)).transpose()
+}
+
+/// Runs `scenario` offline, its `[delay]` included; fails only if its `delay.from_hlog` cannot
+/// be read.
+pub fn try_simulate(scenario: &Scenario, trace_every: u64) -> Result<(Recorder, Report), DelayLoadError> {
+    let table = delay_table(scenario)?;
+    let law = Law::new(scenario.controller(), scenario.dt_s());
+    let (recorder, report, _) = simulate_with(scenario, law, table, trace_every);
+    Ok((recorder, report))
 }
 
 /// Runs `scenario` offline; returns the recorder and the report.
+///
+/// A scenario whose `delay.from_hlog` cannot be read gives an empty run (no steps, null
+/// figures): call [`try_simulate`] to learn why. Every other scenario runs in full.
 pub fn simulate(scenario: &Scenario, trace_every: u64) -> (Recorder, Report) {
-    let mut run = OfflineLoop::new(scenario, trace_every);
-    let loop_s = run.run();
-    let report = run.recorder.report("sim", loop_s);
-    (run.recorder, report)
+    try_simulate(scenario, trace_every).unwrap_or_else(|_| {
+        let recorder = Recorder::new(scenario, trace_every);
+        let report = recorder.report("sim", 0.0);
+        (recorder, report)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::config::ScenarioFile;
+
+    fn short(name: &str, duration_s: f64) -> ScenarioFile {
+        let mut f = ScenarioFile::builtin(name).unwrap();
+        f.run.duration_s = duration_s;
+        f
+    }
+
+    #[test]
+    fn the_delayed_loop_with_zero_delay_is_the_offline_loop_to_the_bit() {
+        for name in ["paper-adaptive", "paper-saturated", "paper-pd"] {
+            let s = Scenario::validate(short(name, 3.0)).unwrap();
+            let mut plain = OfflineLoop::new(&s, 1);
+            plain.run();
+            let mut delayed = DelayedLoop::new(&s, DelaySource::Fixed(0), 1);
+            delayed.run();
+            assert_eq!(plain.recorder().rows(), delayed.recorder().rows(), "{name}");
+            assert_eq!(delayed.stats().applied, s.steps());
+            assert_eq!(delayed.stats().deadline_misses, 0);
+        }
+    }
+
+    #[test]
+    fn a_half_period_delay_splits_each_period_in_two() {
+        let s = Scenario::validate(short("paper-adaptive", 0.01)).unwrap();
+        let mut run = DelayedLoop::new(&s, DelaySource::Fixed(50_000), 1);
+        run.run();
+        let rows = run.recorder().rows();
+        // The first state is at rest; command 0 acts only from 50 µs on, so θ(t1) is smaller
+        // than a full period of it would give.
+        let mut full = OfflineLoop::new(&s, 1);
+        full.run();
+        assert!(rows[1].theta_rad > 0.0 && rows[1].theta_rad < full.recorder().rows()[1].theta_rad);
+        assert_eq!(run.stats().deadline_misses, 0);
+    }
+
+    #[test]
+    fn an_overtaken_command_is_dropped_and_the_watchdog_zeroes_a_silent_line() {
+        // Hand-made distribution: half the draws 10 µs, half 900 µs (9 periods).
+        let mut h = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).unwrap();
+        h.record_n(10_000, 50).unwrap();
+        h.record_n(900_000, 50).unwrap();
+        let table = Arc::new(DelayTable::from_histogram(&h).unwrap());
+        let s = Scenario::validate(short("paper-adaptive", 1.0)).unwrap();
+        let source = DelaySource::Drawn { table, rng: SplitMix64::new(3) };
+        let mut run = DelayedLoop::new(&s, source, 10);
+        run.run();
+        let st = *run.stats();
+        assert!(st.superseded > 1000, "{st:?}");
+        assert!(st.watchdog_trips > 0, "four long draws in a row happen in 10 000 steps: {st:?}");
+        assert_eq!(run.recorder().rows().len(), 1000);
+    }
+
+    #[test]
+    fn draws_follow_the_recorded_frequencies_and_stay_in_their_buckets() {
+        let mut h = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).unwrap();
+        h.record_n(20_000, 900).unwrap();
+        h.record_n(400_000, 100).unwrap();
+        let table = DelayTable::from_histogram(&h).unwrap();
+        let mut rng = SplitMix64::new(42);
+        let draws: Vec<u64> = (0..100_000).map(|_| table.draw(&mut rng)).collect();
+        let long = draws.iter().filter(|&&d| d > 100_000).count();
+        assert!((9_000..11_000).contains(&long), "{long}");
+        for d in draws {
+            let near = |v: u64| h.equivalent(d, v);
+            assert!(near(20_000) || near(400_000), "{d}");
+        }
+    }
 }

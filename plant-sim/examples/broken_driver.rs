@@ -1,0 +1,248 @@
+//! A deliberately broken driver: the test fixture of `servo-loop conform` (tests/tests/conform.rs).
+//! **Never use it against hardware.** It runs the `plant-sim` emulator in realtime with its own
+//! loop (not `run_driver`, which cannot be broken) and breaks one rule of
+//! docs/driver-contract.md, chosen with `--fault`:
+//!
+//! | `--fault` | what it breaks | the `conform` check that must fail |
+//! |---|---|---|
+//! | `no-watchdog` | keeps the last command forever when commands stop | `watchdog` |
+//! | `nan-passthrough` | applies NaN/Inf/out-of-range commands | `invalid commands` |
+//! | `wrong-layout` | creates the state service with layout version 2 | `layout` |
+//! | `exit-early` | exits with code 3 after opening its services | `start` |
+//! | `slow-clock` | runs its clock 5 % slower than `run.dt_s` | `period` |
+//! | `ignore-sigterm` | does not stop on SIGTERM | `shutdown` |
+//! | `no-end-of-run` | exits on SIGTERM without the END_OF_RUN state | `shutdown` |
+//!
+//! It takes the loop arguments of every driver (`--scenario`, `--axis`, `--prefix`,
+//! `--duration`, `--start-timeout`; `--mode` must be realtime) and never waits for a monitor.
+
+use clap::Parser;
+use common::cli::{LoopArgs, Mode};
+use common::driver::Driver;
+use common::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtSettings, WaitStrategy};
+use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION};
+use common::service::{
+    NodeCreateError, PeerCounts, PortCreateError, PublisherConnectError, ServiceOpenError, ServoNode,
+    StatePublisher, CONTROLLER_BUFFER_SIZE, ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, LAYOUT_VERSION_KEY,
+    MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
+};
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::prelude::AttributeSpecifier;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError;
+use plant_sim::EmulatedDriver;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Fault {
+    NoWatchdog,
+    NanPassthrough,
+    WrongLayout,
+    ExitEarly,
+    SlowClock,
+    IgnoreSigterm,
+    NoEndOfRun,
+}
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "broken_driver",
+    about = "A driver that breaks one rule of the contract (conform's test fixture)"
+)]
+struct Args {
+    #[command(flatten)]
+    common: LoopArgs,
+    /// The rule to break.
+    #[arg(long, value_enum)]
+    fault: Fault,
+}
+
+#[derive(Debug, thiserror::Error)]
+enum BrokenError {
+    #[error(transparent)]
+    Node(#[from] NodeCreateError),
+    #[error(transparent)]
+    Open(#[from] ServiceOpenError),
+    #[error(transparent)]
+    Port(#[from] PortCreateError),
+    #[error(transparent)]
+    Connect(#[from] PublisherConnectError),
+    #[error("cannot create the service with the wrong layout: {0}")]
+    Create(#[from] PublishSubscribeCreateError),
+    #[error("invalid attribute: {0}")]
+    Attribute(String),
+    #[error("cannot loan: {0}")]
+    Loan(#[from] LoanError),
+    #[error("cannot send: {0}")]
+    Send(#[from] SendError),
+    #[error("cannot receive: {0}")]
+    Receive(#[from] ReceiveError),
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let (scenario, names) = match args.common.resolve() {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("broken_driver: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if args.common.mode != Mode::Realtime {
+        eprintln!("broken_driver: --mode must be realtime");
+        return ExitCode::from(2);
+    }
+    common::stop::install();
+    match run(&args, &scenario, &names) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("broken_driver: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(
+    args: &Args,
+    scenario: &common::config::Scenario,
+    names: &common::service::ServiceNames,
+) -> Result<ExitCode, BrokenError> {
+    let node = ServoNode::create("broken-driver")?;
+    let start_deadline = Instant::now() + args.common.start_timeout();
+    if args.fault == Fault::WrongLayout {
+        let key = AttributeKey::try_from(LAYOUT_VERSION_KEY)
+            .map_err(|e| BrokenError::Attribute(format!("{e:?}")))?;
+        let value = AttributeValue::try_from("2").map_err(|e| BrokenError::Attribute(format!("{e:?}")))?;
+        let spec = AttributeSpecifier::new()
+            .define(&key, &value)
+            .map_err(|e| BrokenError::Attribute(format!("{e:?}")))?;
+        let _service = node
+            .node()
+            .service_builder(names.state())
+            .publish_subscribe::<StateSample>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(SUBSCRIBER_MAX_BUFFER_SIZE)
+            .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED_SAMPLES)
+            .history_size(HISTORY_SIZE)
+            .enable_safe_overflow(ENABLE_SAFE_OVERFLOW)
+            .max_nodes(MAX_NODES)
+            .create_with_attributes(&spec)?;
+        // Hold the service until stopped: a peer of this layout cannot open it.
+        while !common::stop::requested() && Instant::now() < start_deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let services = node.open_services(names)?;
+    let commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE)?;
+    if args.fault == Fault::ExitEarly {
+        std::thread::sleep(Duration::from_millis(100));
+        eprintln!("broken_driver: exiting early on purpose (--fault exit-early)");
+        return Ok(ExitCode::from(3));
+    }
+    let need = PeerCounts {
+        state_subscribers: 1,
+        command_publishers: 1,
+        command_subscribers: 1,
+        ..PeerCounts::NONE
+    };
+    let states = services.connect_state_publisher(need, start_deadline)?;
+    // As plant-sim in realtime: the scenario's core, mlockall, SCHED_FIFO (whatever the OS grants).
+    let rt = scenario.rt();
+    let _ = apply_rt(&RtSettings {
+        core: rt.plant_core,
+        fifo_priority: (rt.fifo_priority > 0).then_some(rt.fifo_priority),
+        lock_memory: rt.lock_memory,
+    });
+    let mut plant = EmulatedDriver::new(scenario);
+    let dt_s = scenario.dt_s();
+    let watchdog = u64::from(scenario.loop_config().watchdog_periods);
+    let u_limit_v = scenario.limits().u_max_cmd_v;
+    let period_ns = match args.fault {
+        Fault::SlowClock => scenario.period_ns() * 105 / 100,
+        _ => scenario.period_ns(),
+    };
+    let mut clock = PeriodicClock::new(monotonic_ns() + 10 * period_ns, period_ns);
+    let strategy = WaitStrategy::Hybrid { spin_margin_ns: period_ns / 5 };
+    let (mut k, mut last_cmd_period, mut last_cmd_seq) = (0u64, None::<u64>, None::<u64>);
+    let mut safe = true;
+    while k < scenario.steps() {
+        if common::stop::requested() && args.fault != Fault::IgnoreSigterm {
+            break;
+        }
+        let tick = clock.wait(strategy);
+        k += tick.overrun_periods;
+        let t = k as f64 * dt_s;
+        let mut m = plant.read(k, t);
+        let stale = last_cmd_period.map_or(k >= watchdog, |p| k - p > watchdog);
+        if stale && !safe && args.fault != Fault::NoWatchdog {
+            plant.go_safe(0.0);
+            safe = true;
+            m = plant.read(k, t);
+        }
+        let mut state = StateSample {
+            seq: k,
+            t_sim_s: t,
+            theta_rad: m.theta_rad,
+            omega_rad_s: m.omega_rad_s,
+            u_applied_v: m.u_applied_v,
+            torque_v: m.torque_v,
+            cmd_seq_applied: m.cmd_seq_applied,
+            t_deadline_ns: tick.deadline_ns,
+            t_wake_ns: tick.wake_ns,
+            ..StateSample::zeroed()
+        };
+        if stale && args.fault != Fault::NoWatchdog {
+            state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
+        }
+        if tick.overrun_periods > 0 {
+            state.flags |= flags::OVERRUN;
+        }
+        publish(&states, state)?;
+        // Apply whatever arrives until shortly before the next deadline.
+        let until = clock.next_deadline_ns().saturating_sub(period_ns / 10);
+        loop {
+            while let Some(sample) = commands.receive()? {
+                let c: CommandSample = *sample;
+                let fresh = last_cmd_seq.is_none_or(|s| c.seq > s) && c.seq <= k;
+                let valid =
+                    c.layout_version == LAYOUT_VERSION && c.u_v.is_finite() && c.u_v.abs() <= u_limit_v;
+                if fresh && (valid || args.fault == Fault::NanPassthrough) {
+                    let since_s = (monotonic_ns().saturating_sub(tick.wake_ns) as f64 * 1e-9).min(dt_s);
+                    plant.apply(c.u_v, c.seq, since_s);
+                    (last_cmd_seq, last_cmd_period, safe) = (Some(c.seq), Some(k), false);
+                }
+            }
+            if monotonic_ns() >= until {
+                break;
+            }
+            wait_until_ns((monotonic_ns() + 5_000).min(until), WaitStrategy::Spin);
+        }
+        k += 1;
+    }
+    if args.fault != Fault::NoEndOfRun {
+        plant.go_safe(0.0);
+        let t = k as f64 * dt_s;
+        let m = plant.read(k, t);
+        let end = StateSample {
+            seq: k,
+            t_sim_s: t,
+            theta_rad: m.theta_rad,
+            omega_rad_s: m.omega_rad_s,
+            u_applied_v: m.u_applied_v,
+            cmd_seq_applied: m.cmd_seq_applied,
+            flags: flags::END_OF_RUN | flags::SAFE_OUTPUT,
+            ..StateSample::zeroed()
+        };
+        publish(&states, end)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn publish(states: &StatePublisher, mut state: StateSample) -> Result<(), BrokenError> {
+    state.t_publish_ns = monotonic_ns();
+    states.loan_uninit()?.write_payload(state).send()?;
+    Ok(())
+}

@@ -1,0 +1,798 @@
+#!/usr/bin/env python3
+"""A servo-loop driver in Python: the template for vendor SDKs that only speak Python.
+
+It implements the driver contract (docs/driver-contract.md) with the `iceoryx2` package from
+PyPI (0.10, the same version as the Rust crate) and ctypes mirrors of the two samples, around a
+small plant emulator of its own: forward-Euler steps of the same DC servo as `plant-sim`
+(J·θ̈ + B·θ̇ + T_d + T_c·sign(θ̇) = D_d(sat(u)), eq. 8 of the seed paper, with the amplifier's
+optional saturation and deadzone, eq. 1). The Rust `controller` and `monitor` close the loop
+with it unchanged:
+
+    python3 -m venv .venv && .venv/bin/pip install -r python/requirements.txt
+    target/release/monitor    --scenario paper-adaptive --mode lockstep --out run-py &
+    target/release/controller --scenario paper-adaptive --mode lockstep &
+    .venv/bin/python python/servo_driver.py --scenario paper-adaptive --mode lockstep
+
+To drive real hardware, replace `ServoPlant` with your SDK: `read()` returns what the encoder
+and the amplifier say at the start of a period, `apply()` puts out a voltage, `go_safe()` puts
+out zero. Everything else (clock, handshake, watchdog, validation, shutdown) is the contract and
+stays as it is.
+
+Arguments mirror the Rust processes' (`--scenario`, `--mode`, `--axis`, `--prefix`,
+`--duration`, `--start-timeout`, `--no-monitor`). Exit codes: 0 ok, 2 invalid input (arguments,
+scenario, a peer with another sample layout), 1 a failure at run time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import ctypes.util
+import math
+import os
+import signal
+import sys
+import time
+import tomllib
+
+PROG = "servo_driver.py"
+
+# ---------------------------------------------------------------------------------------------
+# The contract: sample layouts, flags, service names, QoS. Mirrors common/src/sample.rs and
+# common/src/service.rs; docs/driver-contract.md is the reference, and a test compares all three.
+# ---------------------------------------------------------------------------------------------
+
+LAYOUT_VERSION = 1
+LAYOUT_VERSION_KEY = "servo.layout_version"
+NONE = 2**64 - 1  # "no command applied yet" / "timestamp not taken"
+
+END_OF_RUN = 1 << 0
+STALE_COMMAND = 1 << 1
+STALE_STATE = 1 << 2
+INVALID_STATE = 1 << 3
+INVALID_COMMAND = 1 << 4
+OVERRUN = 1 << 5
+SAFE_OUTPUT = 1 << 6
+ADAPTATION_FROZEN = 1 << 7
+
+MAX_PUBLISHERS = 2
+MAX_SUBSCRIBERS = 8
+SUBSCRIBER_MAX_BUFFER_SIZE = 8192
+SUBSCRIBER_MAX_BORROWED_SAMPLES = 2
+HISTORY_SIZE = 0
+ENABLE_SAFE_OVERFLOW = True
+MAX_NODES = 20
+PUBLISHER_MAX_LOANED_SAMPLES = 2
+MAX_NOTIFIERS = 2
+MAX_LISTENERS = 8
+CONTROLLER_BUFFER_SIZE = 16
+PROGRESS_BUFFER_SIZE = 4
+
+u64, f64, u32 = ctypes.c_uint64, ctypes.c_double, ctypes.c_uint32
+
+
+class StateSample(ctypes.Structure):
+    """`servo.State.v1`, 96 bytes: the driver's sample of the plant at step `seq`."""
+
+    _fields_ = [
+        ("seq", u64),
+        ("t_sim_s", f64),
+        ("theta_rad", f64),
+        ("omega_rad_s", f64),
+        ("u_applied_v", f64),
+        ("torque_v", f64),
+        ("cmd_seq_applied", u64),
+        ("t_deadline_ns", u64),
+        ("t_wake_ns", u64),
+        ("t_publish_ns", u64),
+        ("t_cmd_rx_ns", u64),
+        ("layout_version", u32),
+        ("flags", u32),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        """The iceoryx2 type name; must equal the Rust `#[type_name]`."""
+        return "servo.State.v1"
+
+
+class CommandSample(ctypes.Structure):
+    """`servo.Command.v1`, 136 bytes: the controller's answer to the state with the same seq."""
+
+    _fields_ = [
+        ("seq", u64),
+        ("t_sim_s", f64),
+        ("u_v", f64),
+        ("w_v", f64),
+        ("e_rad", f64),
+        ("s_rad_s", f64),
+        ("j_hat", f64),
+        ("b_hat", f64),
+        ("d_plus_hat_v", f64),
+        ("d_minus_hat_v", f64),
+        ("pd_v", f64),
+        ("model_v", f64),
+        ("robust_v", f64),
+        ("precomp_v", f64),
+        ("t_state_rx_ns", u64),
+        ("t_publish_ns", u64),
+        ("layout_version", u32),
+        ("flags", u32),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        """The iceoryx2 type name; must equal the Rust `#[type_name]`."""
+        return "servo.Command.v1"
+
+
+class MonitorProgress(ctypes.Structure):
+    """`servo.MonitorProgress.v1`, 16 bytes: how far the monitor has recorded (lockstep only)."""
+
+    _fields_ = [("state_seq", u64), ("layout_version", u32), ("_reserved", u32)]
+
+    @staticmethod
+    def type_name() -> str:
+        """The iceoryx2 type name; must equal the Rust `#[type_name]`."""
+        return "servo.MonitorProgress.v1"
+
+
+assert ctypes.sizeof(StateSample) == 96 and ctypes.alignment(StateSample) == 8
+assert ctypes.sizeof(CommandSample) == 136 and ctypes.alignment(CommandSample) == 8
+assert ctypes.sizeof(MonitorProgress) == 16
+
+
+def layout_text() -> str:
+    """The ctypes layouts, one line per type and per field, for the contract test:
+    `type NAME SIZE ALIGN`, then `field NAME OFFSET SIZE`."""
+    lines = []
+    for t in (StateSample, CommandSample, MonitorProgress):
+        lines.append(f"type {t.type_name()} {ctypes.sizeof(t)} {ctypes.alignment(t)}")
+        for name, _ in t._fields_:
+            lines.append(f"field {name} {getattr(t, name).offset} {getattr(t, name).size}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# Scenario: the keys a driver needs, from a built-in name or a TOML file (`servo-loop scenario
+# NAME` prints one). The Rust peers validate the whole file; this reads only the plant's part.
+# ---------------------------------------------------------------------------------------------
+
+DEFAULTS = {
+    "run": {"duration_s": 10.0, "dt_s": 1e-4, "theta0_rad": 0.0, "omega0_rad_s": 0.0},
+    "plant": {"j": 7.876e-3, "b": 8.666e-3, "coulomb_v": 0.0},
+    "amplifier": {"d_plus_v": 0.08, "d_minus_v": -0.2, "u_max_v": None},
+    "disturbance": {"step_v": 0.0, "step_at_s": 2.0},
+    "loop": {"watchdog_periods": 3},
+    "limits": {"u_max_cmd_v": 10.0},
+    "rt": {"plant_core": 1, "fifo_priority": 80, "lock_memory": True},
+}
+
+# What the five built-in scenarios change in the plant's part (common/src/config.rs).
+BUILTIN = {
+    "paper-pd": {},
+    "paper-adaptive": {},
+    "paper-disturbance": {"disturbance": {"step_v": 0.4}},
+    "paper-disturbance-neg": {"disturbance": {"step_v": -0.4}},
+    "paper-saturated": {"disturbance": {"step_v": 0.4}, "amplifier": {"u_max_v": 0.8}},
+}
+
+
+class InputError(Exception):
+    """Invalid input: exit code 2, one line."""
+
+
+def load_scenario(name_or_path: str, duration: float | None) -> dict:
+    """The scenario as {section: {key: value}}, defaults filled in and the used keys checked."""
+    if name_or_path.endswith(".toml") or (os.path.isfile(name_or_path) and name_or_path not in BUILTIN):
+        try:
+            with open(name_or_path, "rb") as f:
+                given = tomllib.load(f)
+        except OSError as e:
+            raise InputError(f"cannot read scenario file {name_or_path}: {e.strerror}") from e
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(f"invalid scenario file {name_or_path}: {e}") from e
+    elif name_or_path in BUILTIN:
+        given = BUILTIN[name_or_path]
+    else:
+        known = ", ".join(BUILTIN)
+        raise InputError(
+            f"unknown scenario '{name_or_path}' (built-in: {known}; or give a path to a .toml file)"
+        )
+    s = {section: dict(values) for section, values in DEFAULTS.items()}
+    for section, values in given.items():
+        if section in s and isinstance(values, dict):
+            for key, value in values.items():
+                if key in s[section]:
+                    s[section][key] = value
+    if duration is not None:
+        s["run"]["duration_s"] = duration
+
+    def rule(field: str, ok: bool, text: str) -> None:
+        section, key = field.split(".")
+        value = s[section][key]
+        if not ok:
+            raise InputError(f"invalid scenario: {field} = {value} ({text})")
+
+    def num(field: str) -> float:
+        section, key = field.split(".")
+        value = s[section][key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            rule(field, False, "must be a finite number")
+        return float(value)
+
+    run = s["run"]
+    rule("run.duration_s", num("run.duration_s") > 0, "must be finite and > 0")
+    rule("run.dt_s", num("run.dt_s") > 0, "must be finite and > 0")
+    rule("run.dt_s", run["dt_s"] <= run["duration_s"], "must be <= run.duration_s")
+    num("run.theta0_rad")
+    num("run.omega0_rad_s")
+    rule("plant.j", num("plant.j") > 0, "must be finite and > 0")
+    rule("plant.b", num("plant.b") >= 0, "must be finite and >= 0")
+    rule("plant.coulomb_v", num("plant.coulomb_v") >= 0, "must be finite and >= 0")
+    rule("amplifier.d_plus_v", num("amplifier.d_plus_v") >= 0, "must be finite and >= 0")
+    rule("amplifier.d_minus_v", num("amplifier.d_minus_v") <= 0, "must be finite and <= 0")
+    if s["amplifier"]["u_max_v"] is not None:
+        rule("amplifier.u_max_v", num("amplifier.u_max_v") > 0, "must be finite and > 0")
+    num("disturbance.step_v")
+    rule("disturbance.step_at_s", num("disturbance.step_at_s") >= 0, "must be finite and >= 0")
+    wd = s["loop"]["watchdog_periods"]
+    rule("loop.watchdog_periods", isinstance(wd, int) and wd >= 1, "must be >= 1")
+    rule("limits.u_max_cmd_v", num("limits.u_max_cmd_v") > 0, "must be finite and > 0")
+    run["steps"] = int(round(run["duration_s"] / run["dt_s"]))
+    return s
+
+
+# ---------------------------------------------------------------------------------------------
+# The plant: what a real driver replaces with its SDK.
+# ---------------------------------------------------------------------------------------------
+
+EULER_STEP_MAX_S = 1e-4  # sub-steps of at most 100 µs (J/B ≈ 0.9 s: Euler is plenty)
+
+
+class ServoPlant:
+    """The DC servo of eq. (8) behind a saturating deadzone amplifier, forward-Euler.
+
+    `read(seq, t)` integrates the rest of the previous period with the voltage last given and
+    returns the measurement; `apply(u, cmd_seq, since_read_s)` puts out `u` from that moment on,
+    so a late command acts only from its arrival, as on a real motor.
+    """
+
+    def __init__(self, s: dict) -> None:
+        self.j = s["plant"]["j"]
+        self.b = s["plant"]["b"]
+        self.coulomb_v = s["plant"]["coulomb_v"]
+        self.d_plus_v = s["amplifier"]["d_plus_v"]
+        self.d_minus_v = s["amplifier"]["d_minus_v"]
+        self.u_max_v = s["amplifier"]["u_max_v"]
+        self.step_v = s["disturbance"]["step_v"]
+        self.step_at_s = s["disturbance"]["step_at_s"]
+        self.dt_s = s["run"]["dt_s"]
+        self.theta_rad = float(s["run"]["theta0_rad"])
+        self.omega_rad_s = float(s["run"]["omega0_rad_s"])
+        self.u_v = 0.0  # after saturation: what the amplifier puts out
+        self.torque_v = 0.0  # D_d(u)
+        self.cmd_seq = NONE
+        self.read_seq = 0
+        self.read_t_s = 0.0
+        self.held_from_s = 0.0  # since the last read, when the held voltage started
+
+    def _integrate(self, t_s: float, h_s: float) -> None:
+        if h_s <= 0.0:
+            return
+        t_d = self.step_v if t_s >= self.step_at_s else 0.0
+        n = max(1, math.ceil(h_s / EULER_STEP_MAX_S - 1e-9))
+        h = h_s / n
+        theta, omega = self.theta_rad, self.omega_rad_s
+        j, b, c, torque = self.j, self.b, self.coulomb_v, self.torque_v
+        for _ in range(n):
+            coulomb = c if omega > 0.0 else (-c if omega < 0.0 else 0.0)
+            alpha = (torque - t_d - coulomb - b * omega) / j
+            theta += h * omega
+            omega += h * alpha
+        self.theta_rad, self.omega_rad_s = theta, omega
+
+    def read(self, seq: int, t_sim_s: float) -> tuple[float, float, float, float, int]:
+        """(θ rad, θ̇ rad/s, u_applied V, torque V, cmd_seq_applied) at the start of period seq."""
+        if seq > self.read_seq:
+            span_s = (seq - self.read_seq) * self.dt_s
+            self._integrate(self.read_t_s + self.held_from_s, span_s - self.held_from_s)
+        self.read_seq, self.read_t_s, self.held_from_s = seq, t_sim_s, 0.0
+        return self.theta_rad, self.omega_rad_s, self.u_v, self.torque_v, self.cmd_seq
+
+    def apply(self, u_v: float, cmd_seq: int, since_read_s: float) -> None:
+        """Puts out u_v from `since_read_s` after this period's read on."""
+        since = min(max(since_read_s, 0.0), self.dt_s)
+        if since > self.held_from_s:
+            self._integrate(self.read_t_s + self.held_from_s, since - self.held_from_s)
+            self.held_from_s = since
+        if self.u_max_v is not None:
+            u_v = min(max(u_v, -self.u_max_v), self.u_max_v)
+        if u_v > self.d_plus_v:
+            torque = u_v - self.d_plus_v
+        elif u_v > self.d_minus_v:
+            torque = 0.0
+        else:
+            torque = u_v - self.d_minus_v
+        self.u_v, self.torque_v, self.cmd_seq = u_v, torque, cmd_seq
+
+    def go_safe(self, since_read_s: float) -> None:
+        """Zero volts now (watchdog, shutdown)."""
+        self.apply(0.0, NONE, since_read_s)
+
+
+# ---------------------------------------------------------------------------------------------
+# The clock: CLOCK_MONOTONIC, absolute-deadline sleeps, 1 ns timer slack (as common/src/rt.rs).
+# ---------------------------------------------------------------------------------------------
+
+_libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+CLOCK_MONOTONIC = 1
+TIMER_ABSTIME = 1
+PR_SET_TIMERSLACK = 29
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+_libc.clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.c_void_p]
+_ts = _Timespec()
+monotonic_ns = time.monotonic_ns  # CLOCK_MONOTONIC on Linux: comparable with the Rust processes
+
+
+def sleep_until_ns(deadline_ns: int) -> None:
+    """clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME): never wakes before the deadline."""
+    _ts.tv_sec, _ts.tv_nsec = divmod(deadline_ns, 1_000_000_000)
+    while _libc.clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ctypes.byref(_ts), None) == 4:  # EINTR
+        if STOP[0]:
+            return
+
+
+def apply_rt(s: dict, realtime: bool) -> list[str]:
+    """As plant-sim: timer slack, core and mlockall always; SCHED_FIFO in realtime only (a
+    lockstep loop spins all the time, and the kernel throttles a spinning FIFO thread).
+    Returns what the OS refused, for one warning line."""
+    refused = []
+    if _libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0) != 0:
+        refused.append(f"timer slack 1 ns ({os.strerror(ctypes.get_errno())})")
+    rt = s["rt"]
+    if rt.get("plant_core") is not None:
+        try:
+            os.sched_setaffinity(0, {int(rt["plant_core"])})
+        except OSError as e:
+            refused.append(f"core {rt['plant_core']} ({e.strerror})")
+    if rt.get("lock_memory"):
+        if _libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+            refused.append(f"mlockall ({os.strerror(ctypes.get_errno())})")
+    prio = int(rt.get("fifo_priority") or 0)
+    if realtime and prio > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except OSError as e:
+            refused.append(f"SCHED_FIFO {prio} ({e.strerror})")
+    return refused
+
+
+STOP = [False]
+
+
+def _on_signal(_signum, _frame) -> None:
+    if STOP[0]:
+        os._exit(130)  # second signal: the user insists
+    STOP[0] = True
+
+
+# ---------------------------------------------------------------------------------------------
+# The services: the same names, QoS and layout attribute as common/src/service.rs, so whoever
+# comes first creates them and the others open them.
+# ---------------------------------------------------------------------------------------------
+
+
+class RunError(Exception):
+    """A failure at run time: exit code 1."""
+
+
+def _pub_sub(iox2, node, name: str, payload):
+    verifier = iox2.AttributeVerifier.new().require(
+        iox2.AttributeKey.new(LAYOUT_VERSION_KEY), iox2.AttributeValue.new(str(LAYOUT_VERSION))
+    )
+    builder = (
+        node.service_builder(iox2.ServiceName.new(name))
+        .publish_subscribe(payload)
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(SUBSCRIBER_MAX_BUFFER_SIZE)
+        .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED_SAMPLES)
+        .history_size(HISTORY_SIZE)
+        .enable_safe_overflow(ENABLE_SAFE_OVERFLOW)
+        .max_nodes(MAX_NODES)
+    )
+    try:
+        return builder.open_or_create_with_attributes(verifier)
+    except iox2.PublishSubscribeOpenOrCreateError as e:
+        if "IncompatibleAttributes" in str(e):
+            theirs = _layout_of(iox2, node, name)
+            raise InputError(
+                f"layout version mismatch on {name}: this process speaks {LAYOUT_VERSION}, "
+                f"the service was created with {theirs}"
+            ) from e
+        raise RunError(f"cannot open {name}: {e}") from e
+
+
+def _layout_of(iox2, node, name: str) -> str:
+    try:
+        details = iox2.Service.details(
+            iox2.ServiceName.new(name), node.config, iox2.MessagingPattern.PublishSubscribe, iox2.ServiceType.Ipc
+        )
+        for attribute in details.attributes.values:
+            if attribute.key.to_string() == LAYOUT_VERSION_KEY:
+                return attribute.value.to_string()
+    except Exception:  # noqa: BLE001 - only used to word an error message
+        pass
+    return "none"
+
+
+def _event(iox2, node, name: str):
+    try:
+        return (
+            node.service_builder(iox2.ServiceName.new(name))
+            .event()
+            .max_notifiers(MAX_NOTIFIERS)
+            .max_listeners(MAX_LISTENERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+        )
+    except iox2.EventOpenOrCreateError as e:
+        raise RunError(f"cannot open {name}: {e}") from e
+
+
+class Ports:
+    """The driver's ports, built in the order the handshake needs (service.rs module doc)."""
+
+    def __init__(self, iox2, node, prefix: str, axis: str) -> None:
+        base = f"{prefix}/{axis}"
+        self.base = base
+        self.state_service = _pub_sub(iox2, node, f"{base}/state", StateSample)
+        self.command_service = _pub_sub(iox2, node, f"{base}/command", CommandSample)
+        self.progress_service = _pub_sub(iox2, node, f"{base}/monitor_progress", MonitorProgress)
+        self.state_event = _event(iox2, node, f"{base}/state_event")
+        _event(iox2, node, f"{base}/command_event")
+        self.commands = self.command_service.subscriber_builder().buffer_size(CONTROLLER_BUFFER_SIZE).create()
+        self.progress = self.progress_service.subscriber_builder().buffer_size(PROGRESS_BUFFER_SIZE).create()
+        self.states = None
+        self.notifier = None
+
+    def connect(self, with_monitor: bool, timeout_s: float) -> None:
+        """Waits for the controller (and monitor), *then* creates the state publisher."""
+        extra = 1 if with_monitor else 0
+        need = (1 + extra, 1, 1 + extra)  # state subscribers, command publishers, command subscribers
+        until = time.monotonic() + timeout_s
+        while True:
+            have = (
+                self.state_service.dynamic_config.number_of_subscribers,
+                self.command_service.dynamic_config.number_of_publishers,
+                self.command_service.dynamic_config.number_of_subscribers,
+            )
+            if all(h >= n for h, n in zip(have, need)):
+                break
+            if STOP[0]:
+                raise RunError("stopped before the peers connected")
+            if time.monotonic() > until:
+                raise RunError(
+                    f"peers on {self.base} did not connect within {timeout_s:g} s: have state "
+                    f"{have[0]} sub, command {have[1]} pub/{have[2]} sub, need {need[0]} sub, "
+                    f"{need[1]} pub/{need[2]} sub"
+                )
+            time.sleep(0.0002)
+        # Python sees only number_of_subscribers(), which counts a port as soon as it takes its
+        # slot, before it is fully registered; Rust counts fully registered ports. A short grace
+        # lets a port that was just counted finish registering before the publisher reads the
+        # list, so the first state is not lost.
+        time.sleep(0.02)
+        self.states = self.state_service.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()
+        self.notifier = self.state_event.notifier_builder().create()
+
+    def publish(self, state: StateSample) -> None:
+        state.t_publish_ns = monotonic_ns()
+        self.states.loan_uninit().write_payload(state).send()
+        self.notifier.notify()
+
+
+def valid_command(c, u_limit_v: float) -> bool:
+    """A command may reach the amplifier: our layout, finite, within the limit."""
+    return c.layout_version == LAYOUT_VERSION and math.isfinite(c.u_v) and abs(c.u_v) <= u_limit_v
+
+
+class Summary:
+    """What a run did (printed when something was rejected or tripped)."""
+
+    def __init__(self) -> None:
+        self.periods = 0
+        self.applied = 0
+        self.rejected = 0
+        self.watchdog_trips = 0
+        self.overrun_periods = 0
+        self.next_seq = 0
+
+
+def make_state(seq: int, t_sim_s: float, m) -> StateSample:
+    theta, omega, u, torque, cmd_seq = m
+    return StateSample(
+        seq=seq,
+        t_sim_s=t_sim_s,
+        theta_rad=theta,
+        omega_rad_s=omega,
+        u_applied_v=u,
+        torque_v=torque,
+        cmd_seq_applied=cmd_seq,
+        t_cmd_rx_ns=NONE,
+        layout_version=LAYOUT_VERSION,
+    )
+
+
+MONITOR_LEAD_LIMIT = 4096
+PROGRESS_CHECK_EVERY = 512
+MONITOR_STALL_LIMIT_S = 2.0
+LOCKSTEP_TIMEOUT_S = 5.0
+
+
+def lockstep(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, with_monitor: bool) -> None:
+    """Publish state k, wait for the command answering it, apply it, advance one period."""
+    dt, steps, u_limit = s["run"]["dt_s"], s["run"]["steps"], s["limits"]["u_max_cmd_v"]
+    receive = ports.commands.receive
+    monitor_seq, monitor_alive = 0, with_monitor
+    cmd_rx_ns = NONE
+    pending_flags = 0
+    for k in range(steps):
+        if STOP[0]:
+            return
+        if monitor_alive and k % PROGRESS_CHECK_EVERY == 0:
+            monitor_alive, monitor_seq = wait_for_monitor(ports, k, monitor_seq)
+        t = k * dt
+        state = make_state(k, t, plant.read(k, t))
+        state.t_wake_ns = monotonic_ns()
+        state.t_cmd_rx_ns = cmd_rx_ns
+        state.flags |= pending_flags
+        pending_flags = 0
+        ports.publish(state)
+        sm.periods += 1
+        waited_from = time.monotonic()
+        polls = 0
+        while True:
+            sample = receive()
+            if sample is not None:
+                c = sample.payload().contents
+                seq, u = c.seq, c.u_v
+                ok = valid_command(c, u_limit)
+                del c, sample
+                if seq != k:
+                    sm.rejected += 1
+                    continue
+                cmd_rx_ns = monotonic_ns()
+                if not ok:
+                    # The answer to this state is unusable: zero volts for this period, flagged.
+                    sm.rejected += 1
+                    pending_flags |= INVALID_COMMAND | SAFE_OUTPUT
+                    u, seq = 0.0, NONE
+                break
+            polls += 1
+            if polls % 256 == 0:
+                if STOP[0]:
+                    return
+                if time.monotonic() - waited_from > LOCKSTEP_TIMEOUT_S:
+                    raise RunError(
+                        f"no command answered state {k} within {LOCKSTEP_TIMEOUT_S:g} s: "
+                        "the controller is gone (output set to 0 V)"
+                    )
+        plant.apply(u, seq, 0.0)
+        sm.applied += 1
+        sm.next_seq = k + 1
+
+
+def wait_for_monitor(ports: Ports, k: int, monitor_seq: int) -> tuple[bool, int]:
+    """Holds lockstep back while the monitor is more than MONITOR_LEAD_LIMIT states behind."""
+    last_progress = time.monotonic()
+    while True:
+        while (p := ports.progress.receive()) is not None:
+            seq = p.payload().contents.state_seq
+            del p
+            if seq > monitor_seq:
+                monitor_seq, last_progress = seq, time.monotonic()
+        if k < monitor_seq + MONITOR_LEAD_LIMIT:
+            return True, monitor_seq
+        if time.monotonic() - last_progress > MONITOR_STALL_LIMIT_S or STOP[0]:
+            print(f"{PROG}: the monitor stopped recording at state {monitor_seq}; lockstep goes on without it",
+                  file=sys.stderr)
+            return False, monitor_seq
+        time.sleep(0.0002)
+
+
+def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
+    """Wake on an absolute-deadline grid, publish, apply each command the moment it arrives."""
+    dt, steps, u_limit = s["run"]["dt_s"], s["run"]["steps"], s["limits"]["u_max_cmd_v"]
+    watchdog = s["loop"]["watchdog_periods"]
+    period_ns = max(1, round(dt * 1e9))
+    spin_ns = period_ns // 2  # poll for the answer at most half a period, then sleep
+    margin_ns = period_ns // 5  # sleep until this long before a deadline, then spin
+    receive = ports.commands.receive
+    start_ns = monotonic_ns() + 10 * period_ns
+    k, next_deadline = 0, start_ns
+    last_cmd_period, last_cmd_seq = None, None
+    cmd_rx_ns = NONE
+    pending_flags = 0
+    safe = True
+    while k < steps:
+        if STOP[0]:
+            return
+        deadline = next_deadline
+        if monotonic_ns() < deadline - margin_ns:
+            sleep_until_ns(deadline - margin_ns)
+        while (wake := monotonic_ns()) < deadline:
+            pass
+        late = wake - deadline
+        skipped = (late - 1) // period_ns if late > 0 else 0
+        next_deadline = deadline + (skipped + 1) * period_ns
+        if skipped:
+            sm.overrun_periods += skipped
+            k += skipped
+            sm.next_seq = k
+            if k >= steps:
+                break
+        t = k * dt
+        m = plant.read(k, t)
+        stale = (k >= watchdog) if last_cmd_period is None else (k - last_cmd_period > watchdog)
+        if stale and not safe:
+            # The watchdog: no fresh valid command for `watchdog_periods`. Zero volts now, and
+            # the state says so (read again: no time has passed, the output has changed).
+            plant.go_safe(0.0)
+            sm.watchdog_trips += 1
+            safe = True
+            m = plant.read(k, t)
+        state = make_state(k, t, m)
+        state.t_deadline_ns, state.t_wake_ns, state.t_cmd_rx_ns = deadline, wake, cmd_rx_ns
+        state.flags |= pending_flags
+        pending_flags = 0
+        if skipped:
+            state.flags |= OVERRUN
+        if stale:
+            state.flags |= STALE_COMMAND | SAFE_OUTPUT
+        ports.publish(state)
+        sm.periods += 1
+        cmd_rx_ns = NONE
+        spin_until = wake + spin_ns
+        last_look = next_deadline - period_ns // 10
+        looked_last = False
+        while True:
+            applied = False
+            while (sample := receive()) is not None:
+                c = sample.payload().contents
+                seq, u = c.seq, c.u_v
+                ok = valid_command(c, u_limit)
+                del c, sample
+                fresh = (last_cmd_seq is None or seq > last_cmd_seq) and seq <= k
+                if not fresh:
+                    sm.rejected += 1
+                    continue
+                now = monotonic_ns()
+                since_s = min((now - wake) * 1e-9, dt)
+                if not ok:
+                    # Never reaches the amplifier: zero volts from now, flagged. The watchdog
+                    # is not fed: only a valid command counts as fresh.
+                    sm.rejected += 1
+                    plant.go_safe(since_s)
+                    safe, last_cmd_seq = True, seq
+                    pending_flags |= INVALID_COMMAND | SAFE_OUTPUT
+                    continue
+                plant.apply(u, seq, since_s)
+                sm.applied += 1
+                last_cmd_seq, last_cmd_period, safe, applied = seq, k, False, True
+                if seq == k:
+                    cmd_rx_ns = now
+            if applied or looked_last:
+                break
+            if monotonic_ns() >= spin_until:
+                sleep_until_ns(last_look)
+                looked_last = True
+        k += 1
+        sm.next_seq = k
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", help="a built-in scenario name or a .toml file")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--axis", default="x", help="the service namespace {prefix}/{axis}/...")
+    p.add_argument("--prefix", default="servo")
+    p.add_argument("--duration", type=float, help="run length (s), overriding run.duration_s")
+    p.add_argument("--start-timeout", type=float, default=60.0, help="how long to wait for the peers (s)")
+    p.add_argument("--no-monitor", action="store_true", help="start without waiting for a monitor")
+    p.add_argument("--print-layout", action="store_true", help="print the ctypes sample layouts (for the contract test)")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as e:
+        return 2 if e.code else 0
+    if args.print_layout:
+        print(layout_text())
+        return 0
+    try:
+        if args.scenario is None:
+            raise InputError("--scenario is required")
+        s = load_scenario(args.scenario, args.duration)
+        if not (math.isfinite(args.start_timeout) and args.start_timeout > 0):
+            raise InputError(f"--start-timeout = {args.start_timeout} (must be finite and > 0)")
+        for field, value in (("axis", args.axis), ("prefix", args.prefix)):
+            if not value or any(c.isspace() for c in value):
+                raise InputError(f"--axis/--prefix: {field} {value!r} must be non-empty, without spaces")
+        if "/" in args.axis:
+            raise InputError(f"--axis/--prefix: axis {args.axis!r} must not contain '/'")
+    except InputError as e:
+        print(f"{PROG}: {e}", file=sys.stderr)
+        return 2
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _on_signal)
+    import iceoryx2 as iox2  # noqa: PLC0415 - after argument checks, so --help works without it
+
+    # Load iceoryx2's config quietly (no "No config file was loaded"), then warnings only.
+    if "IOX2_LOG_LEVEL" in os.environ:
+        iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+    else:
+        iox2.set_log_level(iox2.LogLevel.Error)
+        iox2.config.global_config()
+        iox2.set_log_level(iox2.LogLevel.Warn)
+
+    realtime_mode = args.mode == "realtime"
+    plant = ServoPlant(s)
+    sm = Summary()
+    ports = None
+    code = 0
+    try:
+        node = (
+            iox2.NodeBuilder.new()
+            .name(iox2.NodeName.new("servo-driver-py"))
+            .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+            .create(iox2.ServiceType.Ipc)
+        )
+        ports = Ports(iox2, node, args.prefix, args.axis)
+        ports.connect(not args.no_monitor, args.start_timeout)
+        refused = apply_rt(s, realtime_mode)
+        if refused:
+            print(f"{PROG}: real-time settings refused: {', '.join(refused)}", file=sys.stderr)
+        if realtime_mode:
+            realtime(plant, ports, s, sm)
+        else:
+            lockstep(plant, ports, s, sm, not args.no_monitor)
+    except InputError as e:
+        print(f"{PROG}: {e}", file=sys.stderr)
+        return 2
+    except RunError as e:
+        print(f"{PROG}: {e}", file=sys.stderr)
+        code = 1
+    except Exception as e:  # noqa: BLE001 - an iceoryx2 error: one line, exit 1
+        print(f"{PROG}: {type(e).__name__}: {e}", file=sys.stderr)
+        code = 1
+    # Shutdown: zero volts, then the END_OF_RUN state so the controller and monitor finish.
+    plant.go_safe(0.0)
+    if ports is not None and ports.states is not None:
+        last = sm.next_seq
+        t = last * s["run"]["dt_s"]
+        end = make_state(last, t, plant.read(last, t))
+        end.flags |= END_OF_RUN | SAFE_OUTPUT
+        end.t_wake_ns = monotonic_ns()
+        try:
+            ports.publish(end)
+        except Exception:  # noqa: BLE001 - best effort: the peers may be gone
+            pass
+        sm.periods += 1
+    if sm.rejected or sm.watchdog_trips:
+        print(
+            f"{PROG}: {sm.periods} periods, {sm.rejected} commands rejected, {sm.watchdog_trips} "
+            f"watchdog trips, {sm.overrun_periods} periods lost to overruns",
+            file=sys.stderr,
+        )
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

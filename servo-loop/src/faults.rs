@@ -1,0 +1,317 @@
+//! `servo-loop faults`: the fault-injection matrix of the test suite, run many times at random
+//! instants, with the figures a user quotes: worst time-to-safe in periods, rejects counted
+//! against injected, samples lost. Each run uses its own service prefix and output folder.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// `servo-loop faults` arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FaultsArgs {
+    /// Runs of each row (the kill rows at random instants).
+    #[arg(long, default_value_t = 100)]
+    pub runs: u32,
+    /// Folder for the runs' output (each run's folder is removed once read, unless it failed).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Service prefix; each run adds its own level.
+    #[arg(long, default_value = "servo-faults")]
+    pub prefix: String,
+}
+
+/// Why the matrix could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum FaultsRunError {
+    /// A binary is missing.
+    #[error("{0} not found beside servo-loop: build with `cargo build --release --workspace`")]
+    MissingBinary(&'static str),
+    /// A process could not be started or the folder written.
+    #[error("{what}: {source}")]
+    Io {
+        /// What failed.
+        what: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// At least one run broke its row's rule.
+    #[error("{0} of the runs broke the rule of their row (their folders are kept)")]
+    Failed(u32),
+}
+
+/// One row of the matrix.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Row {
+    KillController,
+    StopController,
+    KillPlantRestart,
+    KillMonitorRestart,
+    InjectNan,
+}
+
+const ROWS: [Row; 5] = [
+    Row::KillController,
+    Row::StopController,
+    Row::KillPlantRestart,
+    Row::KillMonitorRestart,
+    Row::InjectNan,
+];
+
+impl Row {
+    const fn name(self) -> &'static str {
+        match self {
+            Self::KillController => "SIGKILL controller",
+            Self::StopController => "SIGSTOP/SIGCONT controller",
+            Self::KillPlantRestart => "SIGKILL plant, restart it",
+            Self::KillMonitorRestart => "SIGKILL monitor, restart it",
+            Self::InjectNan => "NaN states (1 in 10, lockstep)",
+        }
+    }
+}
+
+/// The figures of one row over its runs.
+#[derive(Debug, Default, Clone, Copy)]
+struct Tally {
+    runs: u32,
+    failed: u32,
+    worst_time_to_safe: u64,
+    stale_with_output: u64,
+    injected: u64,
+    rejected: u64,
+    lost: u64,
+}
+
+struct Kid(Child);
+
+impl Drop for Kid {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+impl Kid {
+    fn signal(&self, sig: libc::c_int) {
+        if let Ok(pid) = libc::pid_t::try_from(self.0.id()) {
+            // SAFETY: kill has no memory preconditions; the pid is our live child.
+            unsafe { libc::kill(pid, sig) };
+        }
+    }
+
+    /// Waits at most `limit`; `true` if it exited successfully.
+    fn wait_ok(&mut self, limit: Duration) -> bool {
+        let until = Instant::now() + limit;
+        while Instant::now() < until {
+            if let Ok(Some(status)) = self.0.try_wait() {
+                return status.success();
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        false
+    }
+}
+
+struct Ctx {
+    bin: PathBuf,
+    rng: u64,
+}
+
+impl Ctx {
+    fn random_ms(&mut self, lo: u64, hi: u64) -> Duration {
+        self.rng ^= self.rng << 13;
+        self.rng ^= self.rng >> 7;
+        self.rng ^= self.rng << 17;
+        Duration::from_millis(lo + self.rng % (hi - lo))
+    }
+
+    fn spawn(&self, name: &str, args: &[&str], logs: &Path) -> Result<Kid, FaultsRunError> {
+        let io = |source| FaultsRunError::Io { what: format!("cannot start {name}"), source };
+        let err = std::fs::File::create(logs.join(format!("{name}-{}.err", logs_count(logs)))).map_err(io)?;
+        Command::new(self.bin.join(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(err)
+            .spawn()
+            .map(Kid)
+            .map_err(io)
+    }
+}
+
+fn logs_count(dir: &Path) -> usize {
+    std::fs::read_dir(dir).map(|d| d.count()).unwrap_or(0)
+}
+
+fn read_report(out: &Path) -> Option<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).ok()?).ok()
+}
+
+fn counter(r: &serde_json::Value, key: &str) -> u64 {
+    r["counters"][key].as_u64().unwrap_or(0)
+}
+
+const LIMIT: Duration = Duration::from_secs(60);
+
+/// One run of `row`; returns whether it kept the row's rule, adding its figures to `tally`.
+fn run_once(
+    ctx: &mut Ctx,
+    row: Row,
+    dir: &Path,
+    prefix: &str,
+    tally: &mut Tally,
+) -> Result<bool, FaultsRunError> {
+    let out = dir.join("out");
+    let out_s = out.to_string_lossy().into_owned();
+    let base = |mode: &'static str, duration: &'static str| {
+        vec!["--scenario", "paper-adaptive", "--mode", mode, "--duration", duration, "--prefix", prefix]
+    };
+    fn monitor_args<'a>(args: &[&'a str], out: &'a str) -> Vec<&'a str> {
+        [args, &["--out", out, "--trace-every", "100"]].concat()
+    }
+    let ok = match row {
+        Row::KillController | Row::StopController => {
+            let args = base("realtime", "2");
+            let mut m = ctx.spawn("monitor", &monitor_args(&args, &out_s), dir)?;
+            let mut c = ctx.spawn("controller", &args, dir)?;
+            let mut p = ctx.spawn("plant-sim", &args, dir)?;
+            std::thread::sleep(ctx.random_ms(300, 1200));
+            if row == Row::KillController {
+                c.signal(libc::SIGKILL);
+            } else {
+                c.signal(libc::SIGSTOP);
+                std::thread::sleep(ctx.random_ms(20, 300));
+                c.signal(libc::SIGCONT);
+            }
+            let (p_ok, m_ok) = (p.wait_ok(LIMIT), m.wait_ok(LIMIT));
+            let c_ok = row == Row::KillController || c.wait_ok(LIMIT);
+            let r = read_report(&out);
+            let safe = r.as_ref().is_some_and(|r| {
+                tally.worst_time_to_safe =
+                    tally.worst_time_to_safe.max(counter(r, "worst_time_to_safe_periods"));
+                tally.stale_with_output += counter(r, "stale_states_with_output");
+                tally.lost += counter(r, "lost_samples");
+                let worst = counter(r, "worst_time_to_safe_periods");
+                (1..=4).contains(&worst) && counter(r, "stale_states_with_output") == 0
+            });
+            p_ok && m_ok && c_ok && safe
+        }
+        Row::KillPlantRestart => {
+            let args = base("realtime", "30");
+            let mut m = ctx.spawn("monitor", &monitor_args(&args, &out_s), dir)?;
+            let mut c = ctx.spawn("controller", &args, dir)?;
+            let p = ctx.spawn("plant-sim", &args, dir)?;
+            std::thread::sleep(ctx.random_ms(300, 1200));
+            p.signal(libc::SIGKILL);
+            drop(p);
+            let mut p2 = ctx.spawn("plant-sim", &base("realtime", "0.5"), dir)?;
+            let all = p2.wait_ok(LIMIT) && c.wait_ok(LIMIT) && m.wait_ok(LIMIT);
+            let r = read_report(&out);
+            all && r.is_some_and(|r| {
+                tally.lost += counter(&r, "lost_samples");
+                counter(&r, "driver_restarts") == 1 && counter(&r, "stale_state_commands") >= 1
+            })
+        }
+        Row::KillMonitorRestart => {
+            let args = base("realtime", "2");
+            let m = ctx.spawn("monitor", &monitor_args(&args, &out_s), dir)?;
+            let mut c = ctx.spawn("controller", &args, dir)?;
+            let mut p = ctx.spawn("plant-sim", &args, dir)?;
+            std::thread::sleep(ctx.random_ms(300, 1000));
+            m.signal(libc::SIGKILL);
+            drop(m);
+            let out2 = dir.join("out2");
+            let mut m2 = ctx.spawn("monitor", &monitor_args(&args, &out2.to_string_lossy()), dir)?;
+            let all = p.wait_ok(LIMIT) && c.wait_ok(LIMIT) && m2.wait_ok(LIMIT);
+            let r = read_report(&out2);
+            all && r.is_some_and(|r| {
+                tally.lost += counter(&r, "lost_samples");
+                r["steps"].as_u64().unwrap_or(0) > 0 && counter(&r, "stale_states_with_output") == 0
+            })
+        }
+        Row::InjectNan => {
+            let args = base("lockstep", "1");
+            let mut m = ctx.spawn("monitor", &monitor_args(&args, &out_s), dir)?;
+            let mut c = ctx.spawn("controller", &args, dir)?;
+            let mut p = ctx.spawn(
+                "plant-sim",
+                &[&args[..], &["--inject", "nan", "--inject-every", "10"]].concat(),
+                dir,
+            )?;
+            let all = p.wait_ok(LIMIT) && c.wait_ok(LIMIT) && m.wait_ok(LIMIT);
+            tally.injected += 1_000;
+            let r = read_report(&out);
+            all && r.is_some_and(|r| {
+                let rejected = counter(&r, "rejected_samples");
+                tally.rejected += rejected;
+                rejected == 1_000 && counter(&r, "invalid_state_commands") == 1_000
+            })
+        }
+    };
+    Ok(ok)
+}
+
+/// Runs the matrix and prints the table. Fails (exit 1) if any run broke its row's rule.
+pub fn run(args: &FaultsArgs) -> Result<(), FaultsRunError> {
+    let bin = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."));
+    for name in ["plant-sim", "controller", "monitor"] {
+        if !bin.join(name).is_file() {
+            return Err(FaultsRunError::MissingBinary(name));
+        }
+    }
+    let seed =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(1, |d| d.as_nanos() as u64)
+            | 1;
+    let mut ctx = Ctx { bin, rng: seed };
+    let mut failed = 0;
+    println!(
+        "{:<32} {:>5} {:>7} {:>15} {:>16} {:>17} {:>8}",
+        "fault", "runs", "failed", "worst to-safe", "stale with volts", "rejected/injected", "lost"
+    );
+    for row in ROWS {
+        let mut tally = Tally::default();
+        for i in 0..args.runs {
+            let dir = args.out.join(format!("{row:?}-{i}"));
+            std::fs::create_dir_all(&dir).map_err(|source| FaultsRunError::Io {
+                what: format!("cannot create {}", dir.display()),
+                source,
+            })?;
+            let prefix = format!("{}/{row:?}-{i}-{}", args.prefix, std::process::id());
+            let ok = run_once(&mut ctx, row, &dir, &prefix, &mut tally)?;
+            tally.runs += 1;
+            if ok {
+                let _ = std::fs::remove_dir_all(&dir);
+            } else {
+                tally.failed += 1;
+            }
+        }
+        failed += tally.failed;
+        let to_safe = match row {
+            Row::KillController | Row::StopController => format!("{} periods", tally.worst_time_to_safe),
+            _ => "-".to_owned(),
+        };
+        let rejects = if tally.injected > 0 {
+            format!("{}/{}", tally.rejected, tally.injected)
+        } else {
+            "-".to_owned()
+        };
+        println!(
+            "{:<32} {:>5} {:>7} {:>15} {:>16} {:>17} {:>8}",
+            row.name(),
+            tally.runs,
+            tally.failed,
+            to_safe,
+            tally.stale_with_output,
+            rejects,
+            tally.lost
+        );
+    }
+    if failed > 0 {
+        return Err(FaultsRunError::Failed(failed));
+    }
+    Ok(())
+}

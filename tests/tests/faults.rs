@@ -1,0 +1,249 @@
+//! Faults across real processes (issue: watchdogs, dead and hung peers, bad samples,
+//! restarts). Each test starts the three processes by hand with its own service prefix, makes
+//! the fault happen at a moment chosen from the clock (not a fixed one), and checks what the
+//! record shows. Conditions are awaited with deadlines; no wall-clock figure is asserted.
+
+use servo_tests::{report, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// One loop started by hand: monitor (trace of every step), controller, plant-sim.
+struct Loop {
+    dir: PathBuf,
+    out: PathBuf,
+    prefix: String,
+    monitor: Proc,
+    controller: Proc,
+    plant: Proc,
+}
+
+fn logs(dir: &Path, tag: &str) -> PathBuf {
+    let d = dir.join(tag);
+    std::fs::create_dir_all(&d).expect("log dir");
+    d
+}
+
+fn common_args<'a>(mode: &'a str, duration: &'a str, prefix: &'a str) -> Vec<&'a str> {
+    vec!["--scenario", "paper-adaptive", "--mode", mode, "--duration", duration, "--prefix", prefix]
+}
+
+impl Loop {
+    fn start(test: &str, mode: &str, duration: &str, plant_extra: &[&str]) -> Self {
+        let dir = temp_dir(test);
+        let out = dir.join("out");
+        let prefix = unique_prefix(test);
+        let args = common_args(mode, duration, &prefix);
+        let out_s = out.to_str().expect("utf-8 path");
+        let monitor = Proc::spawn(
+            "monitor",
+            &[&args[..], &["--out", out_s, "--trace-every", "1"]].concat(),
+            &logs(&dir, "m"),
+        );
+        let controller = Proc::spawn("controller", &args, &logs(&dir, "c"));
+        let plant = Proc::spawn("plant-sim", &[&args[..], plant_extra].concat(), &logs(&dir, "p"));
+        Self { dir, out, prefix, monitor, controller, plant }
+    }
+
+    /// Rows the monitor has flushed to trace.csv so far (it flushes every second).
+    fn rows(&self) -> usize {
+        std::fs::read_to_string(self.out.join("trace.csv"))
+            .map(|t| t.lines().count().saturating_sub(1))
+            .unwrap_or(0)
+    }
+
+    /// Waits until the monitor has flushed more than `n` rows.
+    fn wait_rows(&self, n: usize) {
+        assert!(wait_for(RUN_LIMIT, || self.rows() > n), "the loop never recorded {n} rows");
+    }
+
+    fn stderr(&self, tag: &str, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join(tag).join(format!("{name}.err"))).unwrap_or_default()
+    }
+}
+
+/// A moment "at random": some hundreds of rows into the run, from the clock's nanoseconds.
+fn random_rows() -> usize {
+    let nanos =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
+    2_000 + (nanos as usize % 5_000)
+}
+
+/// The `u` column of trace.csv, with `t`.
+fn applied_u(out: &Path) -> Vec<(f64, f64)> {
+    let text = std::fs::read_to_string(out.join("trace.csv")).expect("trace.csv");
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((f.first()?.parse().ok()?, f.get(6)?.parse().ok()?))
+        })
+        .collect()
+}
+
+#[test]
+fn killing_the_controller_puts_the_plant_at_zero_volts_within_four_periods() {
+    let mut lp = Loop::start("kill-controller", "realtime", "3", &[]);
+    lp.wait_rows(random_rows());
+    lp.controller.signal(libc::SIGKILL);
+    assert!(lp.plant.wait(RUN_LIMIT).success(), "plant: {}", lp.stderr("p", "plant-sim"));
+    assert!(lp.monitor.wait(RUN_LIMIT).success(), "monitor: {}", lp.stderr("m", "monitor"));
+    let r = report(&lp.out);
+    let c = &r["counters"];
+    assert!(c["stale_command_states"].as_u64().unwrap() > 100, "the plant flagged the stale command: {c}");
+    let worst = c["worst_time_to_safe_periods"].as_u64().unwrap();
+    assert!((1..=4).contains(&worst), "zero volts {worst} periods after the last command: {c}");
+    assert_eq!(c["stale_states_with_output"], 0, "every stale state shows 0 V: {c}");
+    // And the trace agrees: the run's tail is at zero volts.
+    let u = applied_u(&lp.out);
+    assert!(u.iter().rev().take(1_000).all(|&(_, u)| u == 0.0), "the last 1000 rows are at 0 V");
+}
+
+#[test]
+fn killing_the_plant_makes_the_controller_publish_only_safe_commands_and_a_new_plant_resumes() {
+    let mut lp = Loop::start("kill-plant", "realtime", "30", &[]);
+    lp.wait_rows(random_rows());
+    lp.plant.signal(libc::SIGKILL);
+    let _ = lp.plant.wait(RUN_LIMIT);
+    // A new plant on the same services, no clean-up by hand: it finds the controller and the
+    // monitor, runs 1 s and ends the run.
+    let args = common_args("realtime", "1", &lp.prefix);
+    let mut plant2 = Proc::spawn("plant-sim", &args, &logs(&lp.dir, "p2"));
+    assert!(plant2.wait(RUN_LIMIT).success(), "restarted plant: {}", lp.stderr("p2", "plant-sim"));
+    assert!(lp.controller.wait(RUN_LIMIT).success(), "controller: {}", lp.stderr("c", "controller"));
+    assert!(lp.monitor.wait(RUN_LIMIT).success(), "monitor: {}", lp.stderr("m", "monitor"));
+    let ctl = lp.stderr("c", "controller");
+    assert!(ctl.contains("the driver restarted"), "the controller saw the restart: {ctl}");
+    let r = report(&lp.out);
+    let c = &r["counters"];
+    assert!(c["stale_state_commands"].as_u64().unwrap() >= 1, "the controller went safe: {c}");
+    assert_eq!(c["driver_restarts"], 1, "{c}");
+    // The restarted plant's second is recorded and driven to its end.
+    let u = applied_u(&lp.out);
+    assert!(
+        u.iter().rev().take(2_000).filter(|&&(_, u)| u != 0.0).count() > 1_000,
+        "driven after the restart"
+    );
+    assert_eq!(c["stale_states_with_output"], 0, "{c}");
+}
+
+#[test]
+fn a_stopped_controller_is_a_dead_one_until_it_continues() {
+    let mut lp = Loop::start("stop-controller", "realtime", "4", &[]);
+    let at = random_rows();
+    lp.wait_rows(at);
+    lp.controller.signal(libc::SIGSTOP);
+    // Stopped for at least one more flush of the monitor (a second of the loop).
+    lp.wait_rows(at + 10_000);
+    lp.controller.signal(libc::SIGCONT);
+    assert!(lp.plant.wait(RUN_LIMIT).success());
+    assert!(lp.controller.wait(RUN_LIMIT).success(), "controller: {}", lp.stderr("c", "controller"));
+    assert!(lp.monitor.wait(RUN_LIMIT).success());
+    let c = report(&lp.out)["counters"].clone();
+    assert!((1..=4).contains(&c["worst_time_to_safe_periods"].as_u64().unwrap()), "{c}");
+    assert_eq!(c["stale_states_with_output"], 0, "{c}");
+    // Recovered: the end of the run is driven again.
+    let u = applied_u(&lp.out);
+    assert!(
+        u.iter().rev().take(2_000).filter(|&&(_, u)| u != 0.0).count() > 1_000,
+        "the loop resumed after SIGCONT"
+    );
+}
+
+#[test]
+fn a_stopped_plant_makes_the_controller_safe_and_the_loop_recovers() {
+    let mut lp = Loop::start("stop-plant", "realtime", "4", &[]);
+    let at = random_rows();
+    lp.wait_rows(at);
+    lp.plant.signal(libc::SIGSTOP);
+    // The fault itself is a hang of a given length, not a synchronisation: 300 ms stopped.
+    std::thread::sleep(Duration::from_millis(300));
+    lp.plant.signal(libc::SIGCONT);
+    assert!(lp.plant.wait(RUN_LIMIT).success());
+    assert!(lp.controller.wait(RUN_LIMIT).success());
+    assert!(lp.monitor.wait(RUN_LIMIT).success());
+    let r = report(&lp.out);
+    let c = &r["counters"];
+    assert!(c["stale_state_commands"].as_u64().unwrap() >= 1, "the controller flagged the hung plant: {c}");
+    assert!(c["lost_samples"].as_u64().unwrap() > 1_000, "the hang shows as lost periods: {c}");
+    let u = applied_u(&lp.out);
+    assert!(
+        u.iter().rev().take(2_000).filter(|&&(_, u)| u != 0.0).count() > 1_000,
+        "driven again at the end"
+    );
+}
+
+#[test]
+fn killing_the_monitor_leaves_a_readable_trace_and_a_new_monitor_records_again() {
+    let mut lp = Loop::start("kill-monitor", "realtime", "6", &[]);
+    lp.wait_rows(random_rows());
+    lp.monitor.signal(libc::SIGKILL);
+    let _ = lp.monitor.wait(RUN_LIMIT);
+    // What it flushed is a well-formed trace: header, complete rows of 12 numbers.
+    let text = std::fs::read_to_string(lp.out.join("trace.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("t,theta,theta_d,e,s,w,u,torque,j_hat,b_hat,d_plus_hat,d_minus_hat"));
+    let rows: Vec<&str> = lines.collect();
+    assert!(rows.len() > 1_000);
+    for row in &rows[..rows.len() - 1] {
+        assert_eq!(row.split(',').filter(|f| f.parse::<f64>().is_ok()).count(), 12, "{row}");
+    }
+    let out2 = lp.dir.join("out2");
+    let args = common_args("realtime", "6", &lp.prefix);
+    let mut monitor2 = Proc::spawn(
+        "monitor",
+        &[&args[..], &["--out", out2.to_str().unwrap()]].concat(),
+        &logs(&lp.dir, "m2"),
+    );
+    assert!(lp.plant.wait(RUN_LIMIT).success(), "the loop ran on: {}", lp.stderr("p", "plant-sim"));
+    assert!(lp.controller.wait(RUN_LIMIT).success());
+    assert!(monitor2.wait(RUN_LIMIT).success(), "new monitor: {}", lp.stderr("m2", "monitor"));
+    let r = report(&out2);
+    assert!(r["steps"].as_u64().unwrap() > 0, "the new monitor recorded: {r}");
+    // (Stale-command spells may show even here: the tests share two cores with other loops,
+    // and a controller starved for 3 periods is exactly what the watchdog is for.)
+    assert_eq!(r["counters"]["stale_states_with_output"], 0, "{r}");
+}
+
+fn injected(kind: &str, duration: &str, every: u64) {
+    let every_s = every.to_string();
+    let mut lp = Loop::start(
+        &format!("inject-{kind}"),
+        "lockstep",
+        duration,
+        &["--inject", kind, "--inject-every", &every_s],
+    );
+    assert!(lp.plant.wait(RUN_LIMIT).success(), "{}", lp.stderr("p", "plant-sim"));
+    assert!(lp.controller.wait(RUN_LIMIT).success());
+    assert!(lp.monitor.wait(RUN_LIMIT).success());
+    let steps: u64 = (duration.parse::<f64>().unwrap() * 1e4).round() as u64;
+    let expected = steps / every;
+    let plant = lp.stderr("p", "plant-sim");
+    assert!(plant.contains(&format!("{expected} states injected")), "{kind}: {plant}");
+    let r = report(&lp.out);
+    let c = &r["counters"];
+    assert_eq!(
+        c["rejected_samples"].as_u64().unwrap(),
+        expected,
+        "{kind}: the monitor rejected each one: {c}"
+    );
+    assert_eq!(
+        c["invalid_state_commands"].as_u64().unwrap(),
+        expected,
+        "{kind}: the controller answered each safe: {c}"
+    );
+    for (t, u) in applied_u(&lp.out) {
+        assert!(u.is_finite() && u.abs() <= 10.0, "{kind}: u = {u} at t = {t}");
+    }
+    assert!(r["tracking"]["max_abs_e"].as_f64().unwrap().is_finite());
+}
+
+#[test]
+fn ten_thousand_nan_states_are_each_rejected_and_counted() {
+    injected("nan", "10", 10);
+}
+
+#[test]
+fn infinite_and_out_of_range_states_are_each_rejected_and_counted() {
+    injected("inf", "1", 7);
+    injected("out-of-range", "1", 13);
+}

@@ -119,9 +119,13 @@ impl Recorder {
         // The previous state never got its command: the plant held the last one.
         if let Some(unanswered) = self.current.take() {
             self.counters.unanswered_states += 1;
-            if let Some(held) = self.last_cmd {
-                self.pending = Some((unanswered, held));
-            }
+            // Before any command, the driver held zero volts.
+            let held = self.last_cmd.unwrap_or(CommandSample {
+                seq: unanswered.seq,
+                t_sim_s: unanswered.t_sim_s,
+                ..CommandSample::zeroed()
+            });
+            self.pending = Some((unanswered, held));
         }
         if let Some((ps, pc)) = self.pending.take() {
             // What the amplifier put out over [t_k, t_k+1) — or across a gap of lost periods, in

@@ -28,6 +28,17 @@ struct Stats {
     sum_u2: f64,
 }
 
+/// `max` that keeps a NaN: `f64::max` drops it, which would report a diverged run's max |e|
+/// as the last finite value (or 0).
+#[inline]
+fn nan_max(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
 /// See the module docs.
 #[derive(Debug)]
 pub struct Recorder {
@@ -235,11 +246,11 @@ impl Recorder {
         let st = &mut self.stats;
         st.rows += 1;
         let abs_e = e.abs();
-        st.max_abs_e = st.max_abs_e.max(abs_e);
+        st.max_abs_e = nan_max(st.max_abs_e, abs_e);
         st.sum_e2 += e * e;
         if k >= self.late_from_step {
             st.late_rows += 1;
-            st.max_abs_e_late = st.max_abs_e_late.max(abs_e);
+            st.max_abs_e_late = nan_max(st.max_abs_e_late, abs_e);
             st.sum_e2_late += e * e;
         }
         if abs_e >= self.settle_band_rad || abs_e.is_nan() {

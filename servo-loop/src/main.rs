@@ -154,7 +154,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::Sim { scenario, out, trace_every } => {
             let scenario = load(&scenario)?;
-            let (recorder, report) = servo_loop::sim::simulate(&scenario, trace_every);
+            let (recorder, report) = servo_loop::sim::try_simulate(&scenario, trace_every)
+                .map_err(|e| Failure::Input(e.to_string()))?;
             monitor::output::write_run(&out, &recorder, &report)
                 .map_err(|e| Failure::Runtime(e.to_string()))?;
             print!("{}", report.summary());

@@ -419,10 +419,15 @@ fn resolve(name: &str, keys: &[String]) -> Result<Vec<String>, StudyInputError> 
         [one] => Ok(vec![(*one).clone()]),
         [] => {
             let last = name.rsplit('.').next().unwrap_or(name);
-            let close: Vec<&str> = keys
+            let near = |candidate: &str| {
+                let leaf = candidate.rsplit('.').next().unwrap_or(candidate);
+                edit_distance(leaf, last) <= 2 || (last.len() >= 3 && leaf.contains(last))
+            };
+            let close: Vec<&str> = ALIASES
                 .iter()
-                .filter(|k| k.contains(last) || last.contains(k.rsplit('.').next().unwrap_or("")))
-                .map(String::as_str)
+                .map(|(a, _)| *a)
+                .filter(|a| near(a))
+                .chain(keys.iter().map(String::as_str).filter(|k| near(k)))
                 .take(6)
                 .collect();
             let aliases: Vec<&str> = ALIASES.iter().map(|(a, _)| *a).collect();
@@ -441,6 +446,22 @@ fn resolve(name: &str, keys: &[String]) -> Result<Vec<String>, StudyInputError> 
             hint: format!("ambiguous: {}", many.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")),
         }),
     }
+}
+
+/// Levenshtein distance (for "did you mean").
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diagonal = row[0];
+        row[0] = i + 1;
+        for (j, cb) in b.iter().enumerate() {
+            let above = row[j + 1];
+            row[j + 1] = (above + 1).min(row[j] + 1).min(diagonal + usize::from(ca != *cb));
+            diagonal = above;
+        }
+    }
+    row[b.len()]
 }
 
 /// Rounds away the last bits of `a + i·step` (0.1 + 2·0.1 = 0.30000000000000004 → 0.3).
@@ -1246,7 +1267,9 @@ mod tests {
         assert_eq!(Axis::parse("gamma=1", &b).unwrap().keys.len(), 2);
         assert_eq!(Axis::parse("u_max=0.8", &b).unwrap().values, [Value::Float(0.8)]);
         let e = Axis::parse("lambdaa=5", &b).unwrap_err().to_string();
-        assert!(e.contains("lambdaa"), "{e}");
+        assert!(e.contains("lambdaa") && e.contains("did you mean lambda?"), "{e}");
+        let e = Axis::parse("sigma=5", &b).unwrap_err().to_string();
+        assert!(e.contains("controller.sigma_k"), "{e}");
         let e = Axis::parse("controller.lamda_per_s=5", &b).unwrap_err().to_string();
         assert!(e.contains("lambda_per_s"), "suggests the right key: {e}");
         assert!(matches!(Axis::parse("law=pid", &b), Err(StudyInputError::Value { .. })));

@@ -91,11 +91,14 @@ fn a_run_is_deterministic_to_the_bit() {
 
 #[test]
 fn a_diverging_setting_shows_in_the_figures_not_as_a_crash() {
-    // INTERPRETATION #1: the Euler d̂ law is unstable for |s_Δ| > 2/(dt·Γ·k); λ = 40 starts far beyond.
+    // INTERPRETATION #1: the Euler d^ law is unstable while |s_D| > 2/(dt*G*k) = 40; with
+    // lambda = 100, s(0) = 3.5 + 2*lambda starts far beyond it. (The boundary in lambda is not a
+    // clean threshold: some values between 25 and 100 recover.)
     let mut f = ScenarioFile::builtin("paper-adaptive").unwrap();
-    f.controller.lambda_per_s = 40.0;
+    f.controller.lambda_per_s = 100.0;
     f.run.duration_s = 0.5;
     let (_, report) = simulate(&Scenario::validate(f).unwrap(), 10);
-    let e = report.tracking.max_abs_e.unwrap();
-    assert!(e.is_nan() || e >= 1.0, "expected divergence, max |e| = {e}");
+    // Not e(0) = 2: the second half of the run, where a converging loop is at 1e-4 rad.
+    let late = report.tracking.max_abs_e_late.unwrap_or(f64::NAN);
+    assert!(late.is_nan() || late >= 1.0, "expected divergence, late max |e| = {late}");
 }

@@ -11,6 +11,34 @@ use servo_loop::sim::{simulate, try_simulate, DelaySource, DelayTable, DelayedLo
 use servo_loop::study::{csv, plan, run_plan, write, Status, StudyOptions, StudyOutcome};
 use std::path::PathBuf;
 
+/// Counts this thread's allocations (the tests of this binary run on threads of their own).
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+unsafe impl std::alloc::GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        unsafe { std::alloc::System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(std::cell::Cell::get)
+}
+
 fn short(name: &str, duration_s: f64) -> ScenarioFile {
     let mut f = ScenarioFile::builtin(name).unwrap();
     f.run.duration_s = duration_s;
@@ -261,5 +289,30 @@ fn a_seeded_delay_from_a_recorded_log_gives_the_same_run_twice() {
     let results = run_plan(&plan, 2, &|_| {});
     assert_eq!(results[0].report.tracking, ra.tracking);
     assert_eq!(results[0].rows.len(), 0, "a grid keeps no trace");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_delayed_loop_does_not_allocate_per_step() {
+    let dir = temp_dir("hlog-alloc");
+    let table = std::sync::Arc::new(DelayTable::read_hlog(&monitor_hlog(&dir)).unwrap());
+    let s = Scenario::builtin("paper-adaptive").unwrap();
+    let before = allocations();
+    drop(std::hint::black_box(vec![1u8; 64]));
+    assert!(allocations() > before, "the counter counts");
+    let sources = [
+        DelaySource::Fixed(30_000),
+        DelaySource::Fixed(250_000),
+        DelaySource::Fixed(100_000_000), // the longest delay: 1000 periods in flight
+        DelaySource::Drawn { table, rng: servo_loop::sim::SplitMix64::new(1) },
+    ];
+    for source in sources {
+        let what = format!("{source:?}").chars().take(40).collect::<String>();
+        let mut run = DelayedLoop::new(&s, source, 10);
+        let before = allocations();
+        run.run();
+        assert_eq!(allocations() - before, 0, "{what}: allocations in 100 000 steps");
+        assert_eq!(run.recorder().steps(), 100_000);
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

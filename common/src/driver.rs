@@ -80,6 +80,41 @@ pub struct DriverOptions {
     pub inject: Option<Injection>,
 }
 
+impl DriverOptions {
+    /// The options every driver process derives from its scenario and `LoopArgs`: the period,
+    /// length, watchdog and limits of the scenario, and its `[rt]` plant core and mlockall —
+    /// SCHED_FIFO in realtime only, since a lockstep loop spins and the kernel throttles a
+    /// spinning FIFO thread. No fault injection; set `inject` after if wanted.
+    pub fn from_scenario(
+        node_name: &str,
+        scenario: &crate::config::Scenario,
+        names: ServiceNames,
+        args: &crate::cli::LoopArgs,
+        wait_for_monitor: bool,
+    ) -> Self {
+        let rt = scenario.rt();
+        let realtime = args.mode == Mode::Realtime;
+        Self {
+            node_name: node_name.to_owned(),
+            mode: args.mode,
+            names,
+            steps: scenario.steps(),
+            dt_s: scenario.dt_s(),
+            watchdog_periods: scenario.loop_config().watchdog_periods,
+            wait_for_monitor,
+            start_timeout: args.start_timeout(),
+            lockstep_timeout: Duration::from_secs(5),
+            rt: RtSettings {
+                core: rt.plant_core,
+                fifo_priority: (realtime && rt.fifo_priority > 0).then_some(rt.fifo_priority),
+                lock_memory: rt.lock_memory,
+            },
+            u_limit_v: scenario.limits().u_max_cmd_v,
+            inject: None,
+        }
+    }
+}
+
 /// What [`Injection`] puts in a state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FaultKind {

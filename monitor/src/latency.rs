@@ -94,7 +94,9 @@ pub struct LatencySet {
     first_wall: Option<SystemTime>,
 }
 
-fn histogram() -> Histogram<u64> {
+/// A histogram with the loop's bounds (1 ns to [`MAX_TRACKABLE_NS`], 3 significant digits),
+/// shared by the recorder and the benchmarks so every figure is binned alike.
+pub fn histogram() -> Histogram<u64> {
     // Bounds are constants that hdrhistogram accepts (1 ≤ low, high ≥ 2·low, sigfig ≤ 5).
     Histogram::new_with_bounds(1, MAX_TRACKABLE_NS, 3).expect("constant histogram bounds are valid")
 }

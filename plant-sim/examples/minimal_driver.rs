@@ -14,12 +14,10 @@
 //! ```
 
 use clap::Parser;
-use common::cli::{LoopArgs, Mode};
+use common::cli::LoopArgs;
 use common::driver::{run_driver, Driver, DriverOptions, DriverRunError, Measurement};
-use common::rt::RtSettings;
 use common::service::ServiceOpenError;
 use std::process::ExitCode;
-use std::time::Duration;
 
 /// A DC motor without a deadzone: inertia `j`, viscous friction `b` (the paper's units, V).
 struct FirstOrderMotor {
@@ -96,26 +94,8 @@ fn main() -> ExitCode {
         last_read_seq: 0,
         since_read_s: 0.0,
     };
-    let (rt, realtime) = (scenario.rt(), args.common.mode == Mode::Realtime);
     let opts = DriverOptions {
-        node_name: "minimal-driver".into(),
-        mode: args.common.mode,
-        names,
-        steps: scenario.steps(),
-        dt_s: scenario.dt_s(),
-        watchdog_periods: scenario.loop_config().watchdog_periods,
-        wait_for_monitor: !args.no_monitor,
-        start_timeout: args.common.start_timeout(),
-        lockstep_timeout: Duration::from_secs(5),
-        // As plant-sim: the scenario's core and mlockall, SCHED_FIFO in realtime only (a
-        // lockstep loop spins, and the kernel throttles a spinning FIFO thread).
-        rt: RtSettings {
-            core: rt.plant_core,
-            fifo_priority: (realtime && rt.fifo_priority > 0).then_some(rt.fifo_priority),
-            lock_memory: rt.lock_memory,
-        },
-        u_limit_v: scenario.limits().u_max_cmd_v,
-        inject: None,
+        ..DriverOptions::from_scenario("minimal-driver", &scenario, names, &args.common, !args.no_monitor)
     };
     match run_driver(&mut motor, &opts) {
         Ok(_) => ExitCode::SUCCESS,

@@ -4,11 +4,9 @@
 use clap::Parser;
 use common::cli::LoopArgs;
 use common::driver::{run_driver, DriverOptions, DriverRunError, FaultKind, Injection};
-use common::rt::RtSettings;
 use common::service::ServiceOpenError;
 use plant_sim::EmulatedDriver;
 use std::process::ExitCode;
-use std::time::Duration;
 
 /// Counts allocations, so a run can prove its loop makes none (`common::alloc_count`).
 #[global_allocator]
@@ -78,26 +76,9 @@ fn main() -> ExitCode {
         }
     }
     common::stop::install();
-    let rt = scenario.rt();
-    let realtime = args.common.mode == common::cli::Mode::Realtime;
     let opts = DriverOptions {
-        node_name: "plant-sim".into(),
-        mode: args.common.mode,
-        names,
-        steps: scenario.steps(),
-        dt_s: scenario.dt_s(),
-        watchdog_periods: scenario.loop_config().watchdog_periods,
-        wait_for_monitor: !args.no_monitor,
-        start_timeout: args.common.start_timeout(),
-        lockstep_timeout: Duration::from_secs(5),
-        rt: RtSettings {
-            core: rt.plant_core,
-            // A lockstep loop spins all the time: under SCHED_FIFO the kernel would throttle it.
-            fifo_priority: (realtime && rt.fifo_priority > 0).then_some(rt.fifo_priority),
-            lock_memory: rt.lock_memory,
-        },
-        u_limit_v: scenario.limits().u_max_cmd_v,
         inject,
+        ..DriverOptions::from_scenario("plant-sim", &scenario, names, &args.common, !args.no_monitor)
     };
     let mut driver = EmulatedDriver::new(&scenario);
     let code = match run_driver(&mut driver, &opts) {

@@ -7,11 +7,7 @@ use serde::{Deserialize, Serialize};
 /// Highest value a bench histogram tracks (60 s, as the loop's).
 pub const MAX_TRACKABLE_NS: u64 = monitor::latency::MAX_TRACKABLE_NS;
 
-/// A histogram with the loop's bounds.
-pub fn histogram() -> Histogram<u64> {
-    // Constant bounds hdrhistogram accepts (1 ≤ low, high ≥ 2·low, sigfig ≤ 5).
-    Histogram::new_with_bounds(1, MAX_TRACKABLE_NS, 3).expect("constant histogram bounds are valid")
-}
+pub use monitor::latency::histogram;
 
 /// Records `ns` (clamped into the histogram's range). No allocation.
 #[inline]

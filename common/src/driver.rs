@@ -420,7 +420,8 @@ fn realtime<D: Driver>(
             return Ok(());
         }
         let tick = clock.wait(strategy);
-        if tick.overrun_periods > 0 {
+        // The first state is seq 0 whatever start-up cost: there is nothing to catch up yet.
+        if tick.overrun_periods > 0 && summary.periods > 0 {
             summary.overrun_periods += tick.overrun_periods;
             k += tick.overrun_periods;
             summary.next_seq = k;

@@ -173,7 +173,10 @@ fn run(
             break;
         }
         let tick = clock.wait(strategy);
-        k += tick.overrun_periods;
+        // As run_driver: the first state is seq 0, whatever start-up cost.
+        if k > 0 {
+            k += tick.overrun_periods;
+        }
         let t = k as f64 * dt_s;
         let mut m = plant.read(k, t);
         let stale = last_cmd_period.map_or(k >= watchdog, |p| k - p > watchdog);

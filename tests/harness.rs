@@ -128,3 +128,63 @@ pub fn report(dir: &Path) -> serde_json::Value {
 
 /// The generous deadline of one multi-process run on a loaded 2-core machine.
 pub const RUN_LIMIT: Duration = Duration::from_secs(120);
+
+/// A pseudo-terminal of a given size: what a user's terminal is to a process that draws on it.
+#[derive(Debug)]
+pub struct Pty {
+    master: std::fs::File,
+    slave: std::fs::File,
+}
+
+impl Pty {
+    /// Opens one, `cols` × `rows`.
+    pub fn open(cols: u16, rows: u16) -> Self {
+        use std::os::fd::FromRawFd;
+        let (mut master, mut slave) = (-1, -1);
+        let size = libc::winsize { ws_row: rows, ws_col: cols, ws_xpixel: 0, ws_ypixel: 0 };
+        // SAFETY: openpty writes two fds into the out-pointers; a null name and termios are
+        // allowed; `size` lives across the call.
+        let rc =
+            unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), &size) };
+        assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
+        // SAFETY: both fds were just opened by openpty and are owned by nobody else.
+        unsafe {
+            Self { master: std::fs::File::from_raw_fd(master), slave: std::fs::File::from_raw_fd(slave) }
+        }
+    }
+
+    /// Spawns `bin(name)` with `args`, its stdin, stdout and stderr on the terminal, in a
+    /// session of its own (as a shell starts a job), and returns it with a thread that
+    /// collects everything it writes until the last process holding the terminal has exited.
+    pub fn spawn(self, name: &str, args: &[&str]) -> (Proc, std::thread::JoinHandle<Vec<u8>>) {
+        use std::os::unix::process::CommandExt;
+        let stdio = || Stdio::from(self.slave.try_clone().expect("dup the pty slave"));
+        let mut cmd = Command::new(bin(name));
+        cmd.args(args).stdin(stdio()).stdout(stdio()).stderr(stdio());
+        // SAFETY: setsid is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::setsid();
+                Ok(())
+            })
+        };
+        let child = cmd.spawn().unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        // Only the child (and its children) hold the slave now: reading ends when they exit.
+        drop(self.slave);
+        let mut master = self.master;
+        let reader = std::thread::spawn(move || {
+            use std::io::Read;
+            let mut out = Vec::new();
+            let mut buf = [0u8; 8192];
+            // Linux answers EIO once the slave side is closed: the end of the output.
+            while let Ok(n) = master.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                out.extend_from_slice(&buf[..n]);
+            }
+            out
+        });
+        (Proc { child, name: name.to_owned() }, reader)
+    }
+}

@@ -69,6 +69,19 @@ pub struct LatencySummary {
     pub max_at_step: u64,
 }
 
+/// Microseconds, three significant figures or more (`2.45`, `31.2`, `1250`): how every table
+/// a person reads (bench, live view) shows a latency.
+pub fn us_3sig(ns: u64) -> String {
+    let v = ns as f64 * 1e-3;
+    if v < 10.0 {
+        format!("{v:.2}")
+    } else if v < 100.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.0}")
+    }
+}
+
 /// Worst sample per metric in one bin of the timeline (ns; 0 = no sample in the bin).
 pub type TimelineBin = [u64; 5];
 

@@ -7,6 +7,7 @@
 pub mod figures;
 pub mod hlog;
 pub mod latency;
+pub mod live;
 pub mod output;
 pub mod plot;
 pub mod process;

@@ -5,6 +5,7 @@
 use clap::Parser;
 use common::cli::LoopArgs;
 use common::service::ServiceOpenError;
+use monitor::live::LiveStartError;
 use monitor::process::{run, MonitorOptions, MonitorRunError};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -27,6 +28,11 @@ struct Args {
     /// Print the summary on stdout at the end.
     #[arg(long)]
     summary: bool,
+    /// A live view on the terminal, redrawn 4 times a second from what the monitor records:
+    /// latency percentiles, tracking, estimates against the truth, fault counters. Its last
+    /// page stays on the terminal.
+    #[arg(long)]
+    live: bool,
 }
 
 fn main() -> ExitCode {
@@ -45,6 +51,7 @@ fn main() -> ExitCode {
         out: args.out,
         trace_every: args.trace_every,
         start_timeout: args.common.start_timeout(),
+        live: args.live,
     };
     let code = match run(&scenario, &opts) {
         Ok((_, report)) => {
@@ -53,7 +60,10 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Err(e @ MonitorRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {
+        Err(
+            e @ (MonitorRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })
+            | MonitorRunError::Live(LiveStartError::NotATerminal)),
+        ) => {
             eprintln!("monitor: {e}");
             ExitCode::from(2)
         }

@@ -3,6 +3,7 @@
 //! trace every second, and reports its progress (read only by a lockstep driver). It never
 //! publishes anything the loop waits for in realtime, so it can never slow the loop.
 
+use crate::live::{LiveFrame, LiveStartError, LiveView, Phase, LIVE_INTERVAL};
 use crate::output::{write_report_files, OutputWriteError};
 use crate::trace::TraceWriter;
 use crate::{Recorder, Report};
@@ -33,6 +34,8 @@ pub struct MonitorOptions {
     pub trace_every: u64,
     /// How long to wait for the driver at start-up.
     pub start_timeout: Duration,
+    /// Draw the live view on the terminal (`--live`).
+    pub live: bool,
 }
 
 /// Why a monitor run failed.
@@ -62,6 +65,9 @@ pub enum MonitorRunError {
     /// The output could not be written.
     #[error(transparent)]
     Output(#[from] OutputWriteError),
+    /// The live view could not start.
+    #[error(transparent)]
+    Live(#[from] LiveStartError),
 }
 
 /// How often the monitor drains its buffers.
@@ -90,6 +96,11 @@ struct Queues {
 }
 
 impl Queues {
+    /// Wall time from the first state's publication to the newest's (s).
+    fn loop_s(&self) -> f64 {
+        self.first_publish_ns.map_or(0.0, |first| self.last_publish_ns.saturating_sub(first) as f64 * 1e-9)
+    }
+
     fn drain(&mut self, ports: &Ports, recorder: &mut Recorder) -> Result<(), MonitorRunError> {
         while let Some(s) = ports.states.receive()? {
             let s = *s;
@@ -164,6 +175,12 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     let mut trace = TraceWriter::create(&trace_path).map_err(io)?;
     let mut recorder = Recorder::new(scenario, opts.trace_every);
     recorder.set_realtime(opts.mode == Mode::Realtime);
+    // Dropped on every way out of this function: the terminal is always given back.
+    let live = if opts.live { Some(LiveView::start()?) } else { None };
+    let mode = opts.mode.name();
+    if let Some(view) = &live {
+        view.offer(LiveFrame::of(&recorder, mode, 0.0, Phase::Waiting));
+    }
     services.wait_for_peers(
         PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
         Instant::now() + opts.start_timeout,
@@ -180,6 +197,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     };
     let mut flushed_rows = 0usize;
     let mut last_flush = Instant::now();
+    let mut last_frame = Instant::now();
     let mut next_drain_ns = monotonic_ns();
     loop {
         queues.drain(&ports, &mut recorder)?;
@@ -210,6 +228,11 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
         if done {
             break;
         }
+        if let Some(view) = live.as_ref().filter(|_| last_frame.elapsed() >= LIVE_INTERVAL) {
+            let phase = if recorder.steps() == 0 { Phase::Waiting } else { Phase::Running };
+            view.offer(LiveFrame::of(&recorder, mode, queues.loop_s(), phase));
+            last_frame = Instant::now();
+        }
         next_drain_ns += DRAIN_INTERVAL_NS;
         let now = monotonic_ns();
         if next_drain_ns < now {
@@ -222,10 +245,11 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     let rows = recorder.rows();
     trace.write_rows(&rows[flushed_rows..]).map_err(io)?;
     trace.flush().map_err(io)?;
-    let loop_s = queues
-        .first_publish_ns
-        .map_or(0.0, |first| queues.last_publish_ns.saturating_sub(first) as f64 * 1e-9);
-    let report = recorder.report(opts.mode.name(), loop_s);
+    let loop_s = queues.loop_s();
+    if let Some(view) = &live {
+        view.show(LiveFrame::of(&recorder, mode, loop_s, Phase::Ended));
+    }
+    let report = recorder.report(mode, loop_s);
     write_report_files(&opts.out, &recorder, &report)?;
     Ok((recorder, report))
 }

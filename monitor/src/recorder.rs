@@ -47,6 +47,7 @@ pub struct Recorder {
     dt_s: f64,
     period_ns: u64,
     late_from_step: u64,
+    scenario_steps: u64,
     settle_band_rad: f64,
     trace_every: u64,
     truth: Truth,
@@ -56,6 +57,7 @@ pub struct Recorder {
     last_cmd: Option<CommandSample>,
     stats: Stats,
     rows: Vec<TraceRow>,
+    last_row: Option<TraceRow>,
     counters: Counters,
     latency: LatencySet,
     end_of_run: bool,
@@ -78,6 +80,7 @@ impl Recorder {
             dt_s: scenario.dt_s(),
             period_ns: scenario.period_ns(),
             late_from_step: steps / 2,
+            scenario_steps: steps,
             settle_band_rad: scenario.report().settle_band_rad,
             trace_every,
             truth: Truth {
@@ -92,6 +95,7 @@ impl Recorder {
             last_cmd: None,
             stats: Stats::default(),
             rows: Vec::with_capacity(rows),
+            last_row: None,
             counters: Counters::default(),
             latency: LatencySet::for_run(scenario.dt_s(), steps),
             end_of_run: false,
@@ -261,22 +265,24 @@ impl Recorder {
             st.max_abs_u = st.max_abs_u.max(u_v.abs());
             st.sum_u2 += u_v * u_v;
         }
+        let row = TraceRow {
+            step: k,
+            t_s: s.t_sim_s,
+            theta_rad: s.theta_rad,
+            theta_d_rad: theta_d,
+            e_rad: e,
+            s_rad_s: c.s_rad_s,
+            w_v: c.w_v,
+            u_v,
+            torque_v,
+            j_hat: c.j_hat,
+            b_hat: c.b_hat,
+            d_plus_hat_v: c.d_plus_hat_v,
+            d_minus_hat_v: c.d_minus_hat_v,
+        };
+        self.last_row = Some(row);
         if k.is_multiple_of(self.trace_every) {
-            self.rows.push(TraceRow {
-                step: k,
-                t_s: s.t_sim_s,
-                theta_rad: s.theta_rad,
-                theta_d_rad: theta_d,
-                e_rad: e,
-                s_rad_s: c.s_rad_s,
-                w_v: c.w_v,
-                u_v,
-                torque_v,
-                j_hat: c.j_hat,
-                b_hat: c.b_hat,
-                d_plus_hat_v: c.d_plus_hat_v,
-                d_minus_hat_v: c.d_minus_hat_v,
-            });
+            self.rows.push(row);
         }
     }
 
@@ -296,6 +302,16 @@ impl Recorder {
     /// Rows recorded so far.
     pub fn rows(&self) -> &[TraceRow] {
         &self.rows
+    }
+
+    /// The newest row, whether or not the trace kept it (the live view's "now").
+    pub fn last_row(&self) -> Option<&TraceRow> {
+        self.last_row.as_ref()
+    }
+
+    /// The run's length in sim time as its scenario sets it (s).
+    pub fn scenario_duration_s(&self) -> f64 {
+        self.scenario_steps as f64 * self.dt_s
     }
 
     /// Steps recorded so far.

@@ -28,6 +28,9 @@ pub struct LaunchOptions {
     pub trace_every: u64,
     /// Where the binaries are (default: beside this executable).
     pub bin_dir: PathBuf,
+    /// The monitor's live view on this terminal (`--live`): plant-sim's and controller's
+    /// output then goes to `DIR/logs/` and is printed after the run, not over the view.
+    pub live: bool,
 }
 
 /// Why a launch failed.
@@ -65,6 +68,9 @@ pub enum LaunchError {
         /// How it ended.
         status: String,
     },
+    /// `--live` without a terminal to draw on.
+    #[error("--live needs a terminal on standard output (it is a file or a pipe); run without --live")]
+    NotATerminal,
     /// The run did not end in time; the children were killed.
     #[error("the run did not end within {0:?}; the processes were killed")]
     Timeout(Duration),
@@ -99,8 +105,29 @@ fn describe(status: ExitStatus) -> String {
     }
 }
 
-/// Runs the loop; returns when all three have ended.
+/// Runs the loop; returns when all three have ended. With `live`, the processes' messages that
+/// went to `DIR/logs/` are printed after, whatever the outcome.
 pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
+    if opts.live && !std::io::stdout().is_terminal() {
+        return Err(LaunchError::NotATerminal);
+    }
+    let outcome = launch_children(opts);
+    if opts.live {
+        for name in PROCESSES {
+            if let Ok(text) = std::fs::read_to_string(log_path(&opts.out, name)) {
+                eprint!("{text}");
+            }
+        }
+    }
+    outcome
+}
+
+/// Where a process's standard error goes under `--live`.
+pub fn log_path(out: &Path, name: &str) -> PathBuf {
+    out.join("logs").join(format!("{name}.log"))
+}
+
+fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
     for name in PROCESSES {
         if !opts.bin_dir.join(name).is_file() {
             return Err(LaunchError::MissingBinary { name, dir: opts.bin_dir.display().to_string() });
@@ -131,6 +158,19 @@ pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
                 &opts.trace_every.to_string(),
                 "--summary",
             ]);
+            if opts.live {
+                cmd.arg("--live");
+            }
+        } else if opts.live {
+            // The view owns the terminal: a line written over it would stay until the next
+            // full redraw, or vanish with the alternate screen. The monitor writes only after
+            // its view has ended.
+            let log = log_path(&opts.out, name);
+            if let Some(dir) = log.parent() {
+                std::fs::create_dir_all(dir).map_err(io(dir))?;
+            }
+            let file = std::fs::File::create(&log).map_err(io(&log))?;
+            cmd.stdout(file.try_clone().map_err(io(&log))?).stderr(file);
         }
         if crate::rt_report::PROCESSES.contains(&name) {
             // What its real-time settings did, merged into report.json after the run.
@@ -144,7 +184,8 @@ pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
     // run still going after this is hung.
     let limit = Duration::from_secs_f64(60.0 + 3.0 * sim_s);
     let start = Instant::now();
-    let live = std::io::stderr().is_terminal();
+    // A progress line, unless the live view shows more.
+    let live = !opts.live && std::io::stderr().is_terminal();
     let mut forwarded = false;
     let mut last_line = Instant::now();
     loop {

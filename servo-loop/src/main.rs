@@ -5,7 +5,7 @@
 use clap::{Parser, Subcommand};
 use common::cli::Mode;
 use common::config::{Scenario, ScenarioFile, BUILTIN_NAMES};
-use servo_loop::launch::{launch, LaunchOptions};
+use servo_loop::launch::{launch, LaunchError, LaunchOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -66,6 +66,11 @@ enum Command {
         /// Keep every N-th step in trace.csv.
         #[arg(long, default_value_t = 10)]
         trace_every: u64,
+        /// The monitor's live view on this terminal: latency percentiles, tracking, estimates
+        /// against the truth, fault counters, 4 times a second. plant-sim's and controller's
+        /// output goes to DIR/logs/ and is printed after the run.
+        #[arg(long)]
+        live: bool,
     },
     /// Sweep scenario keys over a grid, or run the paper controller's ablations, offline and in
     /// parallel: DIR/study.csv, DIR/study.md and a plot.
@@ -172,7 +177,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 out.display()
             );
         }
-        Command::Run { scenario, mode, out, duration, axis, prefix, trace_every } => {
+        Command::Run { scenario, mode, out, duration, axis, prefix, trace_every, live } => {
             let mut scenario = load(&scenario)?;
             if let Some(d) = duration {
                 scenario =
@@ -185,8 +190,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 .and_then(|p| p.parent().map(PathBuf::from))
                 .unwrap_or_else(|| PathBuf::from("."));
             common::stop::install();
-            let opts = LaunchOptions { scenario, mode, out: out.clone(), axis, prefix, trace_every, bin_dir };
-            launch(&opts).map_err(|e| Failure::Runtime(e.to_string()))?;
+            let opts =
+                LaunchOptions { scenario, mode, out: out.clone(), axis, prefix, trace_every, bin_dir, live };
+            launch(&opts).map_err(|e| match e {
+                LaunchError::NotATerminal => Failure::Input(e.to_string()),
+                e => Failure::Runtime(e.to_string()),
+            })?;
             // What the real-time settings did in plant-sim and controller, into report.json.
             servo_loop::rt_report::merge_into_report(&out).map_err(|e| Failure::Runtime(e.to_string()))?;
             println!("  wrote {}", out.display());

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 /// Highest value a bench histogram tracks (60 s, as the loop's).
 pub const MAX_TRACKABLE_NS: u64 = monitor::latency::MAX_TRACKABLE_NS;
 
-pub use monitor::latency::histogram;
+pub use monitor::latency::{histogram, us_3sig as us};
 
 /// Records `ns` (clamped into the histogram's range). No allocation.
 #[inline]
@@ -74,18 +74,6 @@ impl Dist {
     /// The columns of the table, in order: p50, p90, p99, p99.9, p99.99, max.
     pub fn columns(&self) -> [u64; 6] {
         [self.p50, self.p90, self.p99, self.p999, self.p9999, self.max]
-    }
-}
-
-/// Microseconds, three significant figures or more (`2.45`, `31.2`, `1250`).
-pub fn us(ns: u64) -> String {
-    let v = ns as f64 * 1e-3;
-    if v < 10.0 {
-        format!("{v:.2}")
-    } else if v < 100.0 {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.0}")
     }
 }
 

@@ -459,13 +459,15 @@ fn realtime<D: Driver>(
         summary.periods += 1;
         cmd_rx_ns = NONE;
         // Poll for the command answering this state: spin for up to half a period, then one
-        // last look just before the next deadline.
+        // last look just before the next deadline. An older command arriving late is applied
+        // and the wait goes on: stopping there would leave this state's answer to the next
+        // period, and the next, a one-period lag that keeps itself going.
         let read_ns = tick.wake_ns;
         let spin_until = read_ns + poll_spin_ns;
         let last_look = clock.next_deadline_ns().saturating_sub(period_ns / 10);
         let mut looked_last = false;
         loop {
-            let mut applied = false;
+            let mut answered = false;
             while let Some(sample) = ports.commands.receive()? {
                 let c = *sample;
                 let fresh = last_cmd_seq.is_none_or(|s| c.seq > s) && c.seq <= k;
@@ -483,6 +485,8 @@ fn realtime<D: Driver>(
                     safe = true;
                     last_cmd_seq = Some(c.seq);
                     pending_flags |= flags::INVALID_COMMAND | flags::SAFE_OUTPUT;
+                    // This state's answer, unusable: no other will come for it.
+                    answered |= c.seq == k;
                     continue;
                 }
                 driver.apply(c.u_v, c.seq, since_s);
@@ -491,11 +495,11 @@ fn realtime<D: Driver>(
                 last_cmd_period = Some(k);
                 if c.seq == k {
                     cmd_rx_ns = now;
+                    answered = true;
                 }
                 safe = false;
-                applied = true;
             }
-            if applied || looked_last {
+            if answered || looked_last {
                 break;
             }
             let now = monotonic_ns();

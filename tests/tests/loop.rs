@@ -221,3 +221,77 @@ fn an_invalid_scenario_is_refused_before_any_process_starts() {
     }
     assert!(!out.exists(), "nothing written");
 }
+
+/// A controller that answers every odd state late by one period: on state k (odd) it sends the
+/// answer to k − 1 and, a few µs later, the answer to k. The plant must keep waiting for k's
+/// answer after applying k − 1's; stopping at the first command it gets would leave every
+/// later answer one period behind (a lag that keeps itself going).
+#[test]
+fn a_late_answer_does_not_leave_the_plant_a_period_behind() {
+    use common::sample::{CommandSample, StateSample, LAYOUT_VERSION, NONE};
+    use common::service::{ServiceNames, ServoNode};
+    let dir = temp_dir("late-answer");
+    let prefix = unique_prefix("late-answer");
+    let names = ServiceNames::new(&prefix, "x").unwrap();
+    let node = ServoNode::create("late-answer-test").unwrap();
+    let services = node.open_services(&names).unwrap();
+    let states = services.state_subscriber(256).unwrap();
+    let commands = services.command_publisher().unwrap();
+    let send = |seq: u64| {
+        let cmd = CommandSample { seq, layout_version: LAYOUT_VERSION, ..CommandSample::zeroed() };
+        commands.loan_uninit().unwrap().write_payload(cmd).send().unwrap();
+    };
+    let args = [
+        "--scenario",
+        "paper-pd",
+        "--mode",
+        "realtime",
+        "--duration",
+        "0.3",
+        "--prefix",
+        &prefix,
+        "--no-monitor",
+    ];
+    let mut plant = Proc::spawn("plant-sim", &args, &dir);
+    let mut seen: Vec<StateSample> = Vec::with_capacity(4096);
+    // Busy-polls, as a controller does (wait_for would sleep between looks).
+    let deadline = std::time::Instant::now() + RUN_LIMIT;
+    let mut ended = false;
+    while !ended && std::time::Instant::now() < deadline {
+        while let Some(s) = states.receive().unwrap() {
+            let s = *s;
+            seen.push(s);
+            if s.is_end_of_run() {
+                ended = true;
+                break;
+            }
+            if s.seq % 2 == 1 {
+                send(s.seq - 1);
+                let until = std::time::Instant::now() + std::time::Duration::from_micros(10);
+                while std::time::Instant::now() < until {
+                    std::hint::spin_loop();
+                }
+                send(s.seq);
+            }
+        }
+    }
+    assert!(ended, "no end of run");
+    assert!(plant.wait(RUN_LIMIT).success());
+    // State k + 1 (k odd, no period lost between) tells whether k's answer reached the plant
+    // within period k.
+    let (mut pairs, mut in_time) = (0, 0);
+    for w in seen.windows(2) {
+        let (prev, s) = (w[0], w[1]);
+        if prev.seq % 2 == 1 && s.seq == prev.seq + 1 && !s.is_end_of_run() {
+            pairs += 1;
+            in_time += u32::from(s.cmd_seq_applied == prev.seq && s.t_cmd_rx_ns != NONE);
+        }
+    }
+    assert!(pairs > 100, "{pairs} pairs of {} states", seen.len());
+    // Without the fix almost none are in time; with it all are but those a stall of this
+    // loaded machine delayed (a stall delays, it does not shift every later answer).
+    assert!(
+        in_time * 2 > pairs,
+        "only {in_time} of {pairs} late-following answers reached the plant in time"
+    );
+}

@@ -54,6 +54,7 @@ INVALID_COMMAND = 1 << 4
 OVERRUN = 1 << 5
 SAFE_OUTPUT = 1 << 6
 ADAPTATION_FROZEN = 1 << 7
+LAW_RESET = 1 << 8  # controller: the law diverged; zero volts, estimates start over
 
 MAX_PUBLISHERS = 2
 MAX_SUBSCRIBERS = 8

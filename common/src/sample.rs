@@ -27,6 +27,9 @@ pub mod flags {
     pub const SAFE_OUTPUT: u32 = 1 << 6;
     /// Controller side: the estimates were frozen at this step (no adaptation).
     pub const ADAPTATION_FROZEN: u32 = 1 << 7;
+    /// Controller side: the law's output or estimates were not finite (the law diverged): this
+    /// state is answered with zero volts and the estimates start again from their initial values.
+    pub const LAW_RESET: u32 = 1 << 8;
 }
 
 /// No command applied yet (`cmd_seq_applied`), or a timestamp not taken.

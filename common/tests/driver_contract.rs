@@ -179,7 +179,7 @@ fn sample_tables_match_the_rust_types() {
     assert_eq!((state_name, command_name), ("servo.State.v1", "servo.Command.v1"));
 }
 
-const FLAGS: [(&str, u32); 8] = [
+const FLAGS: [(&str, u32); 9] = [
     ("END_OF_RUN", flags::END_OF_RUN),
     ("STALE_COMMAND", flags::STALE_COMMAND),
     ("STALE_STATE", flags::STALE_STATE),
@@ -188,6 +188,7 @@ const FLAGS: [(&str, u32); 8] = [
     ("OVERRUN", flags::OVERRUN),
     ("SAFE_OUTPUT", flags::SAFE_OUTPUT),
     ("ADAPTATION_FROZEN", flags::ADAPTATION_FROZEN),
+    ("LAW_RESET", flags::LAW_RESET),
 ];
 
 #[test]

@@ -56,6 +56,9 @@ fn main() -> ExitCode {
     let code = match run(&scenario, &opts) {
         Ok(summary) => {
             common::rt_report::write_if_asked(args.rt_report.as_deref(), "controller", &summary.rt);
+            if summary.law_resets > 0 {
+                eprintln!("controller: the law diverged and was reset {} times", summary.law_resets);
+            }
             ExitCode::SUCCESS
         }
         Err(e @ ControllerRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {

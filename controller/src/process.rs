@@ -49,6 +49,8 @@ pub struct ControllerSummary {
     pub stale_trips: u64,
     /// Times the driver restarted (`seq` started again after a stale spell).
     pub driver_restarts: u64,
+    /// Times the law diverged and was reset (each such state answered with zero volts).
+    pub law_resets: u64,
     /// The run ended on a stop request rather than the driver's end of run.
     pub stopped_early: bool,
     /// What the real-time settings did.
@@ -184,7 +186,20 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
             None => {
                 last_seq = Some(state.seq);
                 last_t_sim_s = state.t_sim_s;
-                answer(&commands, &mut law, &trajectory, &state, rx_ns)?;
+                if answer(&commands, &mut law, &trajectory, &state, rx_ns)? == Answer::LawDiverged {
+                    // Neither send nor keep what a diverged law computed: zero volts for this
+                    // state, and the estimates start over.
+                    law.reset();
+                    summary.law_resets += 1;
+                    if summary.law_resets == 1 {
+                        eprintln!(
+                            "controller: the law diverged at step {} (output or estimates not finite); \
+                             zero volts, estimates reset (counted as law_resets)",
+                            state.seq
+                        );
+                    }
+                    publish_safe(&commands, state.seq, state.t_sim_s, flags::LAW_RESET)?;
+                }
                 summary.answered += 1;
                 if summary.answered == 1 {
                     common::alloc_count::loop_started();
@@ -278,7 +293,16 @@ fn next_state(
     }
 }
 
-/// Steps the law on `state` and publishes the command, zero-copy.
+/// What [`answer`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Answer {
+    /// The command was published.
+    Sent,
+    /// The law diverged: nothing was published.
+    LawDiverged,
+}
+
+/// Steps the law on `state` and publishes the command, zero-copy, unless the law diverged.
 #[inline]
 fn answer<L: ControlLaw>(
     publisher: &CommandPublisher,
@@ -286,13 +310,16 @@ fn answer<L: ControlLaw>(
     trajectory: &Trajectory,
     state: &StateSample,
     rx_ns: u64,
-) -> Result<(), ControllerRunError> {
+) -> Result<Answer, ControllerRunError> {
     let mut cmd: CommandSample = respond(law, trajectory, state, true);
+    if crate::diverged(cmd.u_v, &law.estimates()) {
+        return Ok(Answer::LawDiverged);
+    }
     cmd.t_state_rx_ns = rx_ns;
     cmd.flags &= !flags::SAFE_OUTPUT;
     common::alloc_count::note_loan();
     let sample = publisher.loan_uninit()?;
     cmd.t_publish_ns = monotonic_ns();
     sample.write_payload(cmd).send()?;
-    Ok(())
+    Ok(Answer::Sent)
 }

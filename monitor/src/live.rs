@@ -163,8 +163,8 @@ impl Drop for LiveView {
 
 /// Rows the page needs; a taller terminal leaves the rest empty.
 pub const fn page_height() -> u16 {
-    // title 1, latency 2 + 1 + 5, sparkline 5, panels 2 + 11, footer 1
-    1 + 8 + 5 + 13 + 1
+    // title 1, latency 2 + 1 + 5, sparkline 5, panels 2 + 12, footer 1
+    1 + 8 + 5 + 14 + 1
 }
 
 /// The page's text, one line per row, trailing blanks trimmed (what a test or the scroll-back
@@ -207,7 +207,7 @@ pub fn draw(f: &mut Frame, live: &LiveFrame) {
         Constraint::Length(1),
         Constraint::Length(8),
         Constraint::Length(5),
-        Constraint::Length(13),
+        Constraint::Length(14),
         Constraint::Length(1),
     ])
     .areas(f.area());
@@ -355,6 +355,7 @@ pub fn draw(f: &mut Frame, live: &LiveFrame) {
         count("stale-state commands", c.stale_state_commands),
         count("unanswered states", c.unanswered_states),
         count("driver restarts", c.driver_restarts),
+        count("law resets", c.law_resets),
         count("stale states with output", c.stale_states_with_output),
     ];
     f.render_widget(

@@ -170,6 +170,9 @@ impl Recorder {
         if cmd.flags & flags::INVALID_STATE != 0 {
             self.counters.invalid_state_commands += 1;
         }
+        if cmd.flags & flags::LAW_RESET != 0 {
+            self.counters.law_resets += 1;
+        }
         match self.current {
             Some(state) if state.seq == cmd.seq => {
                 self.current = None;

@@ -86,6 +86,9 @@ pub struct Counters {
     pub stale_state_commands: u64,
     /// Commands flagged `invalid_state` (the controller rejected the state).
     pub invalid_state_commands: u64,
+    /// Commands with `LAW_RESET`: the law diverged and its estimates started over.
+    #[serde(default)]
+    pub law_resets: u64,
     /// Driver periods that woke after their next deadline.
     pub overruns: u64,
     /// States no command answered before the next state.

@@ -330,6 +330,9 @@ impl ControlLaw for KnownInverse {
     fn estimates(&self) -> Estimates {
         Estimates { j_hat: 0.0, b_hat: 0.0, d_plus_hat_v: self.d_plus_v, d_minus_hat_v: self.d_minus_v }
     }
+
+    /// Nothing is estimated: nothing to start over.
+    fn reset(&mut self) {}
 }
 
 /// The built-in ablations of the paper's controller: name, what it changes.

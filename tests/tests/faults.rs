@@ -24,15 +24,23 @@ fn logs(dir: &Path, tag: &str) -> PathBuf {
 }
 
 fn common_args<'a>(mode: &'a str, duration: &'a str, prefix: &'a str) -> Vec<&'a str> {
-    vec!["--scenario", "paper-adaptive", "--mode", mode, "--duration", duration, "--prefix", prefix]
+    scenario_args("paper-adaptive", mode, duration, prefix)
+}
+
+fn scenario_args<'a>(scenario: &'a str, mode: &'a str, duration: &'a str, prefix: &'a str) -> Vec<&'a str> {
+    vec!["--scenario", scenario, "--mode", mode, "--duration", duration, "--prefix", prefix]
 }
 
 impl Loop {
     fn start(test: &str, mode: &str, duration: &str, plant_extra: &[&str]) -> Self {
+        Self::start_scenario(test, "paper-adaptive", mode, duration, plant_extra)
+    }
+
+    fn start_scenario(test: &str, scenario: &str, mode: &str, duration: &str, plant_extra: &[&str]) -> Self {
         let dir = temp_dir(test);
         let out = dir.join("out");
         let prefix = unique_prefix(test);
-        let args = common_args(mode, duration, &prefix);
+        let args = scenario_args(scenario, mode, duration, &prefix);
         let out_s = out.to_str().expect("utf-8 path");
         let monitor = Proc::spawn(
             "monitor",
@@ -149,9 +157,14 @@ fn a_stopped_controller_is_a_dead_one_until_it_continues() {
     );
 }
 
+/// With PD: a 300 ms hang leaves the plant radians off its reference, and the paper's
+/// forward-Euler d̂ law is numerically unstable while |s_Δ| > 2/(dt·Γ·k) = 40 rad/s
+/// (INTERPRETATION.md, point 1), so whether the adaptive law comes back is the law's matter
+/// (the controller resets a law that diverges: see the controller's own tests). Here the loop's
+/// recovery is under test.
 #[test]
 fn a_stopped_plant_makes_the_controller_safe_and_the_loop_recovers() {
-    let mut lp = Loop::start("stop-plant", "realtime", "4", &[]);
+    let mut lp = Loop::start_scenario("stop-plant", "paper-pd", "realtime", "4", &[]);
     let at = random_rows();
     lp.wait_rows(at);
     lp.plant.signal(libc::SIGSTOP);
@@ -246,4 +259,83 @@ fn ten_thousand_nan_states_are_each_rejected_and_counted() {
 fn infinite_and_out_of_range_states_are_each_rejected_and_counted() {
     injected("inf", "1", 7);
     injected("out-of-range", "1", 13);
+}
+
+/// A plant held 6 rad off its reference (|s_Δ| ≈ 60 rad/s, beyond the forward-Euler limit of
+/// the paper's d̂ law): the law diverges, and the controller answers that state with zero volts
+/// flagged `LAW_RESET`, starts the estimates over, and goes on answering with finite commands.
+/// This test is the (lockstep) driver.
+#[test]
+fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
+    use common::config::Scenario;
+    use common::sample::{flags, StateSample, LAYOUT_VERSION};
+    use common::service::{PeerCounts, ServiceNames, ServoNode};
+    use std::time::Instant;
+    let dir = temp_dir("law-reset");
+    let prefix = unique_prefix("law-reset");
+    let scenario = Scenario::builtin("paper-adaptive").unwrap();
+    let names = ServiceNames::new(&prefix, "x").unwrap();
+    let node = ServoNode::create("law-reset-test").unwrap();
+    let services = node.open_services(&names).unwrap();
+    let commands = services.command_subscriber(64).unwrap();
+    let mut controller = Proc::spawn(
+        "controller",
+        &scenario_args("paper-adaptive", "lockstep", "10", &prefix),
+        &logs(&dir, "c"),
+    );
+    let need = PeerCounts { state_subscribers: 1, command_publishers: 1, ..PeerCounts::NONE };
+    let states = services.connect_state_publisher(need, Instant::now() + RUN_LIMIT).unwrap();
+    let publish = |state: StateSample| states.loan_uninit().unwrap().write_payload(state).send().unwrap();
+    let (mut resets, mut finite_after_reset) = (Vec::new(), 0u32);
+    for k in 0..20_000u64 {
+        let t = k as f64 * scenario.dt_s();
+        let r = scenario.reference().at(t);
+        publish(StateSample {
+            seq: k,
+            t_sim_s: t,
+            theta_rad: r.theta_rad - 6.0,
+            omega_rad_s: r.omega_rad_s,
+            layout_version: LAYOUT_VERSION,
+            ..StateSample::zeroed()
+        });
+        // Busy-polls for the answer, as a lockstep driver does (wait_for would sleep 5 ms).
+        let until = Instant::now() + RUN_LIMIT;
+        let c = loop {
+            if let Some(c) = commands.receive().unwrap().filter(|c| c.seq == k) {
+                break *c;
+            }
+            assert!(
+                Instant::now() < until,
+                "no answer to state {k}: {}",
+                std::fs::read_to_string(dir.join("c/controller.err")).unwrap_or_default()
+            );
+            std::hint::spin_loop();
+        };
+        assert!(c.u_v.is_finite() && c.d_plus_hat_v.is_finite(), "state {k}: a non-finite command was sent");
+        if c.flags & flags::LAW_RESET != 0 {
+            assert_eq!(c.u_v, 0.0, "state {k}");
+            assert_ne!(c.flags & flags::SAFE_OUTPUT, 0, "state {k}");
+            resets.push(k);
+        } else if !resets.is_empty() {
+            finite_after_reset += 1;
+        }
+        if resets.len() >= 2 && finite_after_reset > 10 {
+            break;
+        }
+    }
+    assert!(
+        resets.len() >= 2 && finite_after_reset > 10,
+        "resets at {resets:?}, {finite_after_reset} answers after"
+    );
+    // The end of the run: the controller finishes and says what happened.
+    publish(StateSample {
+        seq: resets.last().unwrap() + 10_000,
+        flags: flags::END_OF_RUN | flags::SAFE_OUTPUT,
+        layout_version: LAYOUT_VERSION,
+        ..StateSample::zeroed()
+    });
+    assert!(controller.wait(RUN_LIMIT).success());
+    let err = std::fs::read_to_string(dir.join("c/controller.err")).unwrap();
+    assert!(err.contains(&format!("the law diverged at step {}", resets[0])), "{err}");
+    assert!(err.contains(&format!("reset {} times", resets.len())), "{err}");
 }

@@ -26,6 +26,7 @@ pub struct RobustAdaptive {
     b_range: (f64, f64),
     dt_s: f64,
     est: Estimates,
+    initial: Estimates,
 }
 
 /// One forward-Euler step of a projected estimate (INTERPRETATION #6): the rate is zeroed at (or
@@ -71,6 +72,8 @@ impl RobustAdaptive {
             InitialProjection::Clamp => (c.j_hat0.clamp(c.j_min, c.j_max), c.b_hat0.clamp(c.b_min, c.b_max)),
             InitialProjection::Onesided => (c.j_hat0, c.b_hat0),
         };
+        let initial =
+            Estimates { j_hat, b_hat, d_plus_hat_v: c.d_plus_hat0_v, d_minus_hat_v: c.d_minus_hat0_v };
         Self {
             lambda_per_s: c.lambda_per_s,
             k_d: c.k_d,
@@ -84,7 +87,8 @@ impl RobustAdaptive {
             j_range: (c.j_min, c.j_max),
             b_range: (c.b_min, c.b_max),
             dt_s,
-            est: Estimates { j_hat, b_hat, d_plus_hat_v: c.d_plus_hat0_v, d_minus_hat_v: c.d_minus_hat0_v },
+            est: initial,
+            initial,
         }
     }
 }
@@ -131,6 +135,10 @@ impl ControlLaw for RobustAdaptive {
 
     fn estimates(&self) -> Estimates {
         self.est
+    }
+
+    fn reset(&mut self) {
+        self.est = self.initial;
     }
 }
 
@@ -238,5 +246,35 @@ mod tests {
         assert_eq!(RobustAdaptive::new(&c, 1e-4).estimates().j_hat, 0.0);
         c.initial_projection = InitialProjection::Clamp;
         assert_eq!(RobustAdaptive::new(&c, 1e-4).estimates().j_hat, 5e-3);
+    }
+
+    #[test]
+    fn beyond_the_euler_limit_the_d_law_diverges_and_reset_starts_over() {
+        // |s_Δ| held at ~60 rad/s > 2/(dt·Γ·k) = 40: the forward-Euler d̂ law is unstable
+        // (INTERPRETATION #1); it grows by |1 − dt·Γ·k·|s_Δ|| ≈ 2 per step until not finite.
+        let mut law = RobustAdaptive::new(&paper(), 1e-4);
+        let initial = law.estimates();
+        let input = LawInput {
+            theta_rad: 0.0,
+            omega_rad_s: 0.0,
+            reference: Reference { theta_rad: 6.0, omega_rad_s: 0.0, alpha_rad_s2: 0.0 },
+        };
+        let steps = (1..=5_000).find(|_| {
+            let out = law.step(&input, true);
+            crate::diverged(out.u_v, &law.estimates())
+        });
+        let steps = steps.expect("the d̂ law diverges beyond the Euler limit");
+        assert!(steps > 10, "not at once: {steps}");
+        law.reset();
+        assert_eq!(law.estimates(), initial);
+        let out = law.step(&input, true);
+        assert!(!crate::diverged(out.u_v, &law.estimates()), "one step after a reset is finite again");
+        // Within the limit (|s_Δ| ≈ 20) the same law stays finite.
+        let mut calm = RobustAdaptive::new(&paper(), 1e-4);
+        let input = LawInput { reference: Reference { theta_rad: 2.0, ..input.reference }, ..input };
+        assert!((0..5_000).all(|_| {
+            let out = calm.step(&input, true);
+            !crate::diverged(out.u_v, &calm.estimates())
+        }));
     }
 }

@@ -62,6 +62,20 @@ pub trait ControlLaw {
     fn step(&mut self, input: &LawInput, adapt: bool) -> LawOutput;
     /// The current estimates (those the next step will use).
     fn estimates(&self) -> Estimates;
+    /// Starts the estimates again from their initial values (after the law diverged).
+    fn reset(&mut self);
+}
+
+/// Whether a step's command or the estimates it leaves are not finite: the law has diverged
+/// (the paper's forward-Euler d̂ law does while |s_Δ| > 2/(dt·Γ·k), INTERPRETATION #1), and a
+/// controller must neither send nor keep them.
+#[inline]
+pub fn diverged(u_v: f64, next: &Estimates) -> bool {
+    !(u_v.is_finite()
+        && next.j_hat.is_finite()
+        && next.b_hat.is_finite()
+        && next.d_plus_hat_v.is_finite()
+        && next.d_minus_hat_v.is_finite())
 }
 
 /// The law a scenario selects, without dynamic dispatch.
@@ -96,6 +110,13 @@ impl ControlLaw for Law {
         match self {
             Self::Pd(l) => l.estimates(),
             Self::Adaptive(l) => l.estimates(),
+        }
+    }
+
+    fn reset(&mut self) {
+        match self {
+            Self::Pd(l) => l.reset(),
+            Self::Adaptive(l) => l.reset(),
         }
     }
 }

@@ -36,6 +36,8 @@ impl ControlLaw for Pd {
         }
     }
 
+    fn reset(&mut self) {}
+
     fn estimates(&self) -> Estimates {
         Estimates::default()
     }

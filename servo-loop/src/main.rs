@@ -137,6 +137,10 @@ enum Failure {
 }
 
 fn main() -> ExitCode {
+    // As other Unix tools: `servo-loop paper --out DIR | head` ends quietly when the pipe
+    // closes (Rust ignores SIGPIPE, and println! would then panic on the write).
+    // SAFETY: signal() with SIG_DFL installs no handler; nothing else runs yet.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

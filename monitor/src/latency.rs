@@ -73,9 +73,10 @@ pub struct LatencySummary {
 /// a person reads (bench, live view) shows a latency.
 pub fn us_3sig(ns: u64) -> String {
     let v = ns as f64 * 1e-3;
-    if v < 10.0 {
+    // Chosen on the value as rounded, so 9.999 shows as `10.0`, not `10.00`.
+    if v < 9.995 {
         format!("{v:.2}")
-    } else if v < 100.0 {
+    } else if v < 99.95 {
         format!("{v:.1}")
     } else {
         format!("{v:.0}")
@@ -271,6 +272,21 @@ impl LatencySet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn microseconds_keep_three_significant_digits_across_the_decades() {
+        let cases = [
+            (2_454, "2.45"),
+            (9_994, "9.99"),
+            (9_999, "10.0"),
+            (31_240, "31.2"),
+            (99_960, "100"),
+            (1_250_400, "1250"),
+        ];
+        for (ns, text) in cases {
+            assert_eq!(us_3sig(ns), text, "{ns} ns");
+        }
+    }
 
     #[test]
     fn known_latencies_give_the_expected_percentiles_and_worst_step() {

@@ -313,7 +313,7 @@ pub fn draw(f: &mut Frame, live: &LiveFrame) {
                 } else {
                     format!("{:+.1} %", (hat - truth) / truth.abs() * 100.0)
                 };
-                Row::new([name.to_owned(), format!("{hat:.4e}"), format!("{truth:.4e}"), err])
+                Row::new([name.to_owned(), format!("{hat:.3e}"), format!("{truth:.3e}"), err])
             };
             let rows = match e.truth {
                 Some(t) => vec![
@@ -325,12 +325,12 @@ pub fn draw(f: &mut Frame, live: &LiveFrame) {
                 None => [("Ĵ", e.j_hat), ("B̂", e.b_hat), ("d̂₊ (V)", e.d_plus_hat), ("d̂₋ (V)", e.d_minus_hat)]
                     .into_iter()
                     .map(|(name, hat)| {
-                        Row::new([name.to_owned(), format!("{hat:.4e}"), "-".to_owned(), "-".to_owned()])
+                        Row::new([name.to_owned(), format!("{hat:.3e}"), "-".to_owned(), "-".to_owned()])
                     })
                     .collect(),
             };
             let widths =
-                [Constraint::Length(7), Constraint::Length(11), Constraint::Length(11), Constraint::Min(8)];
+                [Constraint::Length(7), Constraint::Length(10), Constraint::Length(10), Constraint::Min(8)];
             let bold = Style::new().add_modifier(Modifier::BOLD);
             f.render_widget(
                 Table::new(rows, widths)

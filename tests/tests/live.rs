@@ -57,7 +57,7 @@ fn run_live_draws_the_page_and_leaves_the_last_one_with_the_reports_figures() {
     // The estimates the page shows are report.json's.
     let j_hat = r["estimates"]["j_hat"].as_f64().unwrap();
     assert!(
-        after.lines().any(|l| l.contains("Ĵ") && l.contains(&format!("{j_hat:.4e}"))),
+        after.lines().any(|l| l.contains("Ĵ") && l.contains(&format!("{j_hat:.3e}"))),
         "{j_hat}\n{after}"
     );
     assert!(

@@ -122,7 +122,7 @@ pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
     outcome
 }
 
-/// Where a process's standard error goes under `--live`.
+/// Where a process's standard output and error go under `--live`.
 pub fn log_path(out: &Path, name: &str) -> PathBuf {
     out.join("logs").join(format!("{name}.log"))
 }

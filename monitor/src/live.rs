@@ -1,6 +1,6 @@
 //! The live view (`monitor --live`, `servo-loop run --live`): one terminal page, redrawn a few
-//! times a second — latency percentiles per metric, the worst sensor-to-actuator latency of the
-//! last second, tracking, the estimates against the truth, the fault counters.
+//! times a second — latency percentiles per metric, the worst sensor-to-actuator latency per
+//! 10 ms over the last 1.2 s, tracking, the estimates against the truth, the fault counters.
 //!
 //! It costs the loop nothing: it is drawn from the monitor's own records ([`LiveFrame::of`] a
 //! [`Recorder`]), never from the loop's samples, on a thread of its own. The monitor's loop

@@ -634,6 +634,10 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
         late = wake - deadline
         skipped = (late - 1) // period_ns if late > 0 else 0
         next_deadline = deadline + (skipped + 1) * period_ns
+        if sm.periods == 0:
+            # The first state is seq 0 whatever start-up cost: there is nothing to catch up
+            # yet, and a gap before the first state would be counted by nobody.
+            skipped = 0
         if skipped:
             sm.overrun_periods += skipped
             k += skipped
@@ -664,8 +668,10 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
         spin_until = wake + spin_ns
         last_look = next_deadline - period_ns // 10
         looked_last = False
+        # An older command arriving late is applied and the wait goes on: stopping there would
+        # leave this state's answer to the next period, and the next (a self-sustaining lag).
         while True:
-            applied = False
+            answered = False
             while (sample := receive()) is not None:
                 c = sample.payload().contents
                 seq, u = c.seq, c.u_v
@@ -684,13 +690,14 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
                     plant.go_safe(since_s)
                     safe, last_cmd_seq = True, seq
                     pending_flags |= INVALID_COMMAND | SAFE_OUTPUT
+                    answered = answered or seq == k  # this state's answer, unusable
                     continue
                 plant.apply(u, seq, since_s)
                 sm.applied += 1
-                last_cmd_seq, last_cmd_period, safe, applied = seq, k, False, True
+                last_cmd_seq, last_cmd_period, safe = seq, k, False
                 if seq == k:
-                    cmd_rx_ns = now
-            if applied or looked_last:
+                    cmd_rx_ns, answered = now, True
+            if answered or looked_last:
                 break
             if monotonic_ns() >= spin_until:
                 sleep_until_ns(last_look)

@@ -302,11 +302,10 @@ fn the_python_driver_closes_the_loop_in_realtime_at_the_paper_period() {
     assert_eq!(r["mode"], "realtime");
     let steps = r["steps"].as_u64().unwrap();
     let lost = r["counters"]["lost_samples"].as_u64().unwrap();
-    // Every period is a recorded step or one lost to an overrun, counted, never hidden. With
-    // the Python driver one period at the very end of a run can go uncounted (seen once in CI:
-    // 19 999 of 20 000; the Rust driver's accounting is exact, tests/tests/loop.rs): an open
-    // discrepancy in the Python driver's last period, reported in the closing note, not hidden.
-    assert!((19_999..=20_000).contains(&(steps + lost)), "steps {steps} + lost {lost}");
+    // Every period is a recorded step or one lost to an overrun, counted, never hidden. (Once
+    // 19 999 of 20 000: a late first wake-up was skipped as an overrun, so the first state was
+    // seq 1 and nobody could see the gap before it. The first state is now seq 0, as in Rust.)
+    assert_eq!(steps + lost, 20_000, "steps {steps} + lost {lost}");
     assert!(steps > 10_000, "most periods recorded: {steps}");
     for metric in ["wake_latency", "period_jitter", "ctrl_latency", "io_latency"] {
         assert!(r["latency_ns"][metric]["count"].as_u64().unwrap_or(0) > 0, "{metric}");

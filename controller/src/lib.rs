@@ -22,6 +22,7 @@
 
 pub mod law;
 pub mod process;
+pub mod recovery;
 
 pub use law::{diverged, ControlLaw, Estimates, Law, LawInput, LawOutput, Pd, RobustAdaptive};
 

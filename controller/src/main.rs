@@ -57,7 +57,7 @@ fn main() -> ExitCode {
         Ok(summary) => {
             common::rt_report::write_if_asked(args.rt_report.as_deref(), "controller", &summary.rt);
             if summary.law_resets > 0 {
-                eprintln!("controller: the law diverged and was reset {} times", summary.law_resets);
+                eprintln!("controller: law resets: {} (the law diverged)", summary.law_resets);
             }
             ExitCode::SUCCESS
         }

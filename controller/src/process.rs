@@ -114,6 +114,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         eprintln!("{line}");
     }
     let mut law = Law::new(scenario.controller(), scenario.dt_s());
+    let mut recovery = crate::recovery::Recovery::new(scenario.controller(), scenario.dt_s());
     let trajectory = *scenario.reference();
     let limits = *scenario.limits();
     let period_ns = scenario.period_ns();
@@ -186,15 +187,19 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
             None => {
                 last_seq = Some(state.seq);
                 last_t_sim_s = state.t_sim_s;
-                if answer(&commands, &mut law, &trajectory, &state, rx_ns)? == Answer::LawDiverged {
+                let adapt = recovery.adapt(&trajectory, &state);
+                if answer(&commands, &mut law, &trajectory, &state, rx_ns, adapt)? == Answer::LawDiverged {
                     // Neither send nor keep what a diverged law computed: zero volts for this
-                    // state, and the estimates start over.
+                    // state, and the estimates start over — frozen until the error is back
+                    // where the law is stable, or it would diverge again at once.
                     law.reset();
+                    recovery.on_reset();
                     summary.law_resets += 1;
                     if summary.law_resets == 1 {
                         eprintln!(
                             "controller: the law diverged at step {} (output or estimates not finite); \
-                             zero volts, estimates reset (counted as law_resets)",
+                             zero volts, estimates reset and frozen until |s_Δ| is back within the \
+                             Euler limit (counted as law_resets)",
                             state.seq
                         );
                     }
@@ -310,8 +315,9 @@ fn answer<L: ControlLaw>(
     trajectory: &Trajectory,
     state: &StateSample,
     rx_ns: u64,
+    adapt: bool,
 ) -> Result<Answer, ControllerRunError> {
-    let mut cmd: CommandSample = respond(law, trajectory, state, true);
+    let mut cmd: CommandSample = respond(law, trajectory, state, adapt);
     if crate::diverged(cmd.u_v, &law.estimates()) {
         return Ok(Answer::LawDiverged);
     }

@@ -157,10 +157,10 @@ fn a_stopped_controller_is_a_dead_one_until_it_continues() {
     );
 }
 
-/// With PD: a 300 ms hang leaves the plant radians off its reference, and the paper's
-/// forward-Euler d̂ law is numerically unstable while |s_Δ| > 2/(dt·Γ·k) = 40 rad/s
-/// (INTERPRETATION.md, point 1), so whether the adaptive law comes back is the law's matter
-/// (the controller resets a law that diverges: see the controller's own tests). Here the loop's
+/// With PD: a 300 ms hang on a loaded machine can leave the plant radians off its reference,
+/// and the paper's forward-Euler d̂ law is numerically unstable while |s_Δ| > 2/(dt·Γ·k) =
+/// 40 rad/s (INTERPRETATION.md, point 1), so how the adaptive law comes back is the law's
+/// matter, tested deterministically by `a_diverging_law_is_reset_…` below. Here the loop's
 /// recovery is under test.
 #[test]
 fn a_stopped_plant_makes_the_controller_safe_and_the_loop_recovers() {
@@ -262,13 +262,14 @@ fn infinite_and_out_of_range_states_are_each_rejected_and_counted() {
 }
 
 /// A plant held 6 rad off its reference (|s_Δ| ≈ 60 rad/s, beyond the forward-Euler limit of
-/// the paper's d̂ law): the law diverges, and the controller answers that state with zero volts
-/// flagged `LAW_RESET`, starts the estimates over, and goes on answering with finite commands.
-/// This test is the (lockstep) driver.
+/// the paper's d̂ law, 40): the law diverges, and the controller answers that state with zero
+/// volts flagged `LAW_RESET`, starts the estimates over and keeps them frozen while the plant
+/// stays that far off (finite commands, no second divergence); once the plant is back on the
+/// reference, adaptation resumes. This test is the (lockstep) driver.
 #[test]
 fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
     use common::config::Scenario;
-    use common::sample::{flags, StateSample, LAYOUT_VERSION};
+    use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION};
     use common::service::{PeerCounts, ServiceNames, ServoNode};
     use std::time::Instant;
     let dir = temp_dir("law-reset");
@@ -286,14 +287,14 @@ fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
     let need = PeerCounts { state_subscribers: 1, command_publishers: 1, ..PeerCounts::NONE };
     let states = services.connect_state_publisher(need, Instant::now() + RUN_LIMIT).unwrap();
     let publish = |state: StateSample| states.loan_uninit().unwrap().write_payload(state).send().unwrap();
-    let (mut resets, mut finite_after_reset) = (Vec::new(), 0u32);
-    for k in 0..20_000u64 {
+    // One lockstep period: the state `off_rad` below the reference, and its answer.
+    let step = |k: u64, off_rad: f64| -> CommandSample {
         let t = k as f64 * scenario.dt_s();
         let r = scenario.reference().at(t);
         publish(StateSample {
             seq: k,
             t_sim_s: t,
-            theta_rad: r.theta_rad - 6.0,
+            theta_rad: r.theta_rad - off_rad,
             omega_rad_s: r.omega_rad_s,
             layout_version: LAYOUT_VERSION,
             ..StateSample::zeroed()
@@ -312,30 +313,35 @@ fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
             std::hint::spin_loop();
         };
         assert!(c.u_v.is_finite() && c.d_plus_hat_v.is_finite(), "state {k}: a non-finite command was sent");
-        if c.flags & flags::LAW_RESET != 0 {
-            assert_eq!(c.u_v, 0.0, "state {k}");
-            assert_ne!(c.flags & flags::SAFE_OUTPUT, 0, "state {k}");
-            resets.push(k);
-        } else if !resets.is_empty() {
-            finite_after_reset += 1;
-        }
-        if resets.len() >= 2 && finite_after_reset > 10 {
-            break;
-        }
+        c
+    };
+    let frozen = |c: &CommandSample| c.flags & flags::ADAPTATION_FROZEN != 0;
+    // 6 rad off until the law diverges.
+    let reset_at = (0..20_000u64)
+        .find(|&k| {
+            let c = step(k, 6.0);
+            let reset = c.flags & flags::LAW_RESET != 0;
+            assert!(!reset || (c.u_v == 0.0 && c.flags & flags::SAFE_OUTPUT != 0), "state {k}: {c:?}");
+            reset
+        })
+        .expect("the law diverges 6 rad off");
+    // Still 6 rad off: finite, frozen, no second reset.
+    for k in reset_at + 1..reset_at + 2_001 {
+        let c = step(k, 6.0);
+        assert!(frozen(&c) && c.flags & flags::LAW_RESET == 0, "state {k}: {c:?}");
     }
-    assert!(
-        resets.len() >= 2 && finite_after_reset > 10,
-        "resets at {resets:?}, {finite_after_reset} answers after"
-    );
+    // Back on the reference: learning resumes.
+    let resumed = (reset_at + 2_001..reset_at + 2_101).map(|k| step(k, 0.0)).filter(|c| !frozen(c)).count();
+    assert!(resumed >= 99, "adaptation resumed on {resumed} of 100 states on the reference");
     // The end of the run: the controller finishes and says what happened.
     publish(StateSample {
-        seq: resets.last().unwrap() + 10_000,
+        seq: reset_at + 10_000,
         flags: flags::END_OF_RUN | flags::SAFE_OUTPUT,
         layout_version: LAYOUT_VERSION,
         ..StateSample::zeroed()
     });
     assert!(controller.wait(RUN_LIMIT).success());
     let err = std::fs::read_to_string(dir.join("c/controller.err")).unwrap();
-    assert!(err.contains(&format!("the law diverged at step {}", resets[0])), "{err}");
-    assert!(err.contains(&format!("reset {} times", resets.len())), "{err}");
+    assert!(err.contains(&format!("the law diverged at step {reset_at}")), "{err}");
+    assert!(err.contains("law resets: 1"), "{err}");
 }

@@ -119,6 +119,19 @@ pub fn wait_for(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
     cond()
 }
 
+/// Busy-polls `cond` until it holds or `limit` passes; returns whether it held. For a test
+/// that plays a loop peer, where [`wait_for`]'s 5 ms sleeps would make it miss its periods.
+pub fn spin_until(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let until = Instant::now() + limit;
+    while Instant::now() < until {
+        if cond() {
+            return true;
+        }
+        std::hint::spin_loop();
+    }
+    cond()
+}
+
 /// `report.json` of a run folder.
 pub fn report(dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("report.json"))

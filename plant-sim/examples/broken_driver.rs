@@ -20,12 +20,13 @@ use clap::Parser;
 use common::cli::{LoopArgs, Mode};
 use common::driver::Driver;
 use common::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtSettings, WaitStrategy};
-use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION};
+use common::sample::{flags, CommandSample, StateSample};
 use common::service::{
     NodeCreateError, PeerCounts, PortCreateError, PublisherConnectError, ServiceOpenError, ServoNode,
     StatePublisher, CONTROLLER_BUFFER_SIZE, ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, LAYOUT_VERSION_KEY,
     MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
 };
+use common::validate::is_valid_command;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::AttributeSpecifier;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
@@ -210,8 +211,7 @@ fn run(
             while let Some(sample) = commands.receive()? {
                 let c: CommandSample = *sample;
                 let fresh = last_cmd_seq.is_none_or(|s| c.seq > s) && c.seq <= k;
-                let valid =
-                    c.layout_version == LAYOUT_VERSION && c.u_v.is_finite() && c.u_v.abs() <= u_limit_v;
+                let valid = is_valid_command(&c, u_limit_v);
                 if fresh && (valid || args.fault == Fault::NanPassthrough) {
                     let since_s = (monotonic_ns().saturating_sub(tick.wake_ns) as f64 * 1e-9).min(dt_s);
                     plant.apply(c.u_v, c.seq, since_s);

@@ -3,7 +3,7 @@
 //! the fault happen at a moment chosen from the clock (not a fixed one), and checks what the
 //! record shows. Conditions are awaited with deadlines; no wall-clock figure is asserted.
 
-use servo_tests::{report, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
+use servo_tests::{report, spin_until, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -299,19 +299,17 @@ fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
             layout_version: LAYOUT_VERSION,
             ..StateSample::zeroed()
         });
-        // Busy-polls for the answer, as a lockstep driver does (wait_for would sleep 5 ms).
-        let until = Instant::now() + RUN_LIMIT;
-        let c = loop {
-            if let Some(c) = commands.receive().unwrap().filter(|c| c.seq == k) {
-                break *c;
-            }
-            assert!(
-                Instant::now() < until,
-                "no answer to state {k}: {}",
-                std::fs::read_to_string(dir.join("c/controller.err")).unwrap_or_default()
-            );
-            std::hint::spin_loop();
-        };
+        // Busy-polls for the answer, as a lockstep driver does.
+        let mut answer = None;
+        assert!(
+            spin_until(RUN_LIMIT, || {
+                answer = commands.receive().unwrap().filter(|c| c.seq == k).map(|c| *c);
+                answer.is_some()
+            }),
+            "no answer to state {k}: {}",
+            std::fs::read_to_string(dir.join("c/controller.err")).unwrap_or_default()
+        );
+        let c = answer.unwrap();
         assert!(c.u_v.is_finite() && c.d_plus_hat_v.is_finite(), "state {k}: a non-finite command was sent");
         c
     };

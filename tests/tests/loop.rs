@@ -1,7 +1,7 @@
 //! The loop across real processes: lockstep equivalence with the offline run, realtime, start
 //! orders, axes side by side, Ctrl-C, and bad input.
 
-use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
+use servo_tests::{report, run, spin_until, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
 use std::path::Path;
 
 const SCENARIOS: [&str; 5] =
@@ -254,27 +254,23 @@ fn a_late_answer_does_not_leave_the_plant_a_period_behind() {
     ];
     let mut plant = Proc::spawn("plant-sim", &args, &dir);
     let mut seen: Vec<StateSample> = Vec::with_capacity(4096);
-    // Busy-polls, as a controller does (wait_for would sleep between looks).
-    let deadline = std::time::Instant::now() + RUN_LIMIT;
-    let mut ended = false;
-    while !ended && std::time::Instant::now() < deadline {
+    // Busy-polls, as a controller does.
+    let ended = spin_until(RUN_LIMIT, || {
         while let Some(s) = states.receive().unwrap() {
             let s = *s;
             seen.push(s);
             if s.is_end_of_run() {
-                ended = true;
-                break;
+                return true;
             }
             if s.seq % 2 == 1 {
                 send(s.seq - 1);
-                let until = std::time::Instant::now() + std::time::Duration::from_micros(10);
-                while std::time::Instant::now() < until {
-                    std::hint::spin_loop();
-                }
+                // A few µs later: after the plant has taken the late one.
+                spin_until(std::time::Duration::from_micros(10), || false);
                 send(s.seq);
             }
         }
-    }
+        false
+    });
     assert!(ended, "no end of run");
     assert!(plant.wait(RUN_LIMIT).success());
     // State k + 1 (k odd, no period lost between) tells whether k's answer reached the plant

@@ -395,6 +395,10 @@ fn wait_for_monitor(ports: &Ports, k: u64, monitor_seq: &mut u64) -> Result<bool
     }
 }
 
+/// In `realtime`, the plant's last look for a period's answer is `1 / LAST_LOOK_DIVISOR` of a
+/// period before the next deadline: a command published before then is applied in its period.
+pub const LAST_LOOK_DIVISOR: u64 = 10;
+
 fn realtime<D: Driver>(
     driver: &mut D,
     opts: &DriverOptions,
@@ -464,7 +468,7 @@ fn realtime<D: Driver>(
         // period, and the next, a one-period lag that keeps itself going.
         let read_ns = tick.wake_ns;
         let spin_until = read_ns + poll_spin_ns;
-        let last_look = clock.next_deadline_ns().saturating_sub(period_ns / 10);
+        let last_look = clock.next_deadline_ns().saturating_sub(period_ns / LAST_LOOK_DIVISOR);
         let mut looked_last = false;
         loop {
             let mut answered = false;

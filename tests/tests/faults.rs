@@ -88,6 +88,29 @@ fn applied_u(out: &Path) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// How many rows after the longest spell of zero volts (a stopped controller) are driven.
+fn driven_after_longest_zero_spell(u: &[(f64, f64)]) -> (usize, usize) {
+    let (mut longest, mut end, mut run) = (0, 0, 0);
+    for (i, &(_, u)) in u.iter().enumerate() {
+        run = if u == 0.0 { run + 1 } else { 0 };
+        if run > longest {
+            (longest, end) = (run, i + 1);
+        }
+    }
+    (longest, u[end..].iter().filter(|&&(_, u)| u != 0.0).count())
+}
+
+/// How many rows after the longest gap in time (a stopped plant) are driven.
+fn driven_after_longest_gap(u: &[(f64, f64)]) -> (f64, usize) {
+    let (mut gap, mut end) = (0.0, 0);
+    for (i, w) in u.windows(2).enumerate() {
+        if w[1].0 - w[0].0 > gap {
+            (gap, end) = (w[1].0 - w[0].0, i + 1);
+        }
+    }
+    (gap, u[end..].iter().filter(|&&(_, u)| u != 0.0).count())
+}
+
 #[test]
 fn killing_the_controller_puts_the_plant_at_zero_volts_within_four_periods() {
     let mut lp = Loop::start("kill-controller", "realtime", "3", &[]);
@@ -149,12 +172,12 @@ fn a_stopped_controller_is_a_dead_one_until_it_continues() {
     let c = report(&lp.out)["counters"].clone();
     assert!((1..=4).contains(&c["worst_time_to_safe_periods"].as_u64().unwrap()), "{c}");
     assert_eq!(c["stale_states_with_output"], 0, "{c}");
-    // Recovered: the end of the run is driven again.
-    let u = applied_u(&lp.out);
-    assert!(
-        u.iter().rev().take(2_000).filter(|&&(_, u)| u != 0.0).count() > 1_000,
-        "the loop resumed after SIGCONT"
-    );
+    // Recovered: after the stop (the longest spell at zero volts, a second or more) the loop is
+    // driven again. Not "the last n rows": on two shared cores the other tests' loops can starve
+    // this controller for stretches right to the end, and the watchdog zeroes those too.
+    let (spell, driven) = driven_after_longest_zero_spell(&applied_u(&lp.out));
+    assert!(spell >= 5_000, "the stop shows as a spell at zero volts: {spell} rows");
+    assert!(driven > 1_000, "the loop resumed after SIGCONT: {driven} rows driven after the stop");
 }
 
 /// With PD: a 300 ms hang on a loaded machine can leave the plant radians off its reference,
@@ -178,11 +201,9 @@ fn a_stopped_plant_makes_the_controller_safe_and_the_loop_recovers() {
     let c = &r["counters"];
     assert!(c["stale_state_commands"].as_u64().unwrap() >= 1, "the controller flagged the hung plant: {c}");
     assert!(c["lost_samples"].as_u64().unwrap() > 1_000, "the hang shows as lost periods: {c}");
-    let u = applied_u(&lp.out);
-    assert!(
-        u.iter().rev().take(2_000).filter(|&&(_, u)| u != 0.0).count() > 1_000,
-        "driven again at the end"
-    );
+    let (gap_s, driven) = driven_after_longest_gap(&applied_u(&lp.out));
+    assert!(gap_s >= 0.25, "the hang shows as a gap in time: {gap_s} s");
+    assert!(driven > 1_000, "driven again after the hang: {driven} rows");
 }
 
 #[test]

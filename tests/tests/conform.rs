@@ -171,10 +171,7 @@ fn conform_fails_each_broken_rule_by_name_and_leaves_nothing_behind() {
         assert!(o.stderr.contains(check), "{fault}: the error line names {check}: {}", o.stderr);
         // The rules it keeps still pass, so the failure is pinned on the right one.
         if !matches!(fault, "wrong-layout" | "exit-early") {
-            // (Not "handshake": the broken fixture's first state is now and then missed on this
-            // loaded 2-core VM — an open flake in the fixture's start-up, noted; the good
-            // drivers' handshake is asserted above.)
-            for kept in ["start", "layout", "seq"] {
+            for kept in ["start", "layout", "handshake", "seq"] {
                 assert_eq!(o.verdict(kept), "PASS", "{fault}: {kept}\n{}", o.stdout);
             }
         }

@@ -142,6 +142,12 @@ impl Emulator {
 ///
 /// With every command applied at the start of its period (lockstep), each period is one
 /// `hold(u, seq, k·dt, dt)`: the same call, with the same numbers, as the offline runner makes.
+///
+/// Periods the host skipped (an overrun: the process was not running) are integrated one by
+/// one, as if they had run, and the amplifier's own watchdog acts in them: a command held for
+/// more than `watchdog_periods` is cut to zero volts at the start of the period in which the
+/// contract's watchdog would have cut it. A drive's firmware runs on while its host stalls; an
+/// amplifier that kept an old command through a stall would break the rule the contract sets.
 #[derive(Debug, Clone)]
 pub struct EmulatedDriver {
     plant: Emulator,
@@ -153,10 +159,14 @@ pub struct EmulatedDriver {
     held_u_v: f64,
     held_seq: u64,
     held_from_s: f64,
+    /// The period in which the held command was applied.
+    held_since_seq: u64,
+    /// The amplifier's watchdog in skipped periods (`None`: it keeps an old command).
+    watchdog_periods: Option<u64>,
 }
 
 impl EmulatedDriver {
-    /// The scenario's plant at rest, amplifier at zero.
+    /// The scenario's plant at rest, amplifier at zero, its watchdog `loop.watchdog_periods`.
     pub fn new(scenario: &Scenario) -> Self {
         Self {
             plant: Emulator::new(scenario),
@@ -166,7 +176,15 @@ impl EmulatedDriver {
             held_u_v: 0.0,
             held_seq: NONE,
             held_from_s: 0.0,
+            held_since_seq: 0,
+            watchdog_periods: Some(u64::from(scenario.loop_config().watchdog_periods)),
         }
+    }
+
+    /// An amplifier with no watchdog of its own (the conform tests' broken driver).
+    pub fn without_watchdog(mut self) -> Self {
+        self.watchdog_periods = None;
+        self
     }
 }
 
@@ -174,16 +192,22 @@ impl Driver for EmulatedDriver {
     #[inline]
     fn read(&mut self, seq: u64, t_sim_s: f64) -> Measurement {
         if seq > self.read_seq {
-            // One period exactly when none was skipped (dt, not t − t_prev, so that lockstep
+            // The rest of the last period read (`dt`, not t − t_prev, so that lockstep
             // integrates with the very numbers the offline runner uses).
-            let periods = seq - self.read_seq;
-            let span_s = if periods == 1 { self.dt_s } else { periods as f64 * self.dt_s };
             self.plant.hold(
                 self.held_u_v,
                 self.held_seq,
                 self.read_t_s + self.held_from_s,
-                span_s - self.held_from_s,
+                self.dt_s - self.held_from_s,
             );
+            // Periods skipped by an overrun, each a whole period.
+            for k in self.read_seq + 1..seq {
+                let cut = self.watchdog_periods.is_some_and(|w| k - self.held_since_seq > w);
+                if cut && self.held_seq != NONE {
+                    (self.held_u_v, self.held_seq) = (0.0, NONE);
+                }
+                self.plant.hold(self.held_u_v, self.held_seq, k as f64 * self.dt_s, self.dt_s);
+            }
         }
         self.read_seq = seq;
         self.read_t_s = t_sim_s;
@@ -216,6 +240,7 @@ impl Driver for EmulatedDriver {
         }
         self.held_u_v = u_v;
         self.held_seq = cmd_seq;
+        self.held_since_seq = self.read_seq;
     }
 }
 
@@ -289,16 +314,55 @@ mod tests {
     }
 
     #[test]
-    fn skipped_periods_integrate_the_held_voltage_over_the_gap() {
+    fn skipped_periods_integrate_the_held_voltage_period_by_period() {
         let s = Scenario::builtin("paper-adaptive").unwrap();
         let dt = s.dt_s();
         let mut d = EmulatedDriver::new(&s);
         d.read(0, 0.0);
         d.apply(1.0, 0, 0.0);
+        // Within the watchdog (3 periods): the command acts all through the gap.
         let m = d.read(3, 3.0 * dt);
         let mut reference = Emulator::new(&s);
-        reference.hold(1.0, 0, 0.0, 3.0 * dt);
-        assert_eq!(m.omega_rad_s, reference.state(3, 3.0 * dt).omega_rad_s);
+        for k in 0..3 {
+            reference.hold(1.0, 0, k as f64 * dt, dt);
+        }
+        let r = reference.state(3, 3.0 * dt);
+        assert_eq!(
+            (m.theta_rad, m.omega_rad_s, m.u_applied_v, m.cmd_seq_applied),
+            (r.theta_rad, r.omega_rad_s, 1.0, 0)
+        );
+    }
+
+    /// A 100 ms stall with 2 V held: the amplifier cuts the command where the contract's
+    /// watchdog would have (period p + W + 1), not 100 ms later.
+    #[test]
+    fn a_stall_past_the_watchdog_cuts_the_held_command_at_the_watchdog_period() {
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        let (dt, w) = (s.dt_s(), u64::from(s.loop_config().watchdog_periods));
+        let stall = 1_000u64;
+        let mut d = EmulatedDriver::new(&s);
+        d.read(0, 0.0);
+        d.read(5, 5.0 * dt);
+        d.apply(2.0, 5, 0.0);
+        let m = d.read(5 + stall, (5 + stall) as f64 * dt);
+        // Period by period, as if the host had run: 2 V for periods 5 ..= 5 + W, then zero.
+        let mut reference = Emulator::new(&s);
+        for k in 0..5 + stall {
+            let u = if (5..=5 + w).contains(&k) { 2.0 } else { 0.0 };
+            let seq = if u == 0.0 { NONE } else { 5 };
+            reference.hold(u, seq, k as f64 * dt, dt);
+        }
+        let r = reference.state(5 + stall, (5 + stall) as f64 * dt);
+        assert_eq!((m.theta_rad, m.omega_rad_s), (r.theta_rad, r.omega_rad_s));
+        assert_eq!((m.u_applied_v, m.torque_v, m.cmd_seq_applied), (0.0, 0.0, NONE));
+        // Without the amplifier's watchdog, the motor would have run up under 2 V for 100 ms.
+        let mut kept = EmulatedDriver::new(&s).without_watchdog();
+        kept.read(0, 0.0);
+        kept.read(5, 5.0 * dt);
+        kept.apply(2.0, 5, 0.0);
+        let k = kept.read(5 + stall, (5 + stall) as f64 * dt);
+        assert_eq!(k.u_applied_v, 2.0);
+        assert!(k.omega_rad_s > 20.0 * m.omega_rad_s, "{} against {}", k.omega_rad_s, m.omega_rad_s);
     }
 
     #[test]

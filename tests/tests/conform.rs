@@ -311,3 +311,35 @@ fn the_python_driver_closes_the_loop_in_realtime_at_the_paper_period() {
     let late = r["tracking"]["max_abs_e_late"].as_f64().unwrap();
     assert!(late < 0.01, "late max|e| {late}");
 }
+
+/// The Python emulator, as plant-sim's: a stall past the watchdog (1 000 skipped periods with
+/// 2 V held) cuts the command where the contract's watchdog would have, period p + W + 1, and the
+/// physics matches a run that read every period. Pure Python, no IPC.
+#[test]
+fn the_python_plant_cuts_a_held_command_at_the_watchdog_period_in_a_stall() {
+    let Some(python) = python() else { return };
+    const CHECK: &str = r#"
+import sys
+import servo_driver as d
+
+s = d.load_scenario("paper-adaptive", None)
+dt, w = s["run"]["dt_s"], s["loop"]["watchdog_periods"]
+stall = 1000
+p = d.ServoPlant(s)
+p.read(0, 0.0)
+p.read(5, 5 * dt)
+p.apply(2.0, 5, 0.0)
+m = p.read(5 + stall, (5 + stall) * dt)
+ref = d.ServoPlant(s)
+for k in range(6 + stall):
+    r = ref.read(k, k * dt)
+    if k == 5:
+        ref.apply(2.0, 5, 0.0)
+    if k == 5 + w + 1:
+        ref.go_safe(0.0)
+if m[2:] != (0.0, 0.0, d.NONE) or abs(m[0] - r[0]) > 1e-9 or abs(m[1] - r[1]) > 1e-9:
+    sys.exit(f"after the stall {m}, period by period {r}")
+"#;
+    let out = Command::new(&python).args(["-c", CHECK]).current_dir(repo("python")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -256,9 +256,7 @@ class ServoPlant:
 
     `read(seq, t)` integrates the rest of the previous period with the voltage last given and
     returns the measurement; `apply(u, cmd_seq, since_read_s)` puts out `u` from that moment on,
-    so a late command acts only from its arrival, as on a real motor. In periods the host
-    skipped (an overrun), the amplifier's own watchdog cuts a command held for more than
-    `loop.watchdog_periods` where the contract's watchdog would have (as plant-sim does).
+    so a late command acts only from its arrival, as on a real motor.
     """
 
     def __init__(self, s: dict) -> None:
@@ -271,7 +269,6 @@ class ServoPlant:
         self.step_v = s["disturbance"]["step_v"]
         self.step_at_s = s["disturbance"]["step_at_s"]
         self.dt_s = s["run"]["dt_s"]
-        self.watchdog_periods = s["loop"]["watchdog_periods"]
         self.theta_rad = float(s["run"]["theta0_rad"])
         self.omega_rad_s = float(s["run"]["omega0_rad_s"])
         self.u_v = 0.0  # after saturation: what the amplifier puts out
@@ -280,7 +277,6 @@ class ServoPlant:
         self.read_seq = 0
         self.read_t_s = 0.0
         self.held_from_s = 0.0  # since the last read, when the held voltage started
-        self.held_since_seq = 0  # the period in which the held command was applied
 
     def _integrate(self, t_s: float, h_s: float) -> None:
         if h_s <= 0.0:
@@ -300,12 +296,6 @@ class ServoPlant:
     def read(self, seq: int, t_sim_s: float) -> tuple[float, float, float, float, int]:
         """(θ rad, θ̇ rad/s, u_applied V, torque V, cmd_seq_applied) at the start of period seq."""
         if seq > self.read_seq:
-            cut = self.held_since_seq + self.watchdog_periods + 1  # the watchdog's period
-            if self.cmd_seq != NONE and self.read_seq < cut < seq:
-                cut_s = (cut - self.read_seq) * self.dt_s
-                self._integrate(self.read_t_s + self.held_from_s, cut_s - self.held_from_s)
-                self._output(0.0, NONE)
-                self.held_from_s = cut_s
             span_s = (seq - self.read_seq) * self.dt_s
             self._integrate(self.read_t_s + self.held_from_s, span_s - self.held_from_s)
         self.read_seq, self.read_t_s, self.held_from_s = seq, t_sim_s, 0.0
@@ -317,10 +307,6 @@ class ServoPlant:
         if since > self.held_from_s:
             self._integrate(self.read_t_s + self.held_from_s, since - self.held_from_s)
             self.held_from_s = since
-        self._output(u_v, cmd_seq)
-        self.held_since_seq = self.read_seq
-
-    def _output(self, u_v: float, cmd_seq: int) -> None:
         if self.u_max_v is not None:
             u_v = min(max(u_v, -self.u_max_v), self.u_max_v)
         if u_v > self.d_plus_v:

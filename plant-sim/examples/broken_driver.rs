@@ -157,10 +157,7 @@ fn run(
         fifo_priority: (rt.fifo_priority > 0).then_some(rt.fifo_priority),
         lock_memory: rt.lock_memory,
     });
-    let mut plant = match args.fault {
-        Fault::NoWatchdog => EmulatedDriver::new(scenario).without_watchdog(),
-        _ => EmulatedDriver::new(scenario),
-    };
+    let mut plant = EmulatedDriver::new(scenario);
     let dt_s = scenario.dt_s();
     let watchdog = u64::from(scenario.loop_config().watchdog_periods);
     let u_limit_v = scenario.limits().u_max_cmd_v;

@@ -144,10 +144,10 @@ impl Emulator {
 /// `hold(u, seq, k·dt, dt)`: the same call, with the same numbers, as the offline runner makes.
 ///
 /// Periods the host skipped (an overrun: the process was not running) are integrated one by
-/// one, as if they had run, and the amplifier's own watchdog acts in them: a command held for
-/// more than `watchdog_periods` is cut to zero volts at the start of the period in which the
-/// contract's watchdog would have cut it. A drive's firmware runs on while its host stalls; an
-/// amplifier that kept an old command through a stall would break the rule the contract sets.
+/// one, as if they had run, with the voltage held: the motor and its amplifier do not stop
+/// when the emulating process does. (Cutting the held voltage there, as a firmware watchdog
+/// would, was tried: it turns every stall of this VM into a control disturbance no real drive
+/// would see, and the driver's watchdog trips at the first period after a long stall anyway.)
 #[derive(Debug, Clone)]
 pub struct EmulatedDriver {
     plant: Emulator,
@@ -159,14 +159,10 @@ pub struct EmulatedDriver {
     held_u_v: f64,
     held_seq: u64,
     held_from_s: f64,
-    /// The period in which the held command was applied.
-    held_since_seq: u64,
-    /// The amplifier's watchdog in skipped periods (`None`: it keeps an old command).
-    watchdog_periods: Option<u64>,
 }
 
 impl EmulatedDriver {
-    /// The scenario's plant at rest, amplifier at zero, its watchdog `loop.watchdog_periods`.
+    /// The scenario's plant at rest, amplifier at zero.
     pub fn new(scenario: &Scenario) -> Self {
         Self {
             plant: Emulator::new(scenario),
@@ -176,15 +172,7 @@ impl EmulatedDriver {
             held_u_v: 0.0,
             held_seq: NONE,
             held_from_s: 0.0,
-            held_since_seq: 0,
-            watchdog_periods: Some(u64::from(scenario.loop_config().watchdog_periods)),
         }
-    }
-
-    /// An amplifier with no watchdog of its own (the conform tests' broken driver).
-    pub fn without_watchdog(mut self) -> Self {
-        self.watchdog_periods = None;
-        self
     }
 }
 
@@ -202,10 +190,6 @@ impl Driver for EmulatedDriver {
             );
             // Periods skipped by an overrun, each a whole period.
             for k in self.read_seq + 1..seq {
-                let cut = self.watchdog_periods.is_some_and(|w| k - self.held_since_seq > w);
-                if cut && self.held_seq != NONE {
-                    (self.held_u_v, self.held_seq) = (0.0, NONE);
-                }
                 self.plant.hold(self.held_u_v, self.held_seq, k as f64 * self.dt_s, self.dt_s);
             }
         }
@@ -240,7 +224,6 @@ impl Driver for EmulatedDriver {
         }
         self.held_u_v = u_v;
         self.held_seq = cmd_seq;
-        self.held_since_seq = self.read_seq;
     }
 }
 
@@ -333,36 +316,26 @@ mod tests {
         );
     }
 
-    /// A 100 ms stall with 2 V held: the amplifier cuts the command where the contract's
-    /// watchdog would have (period p + W + 1), not 100 ms later.
+    /// A 100 ms stall (1 000 skipped periods) is integrated as if every period had been read:
+    /// the disturbance step inside it acts at its time, and RK4 keeps its step size.
     #[test]
-    fn a_stall_past_the_watchdog_cuts_the_held_command_at_the_watchdog_period() {
-        let s = Scenario::builtin("paper-adaptive").unwrap();
-        let (dt, w) = (s.dt_s(), u64::from(s.loop_config().watchdog_periods));
-        let stall = 1_000u64;
+    fn a_long_stall_is_integrated_as_if_every_period_had_run() {
+        let s = Scenario::builtin("paper-disturbance").unwrap();
+        let dt = s.dt_s();
+        let (from, stall) = (19_500u64, 1_000u64);
         let mut d = EmulatedDriver::new(&s);
         d.read(0, 0.0);
-        d.read(5, 5.0 * dt);
-        d.apply(2.0, 5, 0.0);
-        let m = d.read(5 + stall, (5 + stall) as f64 * dt);
-        // Period by period, as if the host had run: 2 V for periods 5 ..= 5 + W, then zero.
-        let mut reference = Emulator::new(&s);
-        for k in 0..5 + stall {
-            let u = if (5..=5 + w).contains(&k) { 2.0 } else { 0.0 };
-            let seq = if u == 0.0 { NONE } else { 5 };
-            reference.hold(u, seq, k as f64 * dt, dt);
+        d.apply(2.0, 0, 0.0);
+        d.read(from, from as f64 * dt);
+        let m = d.read(from + stall, (from + stall) as f64 * dt);
+        let mut reference = EmulatedDriver::new(&s);
+        reference.read(0, 0.0);
+        reference.apply(2.0, 0, 0.0);
+        for k in 1..=from + stall {
+            reference.read(k, k as f64 * dt);
         }
-        let r = reference.state(5 + stall, (5 + stall) as f64 * dt);
-        assert_eq!((m.theta_rad, m.omega_rad_s), (r.theta_rad, r.omega_rad_s));
-        assert_eq!((m.u_applied_v, m.torque_v, m.cmd_seq_applied), (0.0, 0.0, NONE));
-        // Without the amplifier's watchdog, the motor would have run up under 2 V for 100 ms.
-        let mut kept = EmulatedDriver::new(&s).without_watchdog();
-        kept.read(0, 0.0);
-        kept.read(5, 5.0 * dt);
-        kept.apply(2.0, 5, 0.0);
-        let k = kept.read(5 + stall, (5 + stall) as f64 * dt);
-        assert_eq!(k.u_applied_v, 2.0);
-        assert!(k.omega_rad_s > 20.0 * m.omega_rad_s, "{} against {}", k.omega_rad_s, m.omega_rad_s);
+        let r = reference.read(from + stall, (from + stall) as f64 * dt);
+        assert_eq!((m.theta_rad, m.omega_rad_s, m.u_applied_v), (r.theta_rad, r.omega_rad_s, 2.0));
     }
 
     #[test]

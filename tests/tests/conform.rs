@@ -151,6 +151,56 @@ fn conform_passes_for_the_python_driver() {
     assert!(process_with(&prefix).is_none(), "a process was left behind");
 }
 
+/// Lockstep: the three drivers wait for every answer, apply it for the period after it, turn
+/// invalid answers into 0 V, and give up with 0 V and exit code 1 when answers stop.
+#[test]
+fn conform_in_lockstep_passes_for_all_three_drivers() {
+    let python = python();
+    let _serial = serial();
+    let mut drivers = vec![
+        ("plant-sim", bin("plant-sim").display().to_string()),
+        ("minimal_driver", example("minimal_driver").display().to_string()),
+    ];
+    if let Some(python) = &python {
+        drivers.push(("python", python_driver(python)));
+    }
+    for (what, driver) in drivers {
+        let prefix = unique_prefix(&format!("conform-lockstep-{what}"));
+        let o = conform_driver(&driver, &prefix, &["--mode", "lockstep"]);
+        assert!(o.status.success(), "{what}: conform {}\n{}{}", o.status, o.stdout, o.stderr);
+        for check in CHECKED_IN_LOCKSTEP {
+            assert_eq!(o.verdict(check), "PASS", "{what}: {check}\n{}", o.stdout);
+        }
+        assert!(o.line("watchdog").contains("exit code 1"), "{what}:\n{}", o.stdout);
+        for skipped in ["resumes", "shutdown"] {
+            assert_eq!(o.verdict(skipped), "SKIP", "{what}: {skipped}\n{}", o.stdout);
+        }
+        assert!(process_with(&prefix).is_none(), "{what}: a process was left behind");
+    }
+}
+
+const CHECKED_IN_LOCKSTEP: [&str; 8] =
+    ["start", "layout", "handshake", "seq", "period", "follows commands", "watchdog", "invalid commands"];
+
+/// A driver that does not wait (plant-sim in realtime, checked as lockstep) is caught: it
+/// publishes while an answer is held back, and its states do not follow the answers.
+#[test]
+fn a_driver_that_does_not_wait_fails_the_lockstep_checks_by_name() {
+    let _serial = serial();
+    let prefix = unique_prefix("conform-nowait");
+    let plant = bin("plant-sim").display().to_string();
+    let driver = format!("{plant} --mode realtime --scenario paper-adaptive --prefix {prefix} --duration 2");
+    let o = conform(&["--driver", &driver, "--prefix", &prefix, "--mode", "lockstep", "--raw"]);
+    assert_eq!(o.status.code(), Some(1), "{}{}", o.stdout, o.stderr);
+    for check in ["period", "follows commands", "watchdog"] {
+        assert_eq!(o.verdict(check), "FAIL", "{check}:\n{}", o.stdout);
+        assert!(o.stderr.contains(check), "the error line names {check}: {}", o.stderr);
+    }
+    assert!(o.line("period").contains("held back"), "{}", o.stdout);
+    assert_eq!(o.verdict("layout"), "PASS", "{}", o.stdout);
+    assert!(process_with(&prefix).is_none(), "a process was left behind");
+}
+
 #[test]
 fn conform_fails_each_broken_rule_by_name_and_leaves_nothing_behind() {
     let _serial = serial();
@@ -199,7 +249,8 @@ fn a_driver_that_does_not_start_or_exits_early_is_named_and_bad_arguments_exit_2
 
     for args in [
         &["--driver", "plant-sim 'unterminated"][..],
-        &["--driver", "plant-sim --mode lockstep"],
+        &["--driver", "plant-sim --mode fast"],
+        &["--driver", "plant-sim --mode lockstep", "--mode", "realtime"],
         &["--driver", "plant-sim --prefix a", "--prefix", "b"],
         &["--driver", "plant-sim", "--scenario", "no-such-scenario"],
         &["--driver", "plant-sim", "--tolerance-v", "0"],
@@ -310,36 +361,4 @@ fn the_python_driver_closes_the_loop_in_realtime_at_the_paper_period() {
     assert!(r["tracking"]["settle_time_s"].as_f64().is_some(), "the loop settles: {}", r["tracking"]);
     let late = r["tracking"]["max_abs_e_late"].as_f64().unwrap();
     assert!(late < 0.01, "late max|e| {late}");
-}
-
-/// The Python emulator, as plant-sim's: a stall past the watchdog (1 000 skipped periods with
-/// 2 V held) cuts the command where the contract's watchdog would have, period p + W + 1, and the
-/// physics matches a run that read every period. Pure Python, no IPC.
-#[test]
-fn the_python_plant_cuts_a_held_command_at_the_watchdog_period_in_a_stall() {
-    let Some(python) = python() else { return };
-    const CHECK: &str = r#"
-import sys
-import servo_driver as d
-
-s = d.load_scenario("paper-adaptive", None)
-dt, w = s["run"]["dt_s"], s["loop"]["watchdog_periods"]
-stall = 1000
-p = d.ServoPlant(s)
-p.read(0, 0.0)
-p.read(5, 5 * dt)
-p.apply(2.0, 5, 0.0)
-m = p.read(5 + stall, (5 + stall) * dt)
-ref = d.ServoPlant(s)
-for k in range(6 + stall):
-    r = ref.read(k, k * dt)
-    if k == 5:
-        ref.apply(2.0, 5, 0.0)
-    if k == 5 + w + 1:
-        ref.go_safe(0.0)
-if m[2:] != (0.0, 0.0, d.NONE) or abs(m[0] - r[0]) > 1e-9 or abs(m[1] - r[1]) > 1e-9:
-    sys.exit(f"after the stall {m}, period by period {r}")
-"#;
-    let out = Command::new(&python).args(["-c", CHECK]).current_dir(repo("python")).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }

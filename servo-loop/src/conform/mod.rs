@@ -16,15 +16,23 @@
 //! verdict rests on what the states themselves report (`cmd_seq_applied`, `u_applied_v`,
 //! `flags`), so a stall of conform's own process on a busy machine cannot fail a good driver.
 //!
+//! With `--mode lockstep` the profile has no pause (a lockstep driver waits for every answer):
+//! conform holds a few answers back to see that the driver waits, checks that each answer is
+//! applied for exactly the period after it, and ends by not answering at all: the driver must
+//! give up after its lockstep timeout (5 s) with zero volts and exit code 1 (`lockstep.rs`).
+//!
 //! The driver process runs in a process group of its own, gets SIGKILL if conform dies
 //! (`PR_SET_PDEATHSIG`), and its whole group is killed when conform is done with it: conform
 //! never leaves a process behind.
 
+mod lockstep;
+
+use common::cli::Mode;
 use common::config::{Scenario, ScenarioLoadError};
 use common::rt::{monotonic_ns, sleep_until_ns};
-use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION, NONE};
+use common::sample::{flags, CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
 use common::service::{
-    CommandPublisher, CommandSubscriber, NodeCreateError, PortCreateError, ServiceNames,
+    CommandPublisher, CommandSubscriber, NodeCreateError, PortCreateError, ProgressPublisher, ServiceNames,
     ServiceNamesCreateError, ServiceOpenError, Services, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
     DEFAULT_AXIS, DEFAULT_PREFIX, MONITOR_BUFFER_SIZE,
 };
@@ -48,13 +56,17 @@ pub struct ConformArgs {
     /// The driver command as one string, split like a shell would (quotes, backslashes; no
     /// variables, globs or pipes). A bare program name is looked up beside servo-loop first,
     /// then on PATH. Unless it has them already (or --raw is given), conform appends
-    /// `--scenario`, `--mode realtime`, `--axis`, `--prefix` and a `--duration` long enough.
+    /// `--scenario`, `--mode`, `--axis`, `--prefix` and a `--duration` long enough.
     #[arg(long, value_name = "COMMAND", required_unless_present = "attach", conflicts_with = "attach")]
     pub driver: Option<String>,
     /// Check a driver that is already running on --prefix/--axis instead of starting one (the
     /// handshake and shutdown checks are skipped: conform does not stop what it did not start).
     #[arg(long)]
     pub attach: bool,
+    /// The mode to check the driver in: realtime (on its clock) or lockstep (it waits for
+    /// every answer); default: the driver command's `--mode`, else realtime.
+    #[arg(long, value_enum)]
+    pub mode: Option<Mode>,
     /// The scenario the driver runs (dt, watchdog periods, limits, saturation); default: the
     /// driver command's `--scenario`, else paper-adaptive.
     #[arg(long)]
@@ -102,8 +114,8 @@ pub enum ConformArgsError {
         /// The driver command's value.
         theirs: String,
     },
-    /// The driver command asks for lockstep; conform checks realtime behaviour.
-    #[error("the driver command asks for --mode {0}: conform checks a driver in realtime mode")]
+    /// The driver command's `--mode` is neither lockstep nor realtime.
+    #[error("the driver command's --mode {0:?} is neither lockstep nor realtime")]
     Mode(String),
     /// A duration or tolerance is not a positive number.
     #[error("--{option} = {value} (must be finite and > 0)")]
@@ -238,6 +250,8 @@ pub struct ConformPlan {
     pub command: Option<Vec<String>>,
     /// The services of the axis.
     pub names: ServiceNames,
+    /// The mode the driver runs in.
+    pub mode: Mode,
     /// The scenario the driver runs.
     pub scenario: Scenario,
     /// How long the driver may take to publish its first state.
@@ -273,14 +287,16 @@ impl ConformArgs {
             pick("scenario", self.scenario.as_ref(), parsed, DEFAULT_SCENARIO)?;
         let (axis, axis_given) = pick("axis", self.axis.as_ref(), parsed, DEFAULT_AXIS)?;
         let (prefix, prefix_given) = pick("prefix", self.prefix.as_ref(), parsed, DEFAULT_PREFIX)?;
-        if let Some(mode) = parsed.and_then(|w| option_value(w, "mode")) {
-            if mode != "realtime" {
-                return Err(ConformArgsError::Mode(mode));
-            }
-        }
+        let ours_mode = self.mode.map(|m| m.name().to_owned());
+        let (mode_name, _) = pick("mode", ours_mode.as_ref(), parsed, Mode::Realtime.name())?;
+        let mode = match mode_name.as_str() {
+            "realtime" => Mode::Realtime,
+            "lockstep" => Mode::Lockstep,
+            _ => return Err(ConformArgsError::Mode(mode_name)),
+        };
         let scenario = Scenario::load(&scenario_name)?;
         let names = ServiceNames::new(&prefix, &axis)?;
-        let profile = Profile::new(scenario.dt_s(), scenario.loop_config().watchdog_periods);
+        let profile = Profile::new(mode, scenario.dt_s(), scenario.loop_config().watchdog_periods);
         let command = words.map(|mut words| {
             if let Some(found) = resolve_program(&words[0], bin_dir) {
                 words[0] = found.to_string_lossy().into_owned();
@@ -293,7 +309,7 @@ impl ConformArgs {
                     add("--scenario", scenario_name.clone());
                 }
                 if !has_mode {
-                    add("--mode", "realtime".to_owned());
+                    add("--mode", mode.name().to_owned());
                 }
                 if !axis_given {
                     add("--axis", axis.clone());
@@ -312,6 +328,7 @@ impl ConformArgs {
         Ok(ConformPlan {
             command,
             names,
+            mode,
             scenario,
             start_timeout: Duration::from_secs_f64(start_timeout),
             shutdown_timeout: Duration::from_secs_f64(shutdown_timeout),
@@ -388,7 +405,8 @@ pub struct Profile {
 
 impl Profile {
     /// Segments of at least 100 periods and 50 ms; pauses of the watchdog limit plus 100 periods.
-    pub fn new(dt_s: f64, watchdog_periods: u32) -> Self {
+    /// Lockstep has no pause and no resume: its driver would wait for the missing answer.
+    pub fn new(mode: Mode, dt_s: f64, watchdog_periods: u32) -> Self {
         let segment = ((0.05 / dt_s).ceil() as u64).max(100);
         let w = u64::from(watchdog_periods);
         let pause = w + 2 + 100;
@@ -402,8 +420,10 @@ impl Profile {
         for i in 0..FOLLOW_V.len() {
             push(PhaseKind::Follow(i), segment);
         }
-        push(PhaseKind::Pause, pause);
-        push(PhaseKind::Resume, segment);
+        if mode == Mode::Realtime {
+            push(PhaseKind::Pause, pause);
+            push(PhaseKind::Resume, segment);
+        }
         push(PhaseKind::Invalid, pause);
         push(PhaseKind::Tail, segment / 2);
         Self { phases, watchdog_periods: w }
@@ -770,11 +790,13 @@ pub struct Record {
     pub cut_short: Option<String>,
 }
 
-/// conform's ports: the controller's and a passive monitor's.
+/// conform's ports: the controller's and a monitor's (passive, but for its progress, which a
+/// lockstep driver reads).
 struct Ports {
     states: StateSubscriber,
     monitor_states: StateSubscriber,
     monitor_commands: CommandSubscriber,
+    progress: ProgressPublisher,
     commands: CommandPublisher,
 }
 
@@ -784,8 +806,16 @@ impl Ports {
         let states = services.state_subscriber(MONITOR_BUFFER_SIZE)?;
         let monitor_states = services.state_subscriber(CONTROLLER_BUFFER_SIZE)?;
         let monitor_commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE)?;
+        let progress = services.progress_publisher()?;
         let commands = services.command_publisher()?;
-        Ok(Self { states, monitor_states, monitor_commands, commands })
+        Ok(Self { states, monitor_states, monitor_commands, progress, commands })
+    }
+
+    /// Tells the driver the monitor ports have read up to `state_seq`.
+    fn progress(&self, state_seq: u64) -> Result<(), ConformRunError> {
+        let p = MonitorProgress { state_seq, layout_version: LAYOUT_VERSION, _reserved: 0 };
+        self.progress.loan_uninit()?.write_payload(p).send()?;
+        Ok(())
     }
 
     fn drain_monitor(&self) -> Result<(), ReceiveError> {
@@ -951,6 +981,22 @@ pub fn conform(plan: &ConformPlan) -> Result<ConformReport, ConformRunError> {
         sent: Vec::with_capacity(plan.profile.total_periods() as usize + 64),
         ..Record::default()
     };
+    if plan.mode == Mode::Lockstep {
+        let lockstep = lockstep::drive(plan, &ports, first, &mut driver, &mut record)?;
+        layout_and_handshake(&record.states, driver.is_some(), &mut report);
+        lockstep::analyse(plan, &record, &lockstep, &mut report);
+        let shutdown = match (&record.end_of_run, lockstep.ending) {
+            (Some(end), lockstep::Ending::NotReached) => {
+                format!("the driver ended its run by itself (END_OF_RUN at seq {})", end.state.seq)
+            }
+            _ => "lockstep: the run ends by the controller-gone rule (watchdog); SIGTERM is checked in realtime"
+                .to_owned(),
+        };
+        report.set("shutdown", Verdict::Skip, shutdown);
+        report.skip_rest("not reached");
+        report.sort();
+        return Ok(report);
+    }
     drive(plan, &ports, first, &mut driver, &mut record)?;
 
     // Shutdown.
@@ -1192,31 +1238,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
     let tol = plan.tolerance_v;
     let cut = record.cut_short.clone().unwrap_or_else(|| "the run ended".to_owned());
 
-    // layout
-    let wrong = states.iter().filter(|s| s.state.layout_version != LAYOUT_VERSION).count();
-    if wrong == 0 {
-        report.pass(
-            "layout",
-            format!(
-                "servo.layout_version = {LAYOUT_VERSION} on the services and in all {} states",
-                states.len()
-            ),
-        );
-    } else {
-        report.fail("layout", format!("{wrong} of {} states carry another layout_version", states.len()));
-    }
-
-    // handshake
-    if !started_by_us {
-        report.set("handshake", Verdict::Skip, "attached: the driver was already running");
-    } else if base == 0 {
-        report.pass("handshake", "the first state published has seq 0");
-    } else {
-        report.fail(
-            "handshake",
-            format!("the first state seen has seq {base}: states were published before conform's ports were counted"),
-        );
-    }
+    layout_and_handshake(states, started_by_us, report);
 
     // seq
     let mut repeats = 0usize;
@@ -1337,6 +1359,37 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
             Ok(detail) => report.pass("invalid commands", detail),
             Err(detail) => report.fail("invalid commands", detail),
         }
+    }
+}
+
+/// The checks both modes share: the layout version in every state, and the first state's seq.
+fn layout_and_handshake(states: &[Seen], started_by_us: bool, report: &mut ConformReport) {
+    let Some(first) = states.first() else { return };
+    let base = first.state.seq;
+    // layout
+    let wrong = states.iter().filter(|s| s.state.layout_version != LAYOUT_VERSION).count();
+    if wrong == 0 {
+        report.pass(
+            "layout",
+            format!(
+                "servo.layout_version = {LAYOUT_VERSION} on the services and in all {} states",
+                states.len()
+            ),
+        );
+    } else {
+        report.fail("layout", format!("{wrong} of {} states carry another layout_version", states.len()));
+    }
+
+    // handshake
+    if !started_by_us {
+        report.set("handshake", Verdict::Skip, "attached: the driver was already running");
+    } else if base == 0 {
+        report.pass("handshake", "the first state published has seq 0");
+    } else {
+        report.fail(
+            "handshake",
+            format!("the first state seen has seq {base}: states were published before conform's ports were counted"),
+        );
     }
 }
 
@@ -1567,6 +1620,7 @@ mod tests {
         ConformArgs {
             driver: driver.map(str::to_owned),
             attach: driver.is_none(),
+            mode: None,
             scenario: None,
             axis: None,
             prefix: None,
@@ -1605,8 +1659,23 @@ mod tests {
             a.resolve(Path::new("/")),
             Err(ConformArgsError::Conflict { option: "prefix", .. })
         ));
-        let lockstep = args(Some("drv --mode lockstep"));
-        assert!(matches!(lockstep.resolve(Path::new("/")), Err(ConformArgsError::Mode(_))));
+        let lockstep = args(Some("drv --mode lockstep")).resolve(Path::new("/")).unwrap();
+        assert_eq!(lockstep.mode, Mode::Lockstep);
+        assert_eq!(lockstep.profile.phase(PhaseKind::Pause).len, 0, "no pause in lockstep");
+        let mut both = args(Some("drv --mode lockstep"));
+        both.mode = Some(Mode::Realtime);
+        assert!(matches!(
+            both.resolve(Path::new("/")),
+            Err(ConformArgsError::Conflict { option: "mode", .. })
+        ));
+        assert!(matches!(
+            args(Some("drv --mode fast")).resolve(Path::new("/")),
+            Err(ConformArgsError::Mode(_))
+        ));
+        let mut ours = args(Some("drv"));
+        ours.mode = Some(Mode::Lockstep);
+        let cmd = ours.resolve(Path::new("/")).unwrap().command.unwrap();
+        assert_eq!(option_value(&cmd, "mode").as_deref(), Some("lockstep"));
         let mut raw = args(Some("drv --mode lockstep"));
         raw.raw = true;
         assert_eq!(
@@ -1625,7 +1694,7 @@ mod tests {
 
     #[test]
     fn the_profile_covers_every_phase_in_order() {
-        let p = Profile::new(1e-4, 3);
+        let p = Profile::new(Mode::Realtime, 1e-4, 3);
         assert_eq!(p.phase(PhaseKind::Warm), Phase { kind: PhaseKind::Warm, start: 0, len: 500 });
         assert_eq!(p.phase(PhaseKind::Pause).len, 105);
         assert_eq!(p.command_at(0), Some((0.0, LAYOUT_VERSION)));
@@ -1635,7 +1704,7 @@ mod tests {
         assert!(p.command_at(inv).unwrap().0.is_nan());
         assert_eq!(p.command_at(inv + 3).unwrap().1, LAYOUT_VERSION + 1);
         assert_eq!(p.command_at(p.total_periods()), None);
-        assert_eq!(Profile::new(1e-3, 3).phase(PhaseKind::Warm).len, 100);
+        assert_eq!(Profile::new(Mode::Realtime, 1e-3, 3).phase(PhaseKind::Warm).len, 100);
     }
 
     /// A synthetic driver: applies a command one period after it is sent, with a watchdog

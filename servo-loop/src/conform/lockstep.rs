@@ -7,11 +7,10 @@
 //! not wait shows itself by publishing meanwhile), then stops answering altogether.
 
 use super::{
-    close, describe, expected_v, fmt_ns, gone, note, ConformPlan, ConformReport, ConformRunError,
-    DriverProcess, PhaseKind, Ports, Record, Seen, Sent, Verdict, CHECKS, IDLE_SLEEP_NS, IDLE_SPIN_NS,
-    STALL_LIMIT,
+    close, describe, expected_v, fmt_ns, note, ConformPlan, ConformReport, ConformRunError, DriverProcess,
+    Idle, PhaseKind, Ports, Record, Seen, Sent, Verdict, CHECKS,
 };
-use common::rt::{monotonic_ns, sleep_until_ns};
+use common::rt::monotonic_ns;
 use common::sample::{flags, LAYOUT_VERSION, NONE};
 use std::process::ExitStatus;
 use std::time::{Duration, Instant};
@@ -84,9 +83,7 @@ pub fn drive(
     let total = plan.profile.total_periods();
     let mut lockstep = LockstepRecord { holds: Vec::new(), ending: Ending::NotReached, answering_ns: 0 };
     let mut next = Some(first);
-    let mut last_rx = Instant::now();
-    let mut idle_from_ns = monotonic_ns();
-    let mut polls = 0u32;
+    let mut idle = Idle::new();
     loop {
         let seen = match next.take() {
             Some(s) => Some(s),
@@ -94,7 +91,6 @@ pub fn drive(
         };
         if let Some(s) = seen {
             note(record, s);
-            last_rx = Instant::now();
             if record.end_of_run.is_some() {
                 record.cut_short.get_or_insert_with(|| "the driver ended its run".to_owned());
                 return Ok(lockstep);
@@ -117,29 +113,13 @@ pub fn drive(
                 ports.drain_monitor()?;
                 ports.progress(s.state.seq)?;
             }
-            idle_from_ns = monotonic_ns();
+            idle.received();
             continue;
         }
-        // The answer to a lockstep state comes in µs: spin a little, then poll in short sleeps.
-        if monotonic_ns().saturating_sub(idle_from_ns) > IDLE_SPIN_NS {
-            sleep_until_ns(monotonic_ns() + IDLE_SLEEP_NS);
+        if let Some(why) = idle.wait(ports, driver)? {
+            record.cut_short = Some(why);
+            return Ok(lockstep);
         }
-        polls = polls.wrapping_add(1);
-        if polls.is_multiple_of(64) {
-            if common::stop::requested() {
-                return Err(ConformRunError::Interrupted);
-            }
-            if let Some(reason) = gone(driver) {
-                record.cut_short = Some(format!("the driver {reason}"));
-                return Ok(lockstep);
-            }
-            if last_rx.elapsed() > STALL_LIMIT {
-                record.cut_short = Some(format!("the driver published nothing for {STALL_LIMIT:?}"));
-                return Ok(lockstep);
-            }
-            ports.drain_monitor()?;
-        }
-        core::hint::spin_loop();
     }
     // No more answers: the driver must give up.
     let stopped = Instant::now();
@@ -379,7 +359,7 @@ fn seq_text(seq: u64) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{layout_and_handshake, ConformArgs};
+    use super::super::layout_and_handshake;
     use super::*;
     use common::cli::Mode;
     use common::sample::StateSample;
@@ -387,18 +367,8 @@ mod tests {
     use std::path::Path;
 
     fn plan() -> ConformPlan {
-        let args = ConformArgs {
-            driver: Some("drv".to_owned()),
-            attach: false,
-            mode: Some(Mode::Lockstep),
-            scenario: None,
-            axis: None,
-            prefix: None,
-            raw: false,
-            start_timeout: 20.0,
-            shutdown_timeout: 5.0,
-            tolerance_v: 0.01,
-        };
+        let mut args = super::super::tests::args(Some("drv"));
+        args.mode = Some(Mode::Lockstep);
         args.resolve(Path::new("/")).unwrap()
     }
 

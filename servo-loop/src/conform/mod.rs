@@ -1050,6 +1050,53 @@ const IDLE_SPIN_NS: u64 = 100_000;
 /// The short sleep between polls for a late state.
 const IDLE_SLEEP_NS: u64 = 20_000;
 
+/// conform waiting for a state: it polls for a while, then in short sleeps, so that it does not
+/// take the CPU from a driver that runs without SCHED_FIFO on a busy machine.
+struct Idle {
+    polls: u32,
+    from_ns: u64,
+    last_rx: Instant,
+}
+
+impl Idle {
+    fn new() -> Self {
+        Self { polls: 0, from_ns: monotonic_ns(), last_rx: Instant::now() }
+    }
+
+    /// A state came.
+    fn received(&mut self) {
+        self.from_ns = monotonic_ns();
+        self.last_rx = Instant::now();
+    }
+
+    /// One poll's wait; now and then it looks whether the run is over: `Some(why)` when the
+    /// driver is gone or has published nothing for [`STALL_LIMIT`].
+    fn wait(
+        &mut self,
+        ports: &Ports,
+        driver: &mut Option<DriverProcess>,
+    ) -> Result<Option<String>, ConformRunError> {
+        if monotonic_ns().saturating_sub(self.from_ns) > IDLE_SPIN_NS {
+            sleep_until_ns(monotonic_ns() + IDLE_SLEEP_NS);
+        }
+        self.polls = self.polls.wrapping_add(1);
+        if self.polls.is_multiple_of(64) {
+            if common::stop::requested() {
+                return Err(ConformRunError::Interrupted);
+            }
+            if let Some(reason) = gone(driver) {
+                return Ok(Some(format!("the driver {reason}")));
+            }
+            if self.last_rx.elapsed() > STALL_LIMIT {
+                return Ok(Some(format!("the driver stopped publishing for {STALL_LIMIT:?}")));
+            }
+            ports.drain_monitor()?;
+        }
+        core::hint::spin_loop();
+        Ok(None)
+    }
+}
+
 /// The profile: answer each newest state as the profile says, until the profile is done, the
 /// driver ends its run, stops publishing or exits.
 fn drive(
@@ -1063,9 +1110,7 @@ fn drive(
     let total = plan.profile.total_periods();
     let period_ns = plan.scenario.period_ns();
     let mut pending = Some(first);
-    let mut last_rx = Instant::now();
-    let mut polls = 0u32;
-    let mut idle_from_ns = monotonic_ns();
+    let mut idle = Idle::new();
     loop {
         let mut newest: Option<Seen> = pending.take();
         if let Some(s) = newest {
@@ -1081,7 +1126,6 @@ fn drive(
             return Ok(());
         }
         if let Some(s) = newest {
-            last_rx = Instant::now();
             let offset = s.state.seq.saturating_sub(base_seq);
             if offset >= total {
                 return Ok(());
@@ -1099,30 +1143,13 @@ fn drive(
             if due > monotonic_ns() && due < monotonic_ns() + period_ns {
                 sleep_until_ns(due);
             }
-            idle_from_ns = monotonic_ns();
+            idle.received();
             continue;
         }
-        // A late state: poll for a while, then in short sleeps, so that conform does not take
-        // the CPU from a driver that runs without SCHED_FIFO on a busy machine.
-        if monotonic_ns().saturating_sub(idle_from_ns) > IDLE_SPIN_NS {
-            sleep_until_ns(monotonic_ns() + IDLE_SLEEP_NS);
+        if let Some(why) = idle.wait(ports, driver)? {
+            record.cut_short = Some(why);
+            return Ok(());
         }
-        polls = polls.wrapping_add(1);
-        if polls.is_multiple_of(64) {
-            if common::stop::requested() {
-                return Err(ConformRunError::Interrupted);
-            }
-            if let Some(reason) = gone(driver) {
-                record.cut_short = Some(format!("the driver {reason}"));
-                return Ok(());
-            }
-            if last_rx.elapsed() > STALL_LIMIT {
-                record.cut_short = Some(format!("the driver stopped publishing for {STALL_LIMIT:?}"));
-                return Ok(());
-            }
-            ports.drain_monitor()?;
-        }
-        core::hint::spin_loop();
     }
 }
 
@@ -1616,7 +1643,7 @@ mod tests {
         assert_eq!(split_command("a\\"), Err(SplitError::TrailingBackslash));
     }
 
-    fn args(driver: Option<&str>) -> ConformArgs {
+    pub(super) fn args(driver: Option<&str>) -> ConformArgs {
         ConformArgs {
             driver: driver.map(str::to_owned),
             attach: driver.is_none(),

@@ -117,6 +117,10 @@ pub enum ConformArgsError {
     /// The driver command's `--mode` is neither lockstep nor realtime.
     #[error("the driver command's --mode {0:?} is neither lockstep nor realtime")]
     Mode(String),
+    /// `--attach` with lockstep: a running lockstep driver waits for the answer to a state
+    /// conform has never seen.
+    #[error("--attach cannot check a lockstep driver: it waits for the answer to a state conform never saw; let conform start it (--driver)")]
+    LockstepAttach,
     /// A duration or tolerance is not a positive number.
     #[error("--{option} = {value} (must be finite and > 0)")]
     NotPositive {
@@ -294,6 +298,9 @@ impl ConformArgs {
             "lockstep" => Mode::Lockstep,
             _ => return Err(ConformArgsError::Mode(mode_name)),
         };
+        if mode == Mode::Lockstep && words.is_none() {
+            return Err(ConformArgsError::LockstepAttach);
+        }
         let scenario = Scenario::load(&scenario_name)?;
         let names = ServiceNames::new(&prefix, &axis)?;
         let profile = Profile::new(mode, scenario.dt_s(), scenario.loop_config().watchdog_periods);
@@ -1699,6 +1706,9 @@ mod tests {
             args(Some("drv --mode fast")).resolve(Path::new("/")),
             Err(ConformArgsError::Mode(_))
         ));
+        let mut attach = args(None);
+        attach.mode = Some(Mode::Lockstep);
+        assert!(matches!(attach.resolve(Path::new("/")), Err(ConformArgsError::LockstepAttach)));
         let mut ours = args(Some("drv"));
         ours.mode = Some(Mode::Lockstep);
         let cmd = ours.resolve(Path::new("/")).unwrap().command.unwrap();

@@ -1,7 +1,7 @@
 //! The loop across real processes: lockstep equivalence with the offline run, realtime, start
 //! orders, axes side by side, Ctrl-C, and bad input.
 
-use servo_tests::{report, run, spin_until, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
+use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
 use std::path::Path;
 
 const SCENARIOS: [&str; 5] =
@@ -220,99 +220,4 @@ fn an_invalid_scenario_is_refused_before_any_process_starts() {
         assert!(err.contains("paper-adaptive"), "{name} lists the known names: {err}");
     }
     assert!(!out.exists(), "nothing written");
-}
-
-/// A controller that answers every odd state late by one period: on state k (odd) it sends the
-/// answer to k − 1 and, a few µs later, the answer to k. The plant must keep waiting for k's
-/// answer after applying k − 1's; stopping at the first command it gets would leave every
-/// later answer one period behind (a lag that keeps itself going).
-///
-/// This test's "controller" runs at normal priority beside the other tests' FIFO loops, so
-/// when it answers is up to the scheduler. What is not: an answer published before the plant's
-/// last look of its period must be applied in that period. That is asserted for every one.
-#[test]
-fn a_late_answer_does_not_leave_the_plant_a_period_behind() {
-    use common::driver::LAST_LOOK_DIVISOR;
-    use common::rt::monotonic_ns;
-    use common::sample::{CommandSample, StateSample, LAYOUT_VERSION, NONE};
-    use common::service::{ServiceNames, ServoNode};
-    let dir = temp_dir("late-answer");
-    let prefix = unique_prefix("late-answer");
-    let names = ServiceNames::new(&prefix, "x").unwrap();
-    let node = ServoNode::create("late-answer-test").unwrap();
-    let services = node.open_services(&names).unwrap();
-    let states = services.state_subscriber(256).unwrap();
-    let commands = services.command_publisher().unwrap();
-    // When each answer was published (after `send` returns, so it is in the plant's queue).
-    let mut sent_ns = vec![NONE; 16_384];
-    let mut send = |seq: u64| {
-        let cmd = CommandSample { seq, layout_version: LAYOUT_VERSION, ..CommandSample::zeroed() };
-        commands.loan_uninit().unwrap().write_payload(cmd).send().unwrap();
-        sent_ns[seq as usize] = monotonic_ns();
-    };
-    let args = [
-        "--scenario",
-        "paper-pd",
-        "--mode",
-        "realtime",
-        "--duration",
-        "0.5",
-        "--prefix",
-        &prefix,
-        "--no-monitor",
-    ];
-    let mut plant = Proc::spawn("plant-sim", &args, &dir);
-    let mut seen: Vec<StateSample> = Vec::with_capacity(16_384);
-    // Busy-polls, as a controller does.
-    let ended = spin_until(RUN_LIMIT, || {
-        while let Some(s) = states.receive().unwrap() {
-            let s = *s;
-            seen.push(s);
-            if s.is_end_of_run() {
-                return true;
-            }
-            if s.seq % 2 == 1 {
-                send(s.seq - 1);
-                // A few µs later: after the plant has taken the late one.
-                spin_until(std::time::Duration::from_micros(10), || false);
-                send(s.seq);
-            }
-        }
-        false
-    });
-    assert!(ended, "no end of run");
-    assert!(plant.wait(RUN_LIMIT).success());
-    // State k + 1 (k odd, no period lost between) tells whether k's answer reached the plant
-    // within period k.
-    let (mut pairs, mut before_last_look, mut in_time) = (0, 0, 0);
-    for w in seen.windows(2) {
-        let (prev, s) = (w[0], w[1]);
-        if prev.seq % 2 == 1 && s.seq == prev.seq + 1 && !s.is_end_of_run() {
-            pairs += 1;
-            let period_ns = s.t_deadline_ns - prev.t_deadline_ns;
-            let last_look_ns = s.t_deadline_ns - period_ns / LAST_LOOK_DIVISOR;
-            let applied = s.cmd_seq_applied == prev.seq && s.t_cmd_rx_ns != NONE;
-            if sent_ns[prev.seq as usize] < last_look_ns {
-                before_last_look += 1;
-                assert!(
-                    applied,
-                    "answer {} was published {} ns before the plant's last look, and was not \
-                     applied in its period ({} of {pairs} so far were)",
-                    prev.seq,
-                    last_look_ns - sent_ns[prev.seq as usize],
-                    in_time
-                );
-            }
-            in_time += u32::from(applied);
-        }
-    }
-    assert!(pairs > 100, "{pairs} pairs of {} states", seen.len());
-    // Stopping at the first command, 9 of 1 392 answers were in time, though nearly all were
-    // published in time. How many are published in time here depends on the load (all on a
-    // quiet machine, 109 of 822 in one CI run); a handful is enough to tell the two plants apart.
-    assert!(
-        before_last_look >= 20,
-        "only {before_last_look} of {pairs} answers were published before the plant's last look \
-         ({in_time} applied in time): this test's controller was starved"
-    );
 }

@@ -7,8 +7,8 @@
 //! not wait shows itself by publishing meanwhile), then stops answering altogether.
 
 use super::{
-    close, describe, expected_v, fmt_ns, note, ConformPlan, ConformReport, ConformRunError, DriverProcess,
-    Idle, PhaseKind, Ports, Record, Seen, Sent, Verdict, CHECKS,
+    answer, close, describe, expected_v, fmt_ns, note, ConformPlan, ConformReport, ConformRunError,
+    DriverProcess, Idle, PhaseKind, Ports, Record, Seen, Sent, Verdict, CHECKS,
 };
 use common::rt::monotonic_ns;
 use common::sample::{flags, LAYOUT_VERSION, NONE};
@@ -102,13 +102,7 @@ pub fn drive(
             if HOLD_AT.contains(&offset) {
                 lockstep.holds.push(hold_back(ports, s.state.seq, record)?);
             }
-            if let Some((u_v, layout)) = plan.profile.command_at(offset) {
-                ports.send(&s.state, s.rx_ns, u_v, layout)?;
-                let valid = layout == LAYOUT_VERSION
-                    && u_v.is_finite()
-                    && u_v.abs() <= plan.scenario.limits().u_max_cmd_v;
-                record.sent.push(Sent { seq: s.state.seq, u_v, valid });
-            }
+            answer(plan, ports, &s, offset, record)?;
             if s.state.seq.is_multiple_of(PROGRESS_EVERY) {
                 ports.drain_monitor()?;
                 ports.progress(s.state.seq)?;

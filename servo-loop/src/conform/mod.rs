@@ -1137,13 +1137,7 @@ fn drive(
             if offset >= total {
                 return Ok(());
             }
-            if let Some((u_v, layout)) = plan.profile.command_at(offset) {
-                ports.send(&s.state, s.rx_ns, u_v, layout)?;
-                let valid = layout == LAYOUT_VERSION
-                    && u_v.is_finite()
-                    && u_v.abs() <= plan.scenario.limits().u_max_cmd_v;
-                record.sent.push(Sent { seq: s.state.seq, u_v, valid });
-            }
+            answer(plan, ports, &s, offset, record)?;
             ports.drain_monitor()?;
             // Sleep until shortly before the next state is due, then poll.
             let due = s.state.t_publish_ns.saturating_add(period_ns).saturating_sub(SPIN_MARGIN_NS);
@@ -1158,6 +1152,23 @@ fn drive(
             return Ok(());
         }
     }
+}
+
+/// Answers `s` (at `offset` in the profile) as the profile says, and records what was sent.
+fn answer(
+    plan: &ConformPlan,
+    ports: &Ports,
+    s: &Seen,
+    offset: u64,
+    record: &mut Record,
+) -> Result<(), ConformRunError> {
+    if let Some((u_v, layout)) = plan.profile.command_at(offset) {
+        ports.send(&s.state, s.rx_ns, u_v, layout)?;
+        let valid =
+            layout == LAYOUT_VERSION && u_v.is_finite() && u_v.abs() <= plan.scenario.limits().u_max_cmd_v;
+        record.sent.push(Sent { seq: s.state.seq, u_v, valid });
+    }
+    Ok(())
 }
 
 fn note(record: &mut Record, seen: Seen) {

@@ -94,6 +94,23 @@ fn conform_driver(driver: &str, prefix: &str, extra: &[&str]) -> Outcome {
     conform(&[&["--driver", driver, "--prefix", prefix][..], extra].concat())
 }
 
+/// A realtime check of a good driver, run again (up to three times, each on a fresh prefix) while
+/// conform could not judge: every failed check "too few to judge", the periods lost to this
+/// VM's stalls (one CI run lost 1 148 of 3 461). A failed rule is returned at once.
+fn conform_judged(driver: &str, name: &str) -> (Outcome, String) {
+    let mut attempt = 0;
+    loop {
+        let prefix = unique_prefix(&format!("{name}-{attempt}"));
+        let o = conform_driver(driver, &prefix, &[]);
+        let fails: Vec<&str> = o.stdout.lines().filter(|l| l.starts_with("FAIL")).collect();
+        let unjudged = !fails.is_empty() && fails.iter().all(|l| l.contains("too few to judge"));
+        attempt += 1;
+        if !unjudged || attempt == 3 {
+            return (o, prefix);
+        }
+    }
+}
+
 /// Whether any process on the machine still has `needle` in its command line.
 fn process_with(needle: &str) -> Option<String> {
     let me = std::process::id().to_string();
@@ -126,9 +143,8 @@ fn assert_all_pass(o: &Outcome, what: &str) {
 #[test]
 fn conform_passes_for_plant_sim() {
     let _serial = serial();
-    let prefix = unique_prefix("conform-plant");
-    let o =
-        conform_driver(&format!("{} --scenario paper-adaptive", bin("plant-sim").display()), &prefix, &[]);
+    let (o, prefix) =
+        conform_judged(&format!("{} --scenario paper-adaptive", bin("plant-sim").display()), "conform-plant");
     assert_all_pass(&o, "plant-sim");
     assert!(process_with(&prefix).is_none(), "a process was left behind");
 }
@@ -136,8 +152,7 @@ fn conform_passes_for_plant_sim() {
 #[test]
 fn conform_passes_for_the_minimal_rust_example_driver() {
     let _serial = serial();
-    let prefix = unique_prefix("conform-minimal");
-    let o = conform_driver(&example("minimal_driver").display().to_string(), &prefix, &[]);
+    let (o, _) = conform_judged(&example("minimal_driver").display().to_string(), "conform-minimal");
     assert_all_pass(&o, "minimal_driver");
 }
 
@@ -145,8 +160,7 @@ fn conform_passes_for_the_minimal_rust_example_driver() {
 fn conform_passes_for_the_python_driver() {
     let Some(python) = python() else { return };
     let _serial = serial();
-    let prefix = unique_prefix("conform-python");
-    let o = conform_driver(&python_driver(&python), &prefix, &[]);
+    let (o, prefix) = conform_judged(&python_driver(&python), "conform-python");
     assert_all_pass(&o, "python/servo_driver.py");
     assert!(process_with(&prefix).is_none(), "a process was left behind");
 }

@@ -303,7 +303,6 @@ mod tests {
         let mut d = EmulatedDriver::new(&s);
         d.read(0, 0.0);
         d.apply(1.0, 0, 0.0);
-        // Within the watchdog (3 periods): the command acts all through the gap.
         let m = d.read(3, 3.0 * dt);
         let mut reference = Emulator::new(&s);
         for k in 0..3 {

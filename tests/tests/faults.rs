@@ -97,7 +97,7 @@ fn driven_after_longest_zero_spell(u: &[(f64, f64)]) -> (usize, usize) {
             (longest, end) = (run, i + 1);
         }
     }
-    (longest, u[end..].iter().filter(|&&(_, u)| u != 0.0).count())
+    (longest, driven(&u[end..]))
 }
 
 /// How many rows after the longest gap in time (a stopped plant) are driven.
@@ -108,7 +108,12 @@ fn driven_after_longest_gap(u: &[(f64, f64)]) -> (f64, usize) {
             (gap, end) = (w[1].0 - w[0].0, i + 1);
         }
     }
-    (gap, u[end..].iter().filter(|&&(_, u)| u != 0.0).count())
+    (gap, driven(&u[end..]))
+}
+
+/// Rows with a voltage applied.
+fn driven(u: &[(f64, f64)]) -> usize {
+    u.iter().filter(|&&(_, u)| u != 0.0).count()
 }
 
 #[test]

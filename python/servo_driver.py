@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import ctypes.util
+import json
 import math
 import os
 import signal
@@ -350,29 +351,51 @@ def sleep_until_ns(deadline_ns: int) -> None:
             return
 
 
-def apply_rt(s: dict, realtime: bool) -> list[str]:
+def apply_rt(s: dict, realtime: bool) -> list[tuple[str, str, str | None]]:
     """As plant-sim: timer slack, core and mlockall always; SCHED_FIFO in realtime only (a
     lockstep loop spins all the time, and the kernel throttles a spinning FIFO thread).
-    Returns what the OS refused, for one warning line."""
-    refused = []
-    if _libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0) != 0:
-        refused.append(f"timer slack 1 ns ({os.strerror(ctypes.get_errno())})")
+    Returns (setting, what was asked, why it was refused or None) for each setting."""
+    items = []
+
+    def errno_reason() -> str:
+        return os.strerror(ctypes.get_errno())
+
+    ok = _libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0) == 0
+    items.append(("timer_slack", "timer slack 1 ns", None if ok else errno_reason()))
     rt = s["rt"]
     if rt.get("plant_core") is not None:
+        core = int(rt["plant_core"])
         try:
-            os.sched_setaffinity(0, {int(rt["plant_core"])})
+            os.sched_setaffinity(0, {core})
+            items.append(("core", f"core {core}", None))
         except OSError as e:
-            refused.append(f"core {rt['plant_core']} ({e.strerror})")
+            items.append(("core", f"core {core}", e.strerror))
     if rt.get("lock_memory"):
-        if _libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
-            refused.append(f"mlockall ({os.strerror(ctypes.get_errno())})")
+        ok = _libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0
+        items.append(("mlockall", "mlockall", None if ok else errno_reason()))
     prio = int(rt.get("fifo_priority") or 0)
     if realtime and prio > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            items.append(("sched_fifo", f"SCHED_FIFO {prio}", None))
         except OSError as e:
-            refused.append(f"SCHED_FIFO {prio} ({e.strerror})")
-    return refused
+            items.append(("sched_fifo", f"SCHED_FIFO {prio}", e.strerror))
+    return items
+
+
+def write_rt_report(path: str, items: list[tuple[str, str, str | None]]) -> None:
+    """What the real-time settings did, as JSON lines for the run's report.json (the file
+    `servo-loop run --driver` names in SERVO_RT_REPORT; common/src/rt_report.rs)."""
+    lines = []
+    for setting, requested, reason in items:
+        detail = requested if reason is None else f"{requested} (refused: {reason})"
+        item = {"process": "servo-driver-py", "setting": setting, "applied": reason is None, "detail": detail}
+        lines.append(json.dumps(item) + "\n")
+    try:
+        with open(path, "w", encoding="utf-8") as f:
+            f.writelines(lines)
+    except OSError as e:
+        print(f"{PROG}: cannot write the real-time report {path}: {e}", file=sys.stderr)
 
 
 STOP = [False]
@@ -448,17 +471,38 @@ def _event(iox2, node, name: str):
         raise RunError(f"cannot open {name}: {e}") from e
 
 
+class RoleHeld(Exception):
+    """The driver role on the axis is held by another live process: exit code 2."""
+
+
+def _live_nodes(iox2, node) -> str:
+    """The live nodes other than ours, by name and pid: the binding does not say which one
+    holds a port, so the user sees the candidates."""
+    seen = []
+    for state in iox2.Node.list(iox2.ServiceType.Ipc, iox2.config.global_config()):
+        if isinstance(state, iox2.NodeState.Alive):
+            view = state[0]
+            if view.id.value != node.id.value and view.details is not None:
+                seen.append(f"node '{view.details.name.as_str()}' pid {view.details.process_id}")
+    return "live nodes: " + (", ".join(seen) or "none readable")
+
+
 class Ports:
     """The driver's ports, built in the order the handshake needs (service.rs module doc)."""
 
     def __init__(self, iox2, node, prefix: str, axis: str) -> None:
         base = f"{prefix}/{axis}"
         self.base = base
+        self.iox2, self.node = iox2, node
         self.state_service = _pub_sub(iox2, node, f"{base}/state", StateSample)
         self.command_service = _pub_sub(iox2, node, f"{base}/command", CommandSample)
         self.progress_service = _pub_sub(iox2, node, f"{base}/monitor_progress", MonitorProgress)
         self.state_event = _event(iox2, node, f"{base}/state_event")
         _event(iox2, node, f"{base}/command_event")
+        # Before any port: a refused driver must leave a running loop untouched.
+        if self.state_service.dynamic_config.number_of_publishers > 0:
+            raise RoleHeld(f"the driver role on {base} is held by a live process ({_live_nodes(iox2, node)}): "
+                           "one driver per axis; stop it first, or use another --axis")
         self.commands = self.command_service.subscriber_builder().buffer_size(CONTROLLER_BUFFER_SIZE).create()
         self.progress = self.progress_service.subscriber_builder().buffer_size(PROGRESS_BUFFER_SIZE).create()
         self.states = None
@@ -486,13 +530,32 @@ class Ports:
                     f"{need[1]} pub/{need[2]} sub"
                 )
             time.sleep(0.0002)
-        # Python sees only number_of_subscribers(), which counts a port as soon as it takes its
+        # Python sees only the number_of_subscribers property, which counts a port as soon as it takes its
         # slot, before it is fully registered; Rust counts fully registered ports. A short grace
         # lets a port that was just counted finish registering before the publisher reads the
         # list, so the first state is not lost.
         time.sleep(0.02)
         self.states = self.state_service.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()
+        # Two drivers that got past the first check at once: Python cannot tell which is older
+        # (its binding lists no publishers), so it backs off.
+        if self.state_service.dynamic_config.number_of_publishers > 1:
+            raise RoleHeld(f"another driver started on {self.base} at the same time ({_live_nodes(self.iox2, self.node)}): backing off")
         self.notifier = self.state_event.notifier_builder().create()
+
+    def connect_before_first_state(self) -> int:
+        """Connects every port to the peers the handshake counted, *before* state 0, and drains
+        the commands sent before it (no state for them to answer yet); returns how many. A
+        subscriber maps a publisher's data segment on its first receive after the publisher
+        appears: 10-15 ms under mlockall, a stall of 100+ periods if it came after state 0."""
+        self.states.update_connections()
+        self.commands.has_samples()  # has_samples() updates the connections, as receive() does
+        self.progress.has_samples()
+        drained = 0
+        while self.commands.receive() is not None:
+            drained += 1
+        while self.progress.receive() is not None:
+            pass
+        return drained
 
     def publish(self, state: StateSample) -> None:
         state.t_publish_ns = monotonic_ns()
@@ -532,10 +595,12 @@ def make_state(seq: int, t_sim_s: float, m) -> StateSample:
     )
 
 
+# The contract's timeouts and limits (common::timeouts; common/tests/driver_contract.rs checks them).
+LAST_LOOK_DIVISOR = 10
 MONITOR_LEAD_LIMIT = 4096
 PROGRESS_CHECK_EVERY = 512
-MONITOR_STALL_LIMIT_S = 2.0
-LOCKSTEP_TIMEOUT_S = 5.0
+MONITOR_STALL_LIMIT_S = 2
+LOCKSTEP_ANSWER_TIMEOUT_S = 5
 
 
 def lockstep(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, with_monitor: bool) -> None:
@@ -581,9 +646,9 @@ def lockstep(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, with_monitor
             if polls % 256 == 0:
                 if STOP[0]:
                     return
-                if time.monotonic() - waited_from > LOCKSTEP_TIMEOUT_S:
+                if time.monotonic() - waited_from > LOCKSTEP_ANSWER_TIMEOUT_S:
                     raise RunError(
-                        f"no command answered state {k} within {LOCKSTEP_TIMEOUT_S:g} s: "
+                        f"no command answered state {k} within {LOCKSTEP_ANSWER_TIMEOUT_S:g} s: "
                         "the controller is gone (output set to 0 V)"
                     )
         plant.apply(u, seq, 0.0)
@@ -666,7 +731,7 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
         sm.periods += 1
         cmd_rx_ns = NONE
         spin_until = wake + spin_ns
-        last_look = next_deadline - period_ns // 10
+        last_look = next_deadline - period_ns // LAST_LOOK_DIVISOR
         looked_last = False
         # An older command arriving late is applied and the wait goes on: stopping there would
         # leave this state's answer to the next period, and the next (a self-sustaining lag).
@@ -764,14 +829,19 @@ def main(argv: list[str] | None = None) -> int:
         )
         ports = Ports(iox2, node, args.prefix, args.axis)
         ports.connect(not args.no_monitor, args.start_timeout)
-        refused = apply_rt(s, realtime_mode)
+        rt_items = apply_rt(s, realtime_mode)
+        if os.environ.get("SERVO_RT_REPORT"):
+            write_rt_report(os.environ["SERVO_RT_REPORT"], rt_items)
+        refused = [f"{asked} ({why})" for _, asked, why in rt_items if why is not None]
         if refused:
             print(f"{PROG}: real-time settings refused: {', '.join(refused)}", file=sys.stderr)
+        # After mlockall, so that every page the mappings bring is locked now, not in period 0.
+        sm.rejected += ports.connect_before_first_state()
         if realtime_mode:
             realtime(plant, ports, s, sm)
         else:
             lockstep(plant, ports, s, sm, not args.no_monitor)
-    except InputError as e:
+    except (InputError, RoleHeld) as e:
         print(f"{PROG}: {e}", file=sys.stderr)
         return 2
     except RunError as e:

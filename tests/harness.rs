@@ -58,7 +58,8 @@ impl Proc {
     /// [`Proc::spawn`] with extra environment variables `envs`.
     pub fn spawn_env(name: &str, args: &[&str], envs: &[(&str, &str)], log_dir: &Path) -> Self {
         let log = |ext: &str| std::fs::File::create(log_dir.join(format!("{name}.{ext}"))).expect("log file");
-        let child = Command::new(bin(name))
+        let mut cmd = Command::new(bin(name));
+        let child = common::orphan::end_with_parent(&mut cmd)
             .args(args)
             .envs(envs.iter().copied())
             .stdin(Stdio::null())
@@ -181,6 +182,7 @@ impl Pty {
                 Ok(())
             })
         };
+        common::orphan::end_with_parent(&mut cmd);
         let child = cmd.spawn().unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
         // Only the child (and its children) hold the slave now: reading ends when they exit.
         drop(self.slave);

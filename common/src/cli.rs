@@ -43,7 +43,7 @@ pub struct LoopArgs {
     #[arg(long)]
     pub duration: Option<f64>,
     /// How long to wait for the peers at start-up (s).
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = crate::timeouts::DEFAULT_START_TIMEOUT_S)]
     pub start_timeout: f64,
 }
 

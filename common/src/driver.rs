@@ -10,6 +10,7 @@
 //! then advances one period: deterministic, and bit-identical to the offline runner.
 
 use crate::cli::Mode;
+use crate::role::{self, Role, RoleHeld};
 use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
 use crate::sample::{flags, CommandSample, StateSample, NONE};
 use crate::service::{
@@ -18,6 +19,7 @@ use crate::service::{
 };
 use crate::validate::is_valid_command;
 use iceoryx2::port::notifier::NotifierNotifyError;
+use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::time::{Duration, Instant};
 
@@ -103,7 +105,7 @@ impl DriverOptions {
             watchdog_periods: scenario.loop_config().watchdog_periods,
             wait_for_monitor,
             start_timeout: args.start_timeout(),
-            lockstep_timeout: Duration::from_secs(5),
+            lockstep_timeout: crate::timeouts::LOCKSTEP_ANSWER_TIMEOUT,
             rt: RtSettings {
                 core: rt.plant_core,
                 fifo_priority: (realtime && rt.fifo_priority > 0).then_some(rt.fifo_priority),
@@ -206,6 +208,12 @@ pub enum DriverRunError {
     /// Receiving a command failed.
     #[error("cannot receive commands: {0}")]
     Receive(#[from] ReceiveError),
+    /// The driver role on this axis is held by another live process.
+    #[error(transparent)]
+    RoleHeld(#[from] RoleHeld),
+    /// A port could not connect to its peers before the first state.
+    #[error("cannot connect to the peers' ports before the first state: {0:?}")]
+    ConnectPorts(ConnectionFailure),
     /// lockstep: the controller stopped answering.
     #[error("no command answered state {seq} within {waited:?}: the controller is gone (output set to 0 V)")]
     ControllerGone {
@@ -216,6 +224,18 @@ pub enum DriverRunError {
     },
 }
 
+impl DriverRunError {
+    /// The process exit code for this error (the contract's): 2 for what the user must change
+    /// before trying again (a peer of another layout version, a role already held), 1 for a
+    /// failure at run time.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Open(ServiceOpenError::LayoutVersionMismatch { .. }) | Self::RoleHeld(_) => 2,
+            _ => 1,
+        }
+    }
+}
+
 struct Ports {
     states: StatePublisher,
     state_event: EventNotifier,
@@ -224,6 +244,24 @@ struct Ports {
 }
 
 impl Ports {
+    /// Connects every port to every peer counted by the handshake, *before* state 0, and drains
+    /// the commands sent before it (there is no state for them to answer yet): returns how many.
+    /// A subscriber maps a publisher's data segment on its first `receive()` after the publisher
+    /// appears; under `mlockall` that took 10–15 ms here, a stall of 100+ periods if it came
+    /// after state 0.
+    fn connect_before_first_state(&self) -> Result<u64, DriverRunError> {
+        self.states.update_connections().map_err(DriverRunError::ConnectPorts)?;
+        self.state_event.update_connections().map_err(DriverRunError::ConnectPorts)?;
+        self.commands.update_connections().map_err(DriverRunError::ConnectPorts)?;
+        self.progress.update_connections().map_err(DriverRunError::ConnectPorts)?;
+        let mut drained = 0;
+        while self.commands.receive()?.is_some() {
+            drained += 1;
+        }
+        while self.progress.receive()?.is_some() {}
+        Ok(drained)
+    }
+
     #[inline]
     fn publish(&self, state: StateSample) -> Result<(), DriverRunError> {
         let mut state = state;
@@ -241,6 +279,8 @@ impl Ports {
 pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<DriverSummary, DriverRunError> {
     let node = ServoNode::create(&opts.node_name)?;
     let services = node.open_services(&opts.names)?;
+    // Before any port: a refused driver must leave a running loop untouched.
+    role::check_free(&services, Role::Driver, &node)?;
     let commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE)?;
     let progress = services.progress_subscriber()?;
     let monitor = usize::from(opts.wait_for_monitor);
@@ -251,6 +291,8 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
         ..PeerCounts::NONE
     };
     let states = services.connect_state_publisher(need, Instant::now() + opts.start_timeout)?;
+    // Of two drivers that started at once, the younger backs off before its first state.
+    role::check_still_ours(&services, Role::Driver, &node)?;
     // Created after the handshake: a notifier made earlier could miss a listener (service.rs).
     let state_event = services.state_notifier()?;
     let ports = Ports { states, state_event, commands, progress };
@@ -258,6 +300,8 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     if let Some(line) = summary.rt.warning_line(&opts.node_name) {
         eprintln!("{line}");
     }
+    // After mlockall, so that every page the mappings bring is locked now, not in period 0.
+    summary.commands_rejected += ports.connect_before_first_state()?;
     let result = match opts.mode {
         Mode::Lockstep => lockstep(driver, opts, &ports, &mut summary),
         Mode::Realtime => realtime(driver, opts, &ports, &mut summary),
@@ -290,12 +334,7 @@ fn state_of(seq: u64, t_sim_s: f64, m: &Measurement) -> StateSample {
     }
 }
 
-/// How far a lockstep run may get ahead of the monitor's buffer (states).
-const MONITOR_LEAD_LIMIT: u64 = 4096;
-/// How often lockstep looks at the monitor's progress (states).
-const PROGRESS_CHECK_EVERY: u64 = 512;
-/// How long lockstep waits for a monitor that makes no progress before going on without it.
-const MONITOR_STALL_LIMIT: Duration = Duration::from_secs(2);
+use crate::timeouts::{MONITOR_LEAD_LIMIT, MONITOR_STALL_LIMIT, PROGRESS_CHECK_EVERY};
 
 fn lockstep<D: Driver>(
     driver: &mut D,
@@ -395,9 +434,7 @@ fn wait_for_monitor(ports: &Ports, k: u64, monitor_seq: &mut u64) -> Result<bool
     }
 }
 
-/// In `realtime`, the plant's last look for a period's answer is `1 / LAST_LOOK_DIVISOR` of a
-/// period before the next deadline: a command published before then is applied in its period.
-pub const LAST_LOOK_DIVISOR: u64 = 10;
+pub use crate::timeouts::LAST_LOOK_DIVISOR;
 
 fn realtime<D: Driver>(
     driver: &mut D,
@@ -450,7 +487,7 @@ fn realtime<D: Driver>(
         state.t_cmd_rx_ns = cmd_rx_ns;
         state.flags |= pending_flags;
         pending_flags = 0;
-        if tick.overrun_periods > 0 {
+        if tick.overrun_periods > 0 && summary.periods > 0 {
             state.flags |= flags::OVERRUN;
         }
         if stale {

@@ -296,6 +296,16 @@ fn python_driver_constants_match() {
     assert_eq!(python_constant(&py, "LAYOUT_VERSION"), u64::from(LAYOUT_VERSION));
     assert!(py.contains(&format!("LAYOUT_VERSION_KEY = \"{}\"", service::LAYOUT_VERSION_KEY)));
     assert!(py.contains("NONE = 2**64 - 1"), "NONE is u64::MAX");
+    use common::timeouts as t;
+    for (name, value) in [
+        ("LAST_LOOK_DIVISOR", t::LAST_LOOK_DIVISOR),
+        ("MONITOR_LEAD_LIMIT", t::MONITOR_LEAD_LIMIT),
+        ("PROGRESS_CHECK_EVERY", t::PROGRESS_CHECK_EVERY),
+        ("MONITOR_STALL_LIMIT_S", t::MONITOR_STALL_LIMIT.as_secs()),
+        ("LOCKSTEP_ANSWER_TIMEOUT_S", t::LOCKSTEP_ANSWER_TIMEOUT.as_secs()),
+    ] {
+        assert_eq!(python_constant(&py, name), value, "timeout or limit {name}");
+    }
     for (name, value) in FLAGS {
         assert_eq!(python_constant(&py, name), u64::from(value), "flag {name}");
     }
@@ -371,4 +381,36 @@ fn python_ctypes_mirrors_have_the_rust_layouts() {
         ]
     };
     assert_eq!(py, rust, "python/servo_driver.py's ctypes mirrors differ from the Rust types");
+}
+
+#[test]
+fn timeouts_table_matches_the_constants() {
+    use common::timeouts as t;
+    let secs = |d: std::time::Duration| format!("{} s", d.as_secs_f64());
+    let rust: Vec<(String, String)> = [
+        ("LOCKSTEP_ANSWER_TIMEOUT", secs(t::LOCKSTEP_ANSWER_TIMEOUT)),
+        ("LOCKSTEP_STATE_TIMEOUT", secs(t::LOCKSTEP_STATE_TIMEOUT)),
+        ("MONITOR_STALL_LIMIT", secs(t::MONITOR_STALL_LIMIT)),
+        ("MONITOR_LEAD_LIMIT", t::MONITOR_LEAD_LIMIT.to_string()),
+        ("PROGRESS_CHECK_EVERY", t::PROGRESS_CHECK_EVERY.to_string()),
+        ("DEFAULT_START_TIMEOUT_S", format!("{} s", t::DEFAULT_START_TIMEOUT_S)),
+        ("LAST_LOOK_DIVISOR", t::LAST_LOOK_DIVISOR.to_string()),
+        ("ORPHAN_EXIT_LIMIT", secs(t::ORPHAN_EXIT_LIMIT)),
+    ]
+    .into_iter()
+    .map(|(n, v)| (n.to_owned(), v))
+    .collect();
+    let doc = read("docs/driver-contract.md");
+    let documented: Vec<(String, String)> = table_after(&doc, "## Timeouts and limits")
+        .into_iter()
+        // The scenario's watchdog row is a key, not a constant.
+        .filter(|r| !r[0].contains('.'))
+        .map(|r| (r[0].clone(), r[1].clone()))
+        .collect();
+    assert_eq!(documented, rust);
+    let watchdog =
+        common::config::Scenario::builtin("paper-adaptive").unwrap().loop_config().watchdog_periods;
+    let row =
+        table_after(&doc, "## Timeouts and limits").into_iter().find(|r| r[0] == "loop.watchdog_periods");
+    assert_eq!(row.map(|r| r[1].clone()), Some(watchdog.to_string()), "the watchdog's default");
 }

@@ -4,8 +4,7 @@
 use clap::Parser;
 use common::cli::{LoopArgs, Mode};
 use common::rt::RtSettings;
-use common::service::ServiceOpenError;
-use controller::process::{run, ControllerOptions, ControllerRunError};
+use controller::process::{run, ControllerOptions};
 use std::process::ExitCode;
 
 /// Counts allocations, so a run can prove its loop makes none (`common::alloc_count`).
@@ -61,13 +60,9 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Err(e @ ControllerRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {
-            eprintln!("controller: {e}");
-            ExitCode::from(2)
-        }
         Err(e) => {
             eprintln!("controller: {e}");
-            ExitCode::from(1)
+            ExitCode::from(e.exit_code())
         }
     };
     common::alloc_count::report_if_requested("controller");

@@ -6,8 +6,9 @@
 use crate::{respond, ControlLaw, Law};
 use common::cli::Mode;
 use common::config::{LimitsConfig, Scenario, WaitKind};
+use common::role::{self, Role, RoleHeld};
 use common::rt::{apply_rt, monotonic_ns, sleep_until_ns, RtReport, RtSettings};
-use common::sample::{flags, CommandSample, StateSample};
+use common::sample::{flags, CommandSample, StateSample, NONE};
 use common::service::{
     CommandPublisher, EventListener, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
     ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
@@ -84,6 +85,21 @@ pub enum ControllerRunError {
     /// Waiting on the state event failed.
     #[error("cannot wait on the state event: {0}")]
     Listen(#[from] ListenerWaitError),
+    /// The controller role on this axis is held by another live process.
+    #[error(transparent)]
+    RoleHeld(#[from] RoleHeld),
+}
+
+impl ControllerRunError {
+    /// The process exit code for this error (the contract's): 2 for what the user must change
+    /// before trying again (a peer of another layout version, a role already held), 1 for a
+    /// failure at run time.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Open(ServiceOpenError::LayoutVersionMismatch { .. }) | Self::RoleHeld(_) => 2,
+            _ => 1,
+        }
+    }
 }
 
 struct Ports {
@@ -95,6 +111,8 @@ struct Ports {
 pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSummary, ControllerRunError> {
     let node = ServoNode::create("controller")?;
     let services = node.open_services(&opts.names)?;
+    // Before any port: a refused controller must leave a running loop untouched.
+    role::check_free(&services, Role::Controller, &node)?;
     // Order matters (service.rs): state subscriber, then listener, then the command publisher
     // the driver's handshake waits for, which proves the ports before it are registered. A
     // monitor that joins later is connected by the publisher's next send.
@@ -104,6 +122,8 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         WaitKind::Spin | WaitKind::Hybrid => None,
     };
     let commands = services.command_publisher()?;
+    // Of two controllers that started at once, the younger backs off before its first command.
+    role::check_still_ours(&services, Role::Controller, &node)?;
     let mut ports = Ports { states, listener };
     services.wait_for_peers(
         PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
@@ -123,7 +143,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     // a period has no wall-clock length, long enough for any scheduling hiccup.
     let stale_after_ns = match opts.mode {
         Mode::Realtime => u64::from(scenario.loop_config().watchdog_periods) * period_ns,
-        Mode::Lockstep => 1_000_000_000,
+        Mode::Lockstep => common::timeouts::LOCKSTEP_STATE_TIMEOUT.as_nanos() as u64,
     };
     let mut last_seq: Option<u64> = None;
     let mut last_t_sim_s = 0.0;
@@ -148,13 +168,16 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
                 break;
             }
             Next::Stale => {
-                if !stale {
+                // Before the first state there is nothing to hold: the driver may still be
+                // starting (waiting for the monitor, mapping its peers' segments).
+                if !stale && last_seq.is_some() {
                     // The driver is gone or hung: say so once, with a safe command; nothing is
                     // learnt until states return.
                     stale = true;
                     summary.stale_trips += 1;
-                    let seq = last_seq.unwrap_or(0);
-                    publish_safe(&commands, seq, last_t_sim_s, flags::STALE_STATE)?;
+                    // It answers no state: `seq` NONE, which no driver takes as fresh (the
+                    // driver's own watchdog makes its output safe); the monitor counts it.
+                    publish_safe(&commands, NONE, last_t_sim_s, flags::STALE_STATE)?;
                 }
                 // Look again once a period, sleeping in between (a FIFO thread must not spin).
                 next_due_ns = Some(monotonic_ns() + period_ns + opts.spin_margin_ns);

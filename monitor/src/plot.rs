@@ -283,14 +283,30 @@ pub fn write_png(
 
     let render_error =
         |e: &dyn fmt::Display| PlotError::Render { path: owned_path(), message: e.to_string() };
-    let root = BitMapBackend::new(path, (width, image_height)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| render_error(&e))?;
-    let cells = root.split_evenly((charts.len(), 1));
-    for (cell_area, chart) in cells.iter().zip(&prepared) {
-        draw_chart(cell_area, chart).map_err(|e| render_error(&e))?;
+    let mut rgb = vec![0u8; width as usize * image_height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (width, image_height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| render_error(&e))?;
+        let cells = root.split_evenly((charts.len(), 1));
+        for (cell_area, chart) in cells.iter().zip(&prepared) {
+            draw_chart(cell_area, chart).map_err(|e| render_error(&e))?;
+        }
+        root.present().map_err(|e| render_error(&e))?;
     }
-    root.present().map_err(|e| render_error(&e))?;
-    Ok(())
+    encode_png(path, width, image_height, &rgb)
+}
+
+/// Encodes an RGB buffer as an 8-bit PNG at `path`.
+fn encode_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), PlotError> {
+    let io = |source| PlotError::Io { path: path.to_owned(), source };
+    let encode = |e: png::EncodingError| PlotError::Render { path: path.to_owned(), message: e.to_string() };
+    let file = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+    let mut encoder = png::Encoder::new(file, width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().map_err(encode)?;
+    writer.write_image_data(rgb).map_err(encode)?;
+    writer.finish().map_err(encode)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1479,10 +1495,13 @@ mod tests {
 
     fn blank_png_size(width: u32, height: u32) -> usize {
         let file = TempPng::new("blank");
-        let root = BitMapBackend::new(&file.0, (width, height)).into_drawing_area();
-        root.fill(&WHITE).expect("fill");
-        root.present().expect("present");
-        drop(root);
+        let mut rgb = vec![0u8; width as usize * height as usize * 3];
+        {
+            let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+            root.fill(&WHITE).expect("fill");
+            root.present().expect("present");
+        }
+        encode_png(&file.0, width, height, &rgb).expect("write blank");
         std::fs::read(&file.0).expect("read blank").len()
     }
 

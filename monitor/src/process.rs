@@ -10,7 +10,7 @@ use crate::{Recorder, Report};
 use common::cli::Mode;
 use common::config::{LimitsConfig, Scenario};
 use common::rt::{monotonic_ns, sleep_until_ns};
-use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION};
+use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
 use common::service::{
     CommandSubscriber, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, ProgressPublisher,
     ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, MONITOR_BUFFER_SIZE,
@@ -74,6 +74,9 @@ pub enum MonitorRunError {
 const DRAIN_INTERVAL_NS: u64 = 1_000_000;
 /// How often the trace reaches the file.
 const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
+/// After a stop request, how long the monitor keeps recording while it waits for the driver's
+/// END_OF_RUN state (well within `common::timeouts::ORPHAN_EXIT_LIMIT`).
+const MONITOR_STOP_GRACE: Duration = Duration::from_millis(250);
 /// A state whose command has not come while this many newer states wait is recorded as
 /// unanswered (the plant held the previous command).
 const ANSWER_WAIT_STATES: usize = 4;
@@ -133,7 +136,9 @@ impl Queues {
     /// its command has not come (end of the run).
     fn feed(&mut self, recorder: &mut Recorder, all: bool) {
         while let Some(s) = self.states.front().copied() {
-            while self.commands.front().is_some_and(|c| c.seq < s.seq) {
+            // A command with `seq` NONE answers no state (the controller's STALE_STATE command):
+            // fed as it comes, it must not hold back the ones behind it.
+            while self.commands.front().is_some_and(|c| c.seq < s.seq || c.seq == NONE) {
                 if let Some(c) = self.commands.pop_front() {
                     recorder.on_command(&c);
                 }
@@ -199,9 +204,15 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     let mut last_flush = Instant::now();
     let mut last_frame = Instant::now();
     let mut next_drain_ns = monotonic_ns();
+    // When a stop was asked for (SIGINT/SIGTERM: Ctrl-C, or a launcher that died): the driver,
+    // stopped by the same signal, is about to publish its 0 V END_OF_RUN state; record it too.
+    let mut stop_asked: Option<Instant> = None;
     loop {
         queues.drain(&ports, &mut recorder)?;
-        let done = queues.end_seen || common::stop::requested();
+        if stop_asked.is_none() && common::stop::requested() {
+            stop_asked = Some(Instant::now());
+        }
+        let done = queues.end_seen || stop_asked.is_some_and(|t| t.elapsed() >= MONITOR_STOP_GRACE);
         let queued = queues.states.len();
         queues.feed(&mut recorder, done);
         if queues.states.len() < queued {

@@ -13,6 +13,9 @@ use common::config::Scenario;
 use common::sample::{flags, CommandSample, StateSample, NONE};
 use common::trajectory::Trajectory;
 
+/// The periods from a driver's state 0 over which [`Counters::startup_lost_periods`] counts.
+pub const STARTUP_PERIODS: u64 = 100;
+
 /// Running tracking statistics.
 #[derive(Debug, Clone, Copy, Default)]
 struct Stats {
@@ -127,6 +130,9 @@ impl Recorder {
                 return;
             } else {
                 self.counters.lost_samples += state.seq - prev.seq - 1;
+                if prev.seq < STARTUP_PERIODS {
+                    self.counters.startup_lost_periods += state.seq.min(STARTUP_PERIODS) - prev.seq - 1;
+                }
             }
         }
         // Every 1 s of sim time: the interval log's snapshot (no allocation).
@@ -184,6 +190,8 @@ impl Recorder {
                 self.last_cmd = Some(*cmd);
                 self.pending = Some((state, *cmd));
             }
+            // Answers no state by definition (counted above by its flag).
+            _ if cmd.seq == NONE => {}
             // A command for a state this recorder never saw (or a duplicate): not a row.
             _ => self.counters.unmatched_commands += 1,
         }

@@ -91,6 +91,11 @@ pub struct Counters {
     pub law_resets: u64,
     /// Driver periods that woke after their next deadline.
     pub overruns: u64,
+    /// Periods lost (gaps in `seq`) among the first [`crate::recorder::STARTUP_PERIODS`] of a
+    /// driver's run: what start-up costs (a driver that maps its peers' segments after state 0
+    /// stalls 100+ periods here).
+    #[serde(default)]
+    pub startup_lost_periods: u64,
     /// States no command answered before the next state.
     pub unanswered_states: u64,
     /// Commands that answered no state the recorder saw.

@@ -15,8 +15,7 @@
 
 use clap::Parser;
 use common::cli::LoopArgs;
-use common::driver::{run_driver, Driver, DriverOptions, DriverRunError, Measurement};
-use common::service::ServiceOpenError;
+use common::driver::{run_driver, Driver, DriverOptions, Measurement};
 use std::process::ExitCode;
 
 /// A DC motor without a deadzone: inertia `j`, viscous friction `b` (the paper's units, V).
@@ -102,8 +101,7 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("minimal_driver: {e}");
             // A peer with another sample layout is invalid input (2); the rest is run time (1).
-            let layout = matches!(e, DriverRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. }));
-            ExitCode::from(if layout { 2 } else { 1 })
+            ExitCode::from(e.exit_code())
         }
     }
 }

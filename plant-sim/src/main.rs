@@ -3,8 +3,7 @@
 
 use clap::Parser;
 use common::cli::LoopArgs;
-use common::driver::{run_driver, DriverOptions, DriverRunError, FaultKind, Injection};
-use common::service::ServiceOpenError;
+use common::driver::{run_driver, DriverOptions, FaultKind, Injection};
 use plant_sim::EmulatedDriver;
 use std::process::ExitCode;
 
@@ -96,13 +95,9 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Err(e @ DriverRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })) => {
-            eprintln!("plant-sim: {e}");
-            ExitCode::from(2)
-        }
         Err(e) => {
             eprintln!("plant-sim: {e}");
-            ExitCode::from(1)
+            ExitCode::from(e.exit_code())
         }
     };
     common::alloc_count::report_if_requested("plant-sim");

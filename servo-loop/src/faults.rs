@@ -18,6 +18,17 @@ pub struct FaultsArgs {
     /// Service prefix; each run adds its own level.
     #[arg(long, default_value = "servo-faults")]
     pub prefix: String,
+    /// Run only these rows (repeatable): kill-controller, stop-controller, kill-plant,
+    /// kill-monitor, inject-nan, second-controller, second-driver, second-monitor, kill-launcher.
+    #[arg(long, value_name = "ROW", value_parser = parse_row)]
+    pub only: Vec<Row>,
+}
+
+fn parse_row(name: &str) -> Result<Row, String> {
+    ROWS.into_iter().find(|r| r.id() == name).ok_or_else(|| {
+        let ids: Vec<&str> = ROWS.iter().map(|r| r.id()).collect();
+        format!("no row {name:?}; the rows are {}", ids.join(", "))
+    })
 }
 
 /// Why the matrix could not run.
@@ -41,20 +52,37 @@ pub enum FaultsRunError {
 
 /// One row of the matrix.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Row {
+pub enum Row {
+    /// SIGKILL the controller at a random instant.
     KillController,
+    /// SIGSTOP the controller, SIGCONT it later.
     StopController,
+    /// SIGKILL the plant, start a new one.
     KillPlantRestart,
+    /// SIGKILL the monitor, start a new one.
     KillMonitorRestart,
+    /// NaN states from the plant.
     InjectNan,
+    /// A second controller on the running axis.
+    SecondController,
+    /// A second driver on the running axis.
+    SecondDriver,
+    /// A second monitor on the running axis.
+    SecondMonitor,
+    /// SIGKILL `servo-loop run` at a random instant.
+    KillLauncher,
 }
 
-const ROWS: [Row; 5] = [
+const ROWS: [Row; 9] = [
     Row::KillController,
     Row::StopController,
     Row::KillPlantRestart,
     Row::KillMonitorRestart,
     Row::InjectNan,
+    Row::SecondController,
+    Row::SecondDriver,
+    Row::SecondMonitor,
+    Row::KillLauncher,
 ];
 
 impl Row {
@@ -65,6 +93,25 @@ impl Row {
             Self::KillPlantRestart => "SIGKILL plant, restart it",
             Self::KillMonitorRestart => "SIGKILL monitor, restart it",
             Self::InjectNan => "NaN states (1 in 10, lockstep)",
+            Self::SecondController => "a second controller",
+            Self::SecondDriver => "a second driver",
+            Self::SecondMonitor => "a second monitor",
+            Self::KillLauncher => "SIGKILL servo-loop run",
+        }
+    }
+
+    /// Its name for `--only`.
+    const fn id(self) -> &'static str {
+        match self {
+            Self::KillController => "kill-controller",
+            Self::StopController => "stop-controller",
+            Self::KillPlantRestart => "kill-plant",
+            Self::KillMonitorRestart => "kill-monitor",
+            Self::InjectNan => "inject-nan",
+            Self::SecondController => "second-controller",
+            Self::SecondDriver => "second-driver",
+            Self::SecondMonitor => "second-monitor",
+            Self::KillLauncher => "kill-launcher",
         }
     }
 }
@@ -79,6 +126,8 @@ struct Tally {
     injected: u64,
     rejected: u64,
     lost: u64,
+    /// kill-launcher: the longest from the launcher's death to its last child's exit.
+    worst_exit: Duration,
 }
 
 struct Kid(Child);
@@ -98,6 +147,18 @@ impl Kid {
             // SAFETY: kill has no memory preconditions; the pid is our live child.
             unsafe { libc::kill(pid, sig) };
         }
+    }
+
+    /// Waits at most `limit`; its exit code if it exited with one.
+    fn wait_code(&mut self, limit: Duration) -> Option<i32> {
+        let until = Instant::now() + limit;
+        while Instant::now() < until {
+            if let Ok(Some(status)) = self.0.try_wait() {
+                return status.code();
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        None
     }
 
     /// Waits at most `limit`; `true` if it exited successfully.
@@ -129,7 +190,8 @@ impl Ctx {
     fn spawn(&self, name: &str, args: &[&str], logs: &Path) -> Result<Kid, FaultsRunError> {
         let io = |source| FaultsRunError::Io { what: format!("cannot start {name}"), source };
         let err = std::fs::File::create(logs.join(format!("{name}-{}.err", logs_count(logs)))).map_err(io)?;
-        Command::new(self.bin.join(name))
+        let mut cmd = Command::new(self.bin.join(name));
+        common::orphan::end_with_parent(&mut cmd)
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -138,6 +200,22 @@ impl Ctx {
             .map(Kid)
             .map_err(io)
     }
+
+    /// `servo-loop run` of a 30 s realtime loop, every step in the trace.
+    fn spawn_launcher(&self, out: &str, prefix: &str, logs: &Path) -> Result<Kid, FaultsRunError> {
+        let run = ["run", "--scenario", "paper-adaptive", "--mode", "realtime", "--duration", "30"];
+        self.spawn(
+            "servo-loop",
+            &[&run[..], &["--trace-every", "1", "--out", out, "--prefix", prefix]].concat(),
+            logs,
+        )
+    }
+}
+
+/// The `u` of trace.csv's last row: 0 V when the driver ended safely.
+fn last_u(out: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(out.join("trace.csv")).ok()?;
+    text.lines().last()?.split(',').nth(6)?.parse().ok()
 }
 
 fn logs_count(dir: &Path) -> usize {
@@ -230,6 +308,68 @@ fn run_once(
                 r["steps"].as_u64().unwrap_or(0) > 0 && counter(&r, "stale_states_with_output") == 0
             })
         }
+        Row::SecondController | Row::SecondDriver | Row::SecondMonitor => {
+            let args = base("realtime", "3");
+            let mut m = ctx.spawn("monitor", &monitor_args(&args, &out_s), dir)?;
+            let mut c = ctx.spawn("controller", &args, dir)?;
+            let mut p = ctx.spawn("plant-sim", &args, dir)?;
+            std::thread::sleep(ctx.random_ms(300, 1500));
+            let out2 = dir.join("out2");
+            let out2_s = out2.to_string_lossy().into_owned();
+            let (name, intruder_args) = match row {
+                Row::SecondController => ("controller", args.clone()),
+                Row::SecondDriver => ("plant-sim", args.clone()),
+                _ => ("monitor", monitor_args(&args, &out2_s)),
+            };
+            let mut second = ctx.spawn(name, &intruder_args, dir)?;
+            let code = second.wait_code(LIMIT);
+            let all = p.wait_ok(LIMIT) && c.wait_ok(LIMIT) && m.wait_ok(LIMIT);
+            let r = read_report(&out);
+            let undisturbed = r.is_some_and(|r| {
+                tally.lost += counter(&r, "lost_samples");
+                counter(&r, "driver_restarts") == 0 && counter(&r, "stale_states_with_output") == 0
+            });
+            let second_ok = match row {
+                Row::SecondMonitor => {
+                    code == Some(0)
+                        && read_report(&out2).is_some_and(|r| r["steps"].as_u64().unwrap_or(0) > 0)
+                }
+                _ => code == Some(2),
+            };
+            all && undisturbed && second_ok
+        }
+        Row::KillLauncher => {
+            let mut launcher = ctx.spawn_launcher(&out_s, prefix, dir)?;
+            std::thread::sleep(ctx.random_ms(500, 2000));
+            let Ok(pid) = i32::try_from(launcher.0.id()) else { return Ok(false) };
+            let kids = crate::bench::machine::children_of(pid);
+            launcher.signal(libc::SIGKILL);
+            let killed = Instant::now();
+            let _ = launcher.0.wait();
+            let mut last_exit = None;
+            while killed.elapsed() < LIMIT {
+                let alive = kids.iter().any(|&(kid, _)| {
+                    crate::bench::machine::proc_state(kid).is_some_and(|state| state != 'Z')
+                });
+                if !alive {
+                    last_exit = Some(killed.elapsed());
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            if let Some(t) = last_exit {
+                tally.worst_exit = tally.worst_exit.max(t);
+            }
+            let r = read_report(&out);
+            let safe_end = last_u(&out) == Some(0.0);
+            kids.len() == 3
+                && last_exit.is_some()
+                && safe_end
+                && r.is_some_and(|r| {
+                    tally.lost += counter(&r, "lost_samples");
+                    r["steps"].as_u64().unwrap_or(0) > 0
+                })
+        }
         Row::InjectNan => {
             let args = base("lockstep", "1");
             let mut m = ctx.spawn("monitor", &monitor_args(&args, &out_s), dir)?;
@@ -258,7 +398,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), FaultsRunError> {
         .ok()
         .and_then(|p| p.parent().map(Path::to_path_buf))
         .unwrap_or_else(|| PathBuf::from("."));
-    for name in ["plant-sim", "controller", "monitor"] {
+    for name in ["plant-sim", "controller", "monitor", "servo-loop"] {
         if !bin.join(name).is_file() {
             return Err(FaultsRunError::MissingBinary(name));
         }
@@ -272,7 +412,8 @@ pub fn run(args: &FaultsArgs) -> Result<(), FaultsRunError> {
         "{:<32} {:>5} {:>7} {:>15} {:>16} {:>17} {:>8}",
         "fault", "runs", "failed", "worst to-safe", "stale with volts", "rejected/injected", "lost"
     );
-    for row in ROWS {
+    let rows: Vec<Row> = if args.only.is_empty() { ROWS.to_vec() } else { args.only.clone() };
+    for row in rows {
         let mut tally = Tally::default();
         for i in 0..args.runs {
             let dir = args.out.join(format!("{row:?}-{i}"));
@@ -292,6 +433,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), FaultsRunError> {
         failed += tally.failed;
         let to_safe = match row {
             Row::KillController | Row::StopController => format!("{} periods", tally.worst_time_to_safe),
+            Row::KillLauncher => format!("{:.0} ms to exit", tally.worst_exit.as_secs_f64() * 1e3),
             _ => "-".to_owned(),
         };
         let rejects = if tally.injected > 0 {

@@ -1,5 +1,6 @@
-//! `servo-loop run`: spawns `plant-sim`, `controller` and `monitor` for one scenario, forwards a
-//! stop, waits for them with a deadline and reports a child that died.
+//! `servo-loop run`: spawns `plant-sim` (or the user's `--driver` command), `controller` and
+//! `monitor` for one scenario, forwards a stop, waits for them with a deadline and reports a
+//! child that died.
 
 use common::cli::Mode;
 use common::config::Scenario;
@@ -8,8 +9,17 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
 
-/// The three processes, in the order they are started.
+/// The three processes, in the order they are started (the driver last: it is the clock, and
+/// its first state waits for the other two).
 pub const PROCESSES: [&str; 3] = ["monitor", "controller", "plant-sim"];
+
+/// The name `run --driver` gives the user's driver in messages and `DIR/logs/`.
+pub const DRIVER: &str = "driver";
+
+/// The environment variable naming the file where a driver started by `run --driver` may write
+/// what its real-time settings did (JSON lines, `common::rt_report`): a driver that does not
+/// know it ignores it, where an unknown argument would make it exit 2.
+pub const RT_REPORT_ENV: &str = "SERVO_RT_REPORT";
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -31,6 +41,9 @@ pub struct LaunchOptions {
     /// The monitor's live view on this terminal (`--live`): plant-sim's and controller's
     /// output then goes to `DIR/logs/` and is printed after the run, not over the view.
     pub live: bool,
+    /// A driver command line to run in place of plant-sim (`--driver "CMD …"`), split like a
+    /// shell would; `--scenario`, `--mode`, `--axis`, `--prefix` and `--duration` are appended.
+    pub driver: Option<String>,
 }
 
 /// Why a launch failed.
@@ -55,19 +68,22 @@ pub enum LaunchError {
     /// A child could not be started.
     #[error("cannot start {name}: {source}")]
     Spawn {
-        /// The binary.
-        name: &'static str,
+        /// The binary (or [`DRIVER`]).
+        name: String,
         /// The OS error.
         source: std::io::Error,
     },
     /// A child failed; the others were stopped.
     #[error("{name} {status}; see its message above (what the monitor recorded is in the output folder)")]
     ChildFailed {
-        /// The binary.
+        /// The binary (or [`DRIVER`]).
         name: &'static str,
         /// How it ended.
         status: String,
     },
+    /// The `--driver` command cannot be run in the loop.
+    #[error(transparent)]
+    DriverCommand(#[from] crate::driver_command::DriverCommandError),
     /// `--live` without a terminal to draw on.
     #[error("--live needs a terminal on standard output (it is a file or a pipe); run without --live")]
     NotATerminal,
@@ -113,7 +129,7 @@ pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
     }
     let outcome = launch_children(opts);
     if opts.live {
-        for name in PROCESSES {
+        for name in process_names(opts) {
             if let Ok(text) = std::fs::read_to_string(log_path(&opts.out, name)) {
                 eprint!("{text}");
             }
@@ -127,31 +143,61 @@ pub fn log_path(out: &Path, name: &str) -> PathBuf {
     out.join("logs").join(format!("{name}.log"))
 }
 
-fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
-    for name in PROCESSES {
-        if !opts.bin_dir.join(name).is_file() {
-            return Err(LaunchError::MissingBinary { name, dir: opts.bin_dir.display().to_string() });
-        }
+/// The processes of this run, in start order: the driver slot is plant-sim or [`DRIVER`].
+fn process_names(opts: &LaunchOptions) -> [&'static str; 3] {
+    match opts.driver {
+        Some(_) => ["monitor", "controller", DRIVER],
+        None => PROCESSES,
     }
+}
+
+fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
     let io = |path: &Path| {
         let path = path.to_owned();
         move |source| LaunchError::Io { path, source }
     };
+    let scenario_file = opts.out.join("scenario.toml");
+    let loop_args = [
+        ("scenario", scenario_file.to_string_lossy().into_owned()),
+        ("mode", opts.mode.name().to_owned()),
+        ("axis", opts.axis.clone()),
+        ("prefix", opts.prefix.clone()),
+    ];
+    // Checked before anything is written or started.
+    let driver = match &opts.driver {
+        Some(line) => {
+            let duration = ("duration", format!("{}", opts.scenario.steps() as f64 * opts.scenario.dt_s()));
+            let args = [&loop_args[..], &[duration]].concat();
+            Some(crate::driver_command::loop_driver_command(line, &opts.bin_dir, &args)?)
+        }
+        None => None,
+    };
+    for name in process_names(opts).into_iter().filter(|n| *n != DRIVER) {
+        if !opts.bin_dir.join(name).is_file() {
+            return Err(LaunchError::MissingBinary { name, dir: opts.bin_dir.display().to_string() });
+        }
+    }
     std::fs::create_dir_all(&opts.out).map_err(io(&opts.out))?;
     // The exact scenario every process runs, kept with the results.
-    let scenario_file = opts.out.join("scenario.toml");
     std::fs::write(&scenario_file, opts.scenario.file().to_toml()).map_err(io(&scenario_file))?;
     let mut children = Children(Vec::new());
-    for name in PROCESSES {
-        let mut cmd = Command::new(opts.bin_dir.join(name));
-        cmd.arg("--scenario").arg(&scenario_file).args([
-            "--mode",
-            opts.mode.name(),
-            "--axis",
-            &opts.axis,
-            "--prefix",
-            &opts.prefix,
-        ]);
+    for name in process_names(opts) {
+        let mut cmd = match (name, &driver) {
+            (DRIVER, Some(words)) => {
+                let mut cmd = Command::new(&words[0]);
+                cmd.args(&words[1..]).env(RT_REPORT_ENV, crate::rt_report::path(&opts.out, DRIVER));
+                cmd
+            }
+            _ => {
+                let mut cmd = Command::new(opts.bin_dir.join(name));
+                for (flag, value) in &loop_args {
+                    cmd.arg(format!("--{flag}")).arg(value);
+                }
+                cmd
+            }
+        };
+        // Whatever kills this launcher, even SIGKILL, stops the loop: SIGTERM to each child.
+        common::orphan::end_with_parent(&mut cmd);
         if name == "monitor" {
             cmd.arg("--out").arg(&opts.out).args([
                 "--trace-every",
@@ -172,11 +218,17 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
             let file = std::fs::File::create(&log).map_err(io(&log))?;
             cmd.stdout(file.try_clone().map_err(io(&log))?).stderr(file);
         }
-        if crate::rt_report::PROCESSES.contains(&name) {
+        if name != DRIVER && crate::rt_report::PROCESSES.contains(&name) {
             // What its real-time settings did, merged into report.json after the run.
             cmd.arg("--rt-report").arg(crate::rt_report::path(&opts.out, name));
         }
-        let child = cmd.spawn().map_err(|source| LaunchError::Spawn { name, source })?;
+        let child = cmd.spawn().map_err(|source| LaunchError::Spawn {
+            name: match (name, &driver) {
+                (DRIVER, Some(words)) => format!("the driver {}", words[0]),
+                _ => name.to_owned(),
+            },
+            source,
+        })?;
         children.0.push((name, child));
     }
     let sim_s = opts.scenario.steps() as f64 * opts.scenario.dt_s();
@@ -207,7 +259,7 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
         }
         if common::stop::requested() && !forwarded {
             // The plant ends the run: its end-of-run state lets controller and monitor finish.
-            if let Some((_, plant)) = children.0.iter().find(|(n, _)| *n == "plant-sim") {
+            if let Some((_, plant)) = children.0.iter().find(|(n, _)| matches!(*n, "plant-sim" | DRIVER)) {
                 signal(plant, libc::SIGINT);
             }
             forwarded = true;

@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod check_rt;
 pub mod conform;
+pub mod driver_command;
 pub mod faults;
 pub mod launch;
 pub mod paper;

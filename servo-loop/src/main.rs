@@ -71,6 +71,12 @@ enum Command {
         /// output goes to DIR/logs/ and is printed after the run.
         #[arg(long)]
         live: bool,
+        /// Run this driver command in place of plant-sim, e.g. "python3 python/servo_driver.py"
+        /// (split like a shell would; a bare name is looked up beside servo-loop first). The
+        /// launcher appends --scenario, --mode, --axis, --prefix and --duration, and names the
+        /// file for the driver's real-time report in SERVO_RT_REPORT (docs/driver-contract.md).
+        #[arg(long, value_name = "COMMAND")]
+        driver: Option<String>,
     },
     /// Sweep scenario keys over a grid, or run the paper controller's ablations, offline and in
     /// parallel: DIR/study.csv, DIR/study.md and a plot.
@@ -181,7 +187,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 out.display()
             );
         }
-        Command::Run { scenario, mode, out, duration, axis, prefix, trace_every, live } => {
+        Command::Run { scenario, mode, out, duration, axis, prefix, trace_every, live, driver } => {
             let mut scenario = load(&scenario)?;
             if let Some(d) = duration {
                 scenario =
@@ -194,10 +200,19 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 .and_then(|p| p.parent().map(PathBuf::from))
                 .unwrap_or_else(|| PathBuf::from("."));
             common::stop::install();
-            let opts =
-                LaunchOptions { scenario, mode, out: out.clone(), axis, prefix, trace_every, bin_dir, live };
+            let opts = LaunchOptions {
+                scenario,
+                mode,
+                out: out.clone(),
+                axis,
+                prefix,
+                trace_every,
+                bin_dir,
+                live,
+                driver,
+            };
             launch(&opts).map_err(|e| match e {
-                LaunchError::NotATerminal => Failure::Input(e.to_string()),
+                LaunchError::NotATerminal | LaunchError::DriverCommand(_) => Failure::Input(e.to_string()),
                 e => Failure::Runtime(e.to_string()),
             })?;
             // What the real-time settings did in plant-sim and controller, into report.json.

@@ -1,15 +1,17 @@
 //! What the real-time settings did in each loop process, into the run's `report.json`.
 //!
 //! `servo-loop run` starts `plant-sim` and `controller` with `--rt-report FILE` (a hidden file in
-//! the output folder, [`path`]); each writes its `common::rt::RtReport` there as JSON lines
+//! the output folder, [`path`]; a `--driver` command gets the file's name in the environment); each writes its `common::rt::RtReport` there as JSON lines
 //! (`common::rt_report`). After the run, [`merge_into_report`] puts them into `report.json`'s
 //! `rt` array (plant first) and removes the files. The monitor asks the OS for nothing.
 
 use monitor::report::{Report, RtItem};
 use std::path::{Path, PathBuf};
 
-/// The processes that write a real-time report, in report order.
-pub const PROCESSES: [&str; 2] = ["plant-sim", "controller"];
+/// The processes that write a real-time report, in report order: the driver slot (plant-sim,
+/// or a `run --driver` command that writes the file named by `launch::RT_REPORT_ENV`), then the
+/// controller.
+pub const PROCESSES: [&str; 3] = ["plant-sim", crate::launch::DRIVER, "controller"];
 
 /// Where `process` writes its real-time report for a run into `out`.
 pub fn path(out: &Path, process: &str) -> PathBuf {

@@ -300,35 +300,39 @@ fn conform_attaches_to_a_running_driver() {
     assert!(plant.wait(RUN_LIMIT).success());
 }
 
-/// Spawns a program that is not a workspace binary, logs in `dir`, killed on drop.
-fn spawn(name: &str, program: &str, args: &[&str], dir: &Path) -> Proc {
-    let log = |ext: &str| std::fs::File::create(dir.join(format!("{name}.{ext}"))).expect("log file");
-    let child = Command::new(program)
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(log("out"))
-        .stderr(log("err"))
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start {program}: {e}"));
-    Proc { child, name: name.to_owned() }
-}
-
-/// The Python driver in place of plant-sim, with the unchanged controller and monitor.
+/// The Python driver in place of plant-sim, with the unchanged controller and monitor, all
+/// three started by `servo-loop run --driver`; the report must be whole.
 fn python_loop(python: &str, mode: &str, scenario: &Path, dir: &Path) -> serde_json::Value {
     let prefix = unique_prefix(&format!("python-{mode}"));
     let out = dir.join("out");
-    let (scenario, out_s) = (scenario.to_str().unwrap(), out.to_str().unwrap());
-    let common = ["--scenario", scenario, "--mode", mode, "--prefix", &prefix];
-    let mut monitor = Proc::spawn("monitor", &[&common[..], &["--out", out_s]].concat(), dir);
-    let mut controller = Proc::spawn("controller", &common, dir);
-    let script = repo("python/servo_driver.py");
-    let mut driver = spawn("servo_driver", python, &[&[script.to_str().unwrap()][..], &common].concat(), dir);
-    for p in [&mut driver, &mut controller, &mut monitor] {
-        let status = p.wait(RUN_LIMIT);
-        let err = std::fs::read_to_string(dir.join(format!("{}.err", p.name))).unwrap_or_default();
-        assert!(status.success(), "{mode}: {} {status}\n{err}", p.name);
+    let driver = python_driver(python);
+    let args = ["run", "--driver", &driver, "--scenario", scenario.to_str().unwrap(), "--mode", mode];
+    let (status, err) = servo_tests::run(
+        "servo-loop",
+        &[&args[..], &["--prefix", &prefix, "--out", out.to_str().unwrap()]].concat(),
+        dir,
+        RUN_LIMIT,
+    );
+    assert!(status.success(), "{mode}: servo-loop run --driver {status}\n{err}");
+    let r = report(&out);
+    // Whole: tracking, estimates against the truth, latency, counters, and what the real-time
+    // settings did in the driver (from SERVO_RT_REPORT) and in the controller.
+    assert!(r["tracking"]["max_abs_e"].as_f64().is_some(), "{}", r["tracking"]);
+    assert!(
+        r["estimates"]["j_hat"].as_f64().is_some() && r["estimates"]["truth"].is_object(),
+        "{}",
+        r["estimates"]
+    );
+    assert!(r["latency_ns"]["io_latency"]["count"].as_u64().unwrap_or(0) > 0, "{}", r["latency_ns"]);
+    assert!(r["counters"]["deadline_misses"].is_u64(), "{}", r["counters"]);
+    let rt = r["rt"].as_array().expect("an rt section");
+    for process in ["servo-driver-py", "controller"] {
+        assert!(
+            rt.iter().any(|i| i["process"] == process && i["setting"] == "mlockall"),
+            "{process}: {rt:?}"
+        );
     }
-    report(&out)
+    r
 }
 
 #[test]
@@ -375,4 +379,84 @@ fn the_python_driver_closes_the_loop_in_realtime_at_the_paper_period() {
     assert!(r["tracking"]["settle_time_s"].as_f64().is_some(), "the loop settles: {}", r["tracking"]);
     let late = r["tracking"]["max_abs_e_late"].as_f64().unwrap();
     assert!(late < 0.01, "late max|e| {late}");
+}
+
+/// A driver on the kit, run in this test process, that reads its own memory map when asked for
+/// state 0 (`read` comes right before the state is published): every command publisher's data
+/// segment (iceoryx2 names it by the publisher's id) must be mapped already. A driver that maps
+/// it on its first `receive()` after state 0 stalls there (10–15 ms under `mlockall`: a jump of
+/// 100+ periods in realtime).
+struct MapCheckingDriver {
+    services: common::service::Services,
+    at_state_0: Option<Result<usize, String>>,
+}
+
+impl MapCheckingDriver {
+    fn check(&self) -> Result<usize, String> {
+        use iceoryx2::prelude::PortFactory;
+        let mut ids = Vec::new();
+        self.services.command().dynamic_config().list_publishers(|p| {
+            ids.push(p.publisher_id.value().to_string());
+            iceoryx2::prelude::CallbackProgression::Continue
+        });
+        let maps = std::fs::read_to_string("/proc/self/maps").map_err(|e| e.to_string())?;
+        match ids.iter().find(|id| !maps.lines().any(|l| l.contains(id.as_str()))) {
+            Some(id) => Err(format!("the data segment of command publisher {id} is not mapped at state 0")),
+            None => Ok(ids.len()),
+        }
+    }
+}
+
+impl common::driver::Driver for MapCheckingDriver {
+    fn read(&mut self, seq: u64, _t_sim_s: f64) -> common::driver::Measurement {
+        if seq == 0 {
+            self.at_state_0 = Some(self.check());
+        }
+        common::driver::Measurement {
+            theta_rad: 0.0,
+            omega_rad_s: 0.0,
+            u_applied_v: 0.0,
+            torque_v: 0.0,
+            cmd_seq_applied: common::sample::NONE,
+        }
+    }
+
+    fn apply(&mut self, _u_v: f64, _cmd_seq: u64, _since_read_s: f64) {}
+}
+
+#[test]
+fn the_driver_kit_connects_every_port_before_state_0() {
+    use common::driver::{run_driver, DriverOptions};
+    use common::rt::RtSettings;
+    use common::service::{ServiceNames, ServoNode};
+    let _serial = serial();
+    let dir = temp_dir("startup");
+    let prefix = unique_prefix("startup");
+    let names = ServiceNames::new(&prefix, "x").unwrap();
+    let node = ServoNode::create("map-check").unwrap();
+    let services = node.open_services(&names).unwrap();
+    let mut controller = Proc::spawn(
+        "controller",
+        &["--scenario", "paper-pd", "--mode", "lockstep", "--prefix", &prefix],
+        &dir,
+    );
+    let opts = DriverOptions {
+        node_name: "startup-test".into(),
+        mode: common::cli::Mode::Lockstep,
+        names,
+        steps: 20,
+        dt_s: 1e-4,
+        watchdog_periods: 3,
+        wait_for_monitor: false,
+        start_timeout: RUN_LIMIT,
+        lockstep_timeout: RUN_LIMIT,
+        rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
+        u_limit_v: 10.0,
+        inject: None,
+    };
+    let mut driver = MapCheckingDriver { services, at_state_0: None };
+    let summary = run_driver(&mut driver, &opts).expect("the loop runs");
+    assert_eq!(summary.commands_applied, 20);
+    assert_eq!(driver.at_state_0, Some(Ok(1)), "one command publisher, mapped before state 0");
+    assert!(controller.wait(RUN_LIMIT).success());
 }

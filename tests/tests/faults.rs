@@ -369,3 +369,138 @@ fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
     assert!(err.contains(&format!("the law diverged at step {reset_at}")), "{err}");
     assert!(err.contains("law resets: 1"), "{err}");
 }
+
+/// The pids of the processes whose parent is `parent` (from /proc), with their names.
+fn children_of(parent: u32) -> Vec<(u32, String)> {
+    let mut kids = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
+        // "pid (comm) state ppid …": comm may hold spaces, so split after the last ')'.
+        let Some((head, tail)) = stat.rsplit_once(')') else { continue };
+        let name = head.split_once('(').map_or("", |(_, n)| n).to_owned();
+        let ppid = tail.split_whitespace().nth(1).and_then(|p| p.parse::<u32>().ok());
+        if ppid == Some(parent) {
+            kids.push((pid, name));
+        }
+    }
+    kids
+}
+
+/// Whether `pid` is gone (or a zombie waiting for init to reap it).
+fn gone(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => stat.rsplit_once(')').is_some_and(|(_, t)| t.trim_start().starts_with('Z')),
+        Err(_) => true,
+    }
+}
+
+/// A second controller and a second driver on a running lockstep axis are refused (exit 2,
+/// one line naming the role and the holder); a second monitor is welcome. The loop never
+/// notices: its trace is still byte-identical to `servo-loop sim`.
+#[test]
+fn a_second_controller_or_driver_is_refused_and_the_loop_runs_on_undisturbed() {
+    let dir = temp_dir("roles");
+    // paper-adaptive, long enough in lockstep (~10 s quiet) that the intruders come while it runs.
+    let file = dir.join("scenario.toml");
+    std::fs::write(&file, "name = \"paper-adaptive\"\n[run]\nduration_s = 200.0\n").unwrap();
+    let scenario = file.to_str().unwrap();
+    let prefix = unique_prefix("roles");
+    let out = dir.join("out");
+    let args = ["--scenario", scenario, "--mode", "lockstep", "--prefix", &prefix];
+    let trace = ["--trace-every", "100"];
+    let mut monitor = Proc::spawn(
+        "monitor",
+        &[&args[..], &["--out", out.to_str().unwrap()], &trace[..]].concat(),
+        &logs(&dir, "m"),
+    );
+    let mut controller = Proc::spawn("controller", &args, &logs(&dir, "c"));
+    let mut plant = Proc::spawn("plant-sim", &args, &logs(&dir, "p"));
+    let rows = || std::fs::read_to_string(out.join("trace.csv")).map_or(0, |t| t.lines().count());
+    assert!(wait_for(RUN_LIMIT, || rows() > 1), "the loop never recorded a row");
+    let out2 = dir.join("out2");
+    let mut monitor2 =
+        Proc::spawn("monitor", &[&args[..], &["--out", out2.to_str().unwrap()]].concat(), &logs(&dir, "m2"));
+    for (name, role, holder) in
+        [("controller", "controller role", "controller"), ("plant-sim", "driver role", "plant-sim")]
+    {
+        let logs2 = logs(&dir, &format!("{name}-2"));
+        let (status, err) = servo_tests::run(name, &args, &logs2, RUN_LIMIT);
+        assert_eq!(status.code(), Some(2), "a second {name} is refused with exit code 2: {err}");
+        assert!(
+            err.contains(role) && err.contains(&format!("node '{holder}'")) && err.contains("pid"),
+            "one line naming the role and the holder: {err}"
+        );
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(
+            plant.child.try_wait().unwrap().is_none(),
+            "the loop ended before the second {name} was refused"
+        );
+    }
+    assert!(
+        plant.wait(RUN_LIMIT).success(),
+        "{}",
+        std::fs::read_to_string(dir.join("p/plant-sim.err")).unwrap()
+    );
+    assert!(controller.wait(RUN_LIMIT).success());
+    assert!(monitor.wait(RUN_LIMIT).success());
+    assert!(monitor2.wait(RUN_LIMIT).success(), "the second monitor is welcome");
+    assert!(report(&out2)["steps"].as_u64().unwrap() > 0, "the second monitor recorded");
+    let sim = dir.join("sim");
+    let (status, err) = servo_tests::run(
+        "servo-loop",
+        &["sim", "--scenario", scenario, "--out", sim.to_str().unwrap(), "--trace-every", "100"],
+        &logs(&dir, "sim"),
+        RUN_LIMIT,
+    );
+    assert!(status.success(), "{err}");
+    let (ours, offline) =
+        (std::fs::read(out.join("trace.csv")).unwrap(), std::fs::read(sim.join("trace.csv")).unwrap());
+    assert!(ours == offline, "the loop's trace differs from sim's: the intruders disturbed it");
+}
+
+/// SIGKILL of `servo-loop run` leaves no loop process behind: each gets SIGTERM from the
+/// kernel, the plant ends at 0 V and the monitor writes its report.
+#[test]
+fn killing_the_launcher_stops_the_loop_safely_and_the_report_is_written() {
+    let dir = temp_dir("kill-launcher");
+    let out = dir.join("out");
+    let prefix = unique_prefix("kill-launcher");
+    // Longer than the deadline below: a loop that outlives its launcher is caught.
+    let args = [
+        "run",
+        "--scenario",
+        "paper-adaptive",
+        "--mode",
+        "realtime",
+        "--duration",
+        "300",
+        "--trace-every",
+        "1",
+    ];
+    let mut launcher = Proc::spawn(
+        "servo-loop",
+        &[&args[..], &["--prefix", &prefix, "--out", out.to_str().unwrap()]].concat(),
+        &dir,
+    );
+    let rows = || std::fs::read_to_string(out.join("trace.csv")).map_or(0, |t| t.lines().count());
+    assert!(wait_for(RUN_LIMIT, || rows() > random_rows()), "the loop never recorded");
+    let kids = children_of(launcher.child.id());
+    let names: Vec<&str> = kids.iter().map(|(_, n)| n.as_str()).collect();
+    for name in ["monitor", "controller", "plant-sim"] {
+        assert!(names.contains(&name), "{name} among the launcher's children: {names:?}");
+    }
+    launcher.signal(libc::SIGKILL);
+    let _ = launcher.wait(RUN_LIMIT);
+    let survivors: Vec<&(u32, String)> =
+        kids.iter().filter(|(pid, _)| !wait_for(RUN_LIMIT, || gone(*pid))).collect();
+    for (pid, _) in &survivors {
+        // SAFETY: kill has no memory preconditions; the pid is a loop process this test started.
+        unsafe { libc::kill(*pid as libc::pid_t, libc::SIGKILL) };
+    }
+    assert!(survivors.is_empty(), "{survivors:?} outlived their launcher");
+    let r = report(&out);
+    assert!(r["steps"].as_u64().unwrap() > 1_000, "the report holds the run: {}", r["steps"]);
+    let u = applied_u(&out);
+    assert_eq!(u.last().map(|&(_, u)| u), Some(0.0), "the last state shows 0 V");
+}

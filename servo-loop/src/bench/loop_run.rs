@@ -54,7 +54,8 @@ pub fn run(
     let log = File::create(&log_path).map_err(io(&log_path))?;
     let log2 = log.try_clone().map_err(io(&log_path))?;
     let mut cmd = Command::new(exe);
-    cmd.args(["run", "--mode", mode, "--scenario"])
+    common::orphan::end_with_parent(&mut cmd)
+        .args(["run", "--mode", mode, "--scenario"])
         .arg(scenario_file)
         .arg("--out")
         .arg(out)

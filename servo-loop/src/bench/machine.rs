@@ -143,6 +143,12 @@ pub fn proc_stat(pid: i32) -> Option<(String, i32, u64)> {
     Some((name, ppid, utime + stime))
 }
 
+/// The state letter of `pid` (`R`, `S`, `Z`, …) from `/proc/PID/stat`, `None` once it is gone.
+pub fn proc_state(pid: i32) -> Option<char> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    text.get(text.rfind(')')? + 1..)?.trim_start().chars().next()
+}
+
 /// The live children of `pid`, with their names.
 pub fn children_of(pid: i32) -> Vec<(i32, String)> {
     let listed = std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))

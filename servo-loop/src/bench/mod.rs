@@ -528,9 +528,13 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
                     r.note = format!("deadline misses {}", run.report.counters.deadline_misses);
                 }
                 if m == Metric::WakeLatency {
+                    let c = &run.report.counters;
                     r.note = format!(
-                        "overruns {}, lost periods {}",
-                        run.report.counters.overruns, run.report.counters.lost_samples
+                        "overruns {}, lost periods {} ({} of them in the first {} periods)",
+                        c.overruns,
+                        c.lost_samples,
+                        c.startup_lost_periods,
+                        monitor::recorder::STARTUP_PERIODS
                     );
                 }
                 rows.push(r);
@@ -845,6 +849,12 @@ pub fn table(r: &BenchReport) -> String {
             out,
             "\nloop: {} steps, deadline misses {}, overruns {}, lost samples {}, watchdog trips {}, unanswered states {}",
             l.steps, c.deadline_misses, c.overruns, c.lost_samples, c.watchdog_trips, c.unanswered_states
+        );
+        let _ = writeln!(
+            out,
+            "loop start-up: {} periods lost in the first {} (a driver that maps its peers after state 0 loses 100+)",
+            c.startup_lost_periods,
+            monitor::recorder::STARTUP_PERIODS
         );
         if !l.cpu.is_empty() {
             let cpu: Vec<String> =

@@ -112,7 +112,8 @@ impl Proc {
         let stderr = log_dir.join(format!("{name}.err"));
         let err_file = std::fs::File::create(&stderr)
             .map_err(|source| MeasureError::Io { path: stderr.clone(), source })?;
-        let mut child = Command::new(program)
+        let mut cmd = Command::new(program);
+        let mut child = common::orphan::end_with_parent(&mut cmd)
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())

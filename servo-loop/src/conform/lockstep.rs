@@ -15,12 +15,14 @@ use common::sample::{flags, LAYOUT_VERSION, NONE};
 use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
-/// The offsets (from the first state) whose answers conform holds back, all in the warm-up.
+/// The offsets (from the first state) whose answers conform holds back, all in the warm-up. Each
+/// is held at the first state *at or after* its offset, so a driver whose states jump past an
+/// offset (a start-up stall, a driver that does not wait) is still held back three times.
 const HOLD_AT: [u64; 3] = [10, 50, 90];
 /// How long each of them is held back.
 const HOLD_BACK: Duration = Duration::from_millis(20);
 /// The contract's lockstep timeout: no answer for this long and the controller is gone.
-pub const LOCKSTEP_TIMEOUT: Duration = Duration::from_secs(5);
+pub use common::timeouts::LOCKSTEP_ANSWER_TIMEOUT as LOCKSTEP_TIMEOUT;
 /// How much longer than that conform waits for the driver to give up.
 const GIVE_UP_SLACK: Duration = Duration::from_secs(5);
 /// How often conform tells the driver how far its monitor ports have read (states).
@@ -83,6 +85,7 @@ pub fn drive(
     let total = plan.profile.total_periods();
     let mut lockstep = LockstepRecord { holds: Vec::new(), ending: Ending::NotReached, answering_ns: 0 };
     let mut next = Some(first);
+    let mut holds_due = HOLD_AT.iter().peekable();
     let mut idle = Idle::new();
     loop {
         let seen = match next.take() {
@@ -99,7 +102,7 @@ pub fn drive(
             if offset >= total {
                 break;
             }
-            if HOLD_AT.contains(&offset) {
+            if holds_due.next_if(|&&at| offset >= at).is_some() {
                 lockstep.holds.push(hold_back(ports, s.state.seq, record)?);
             }
             answer(plan, ports, &s, offset, record)?;

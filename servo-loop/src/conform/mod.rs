@@ -21,12 +21,13 @@
 //! applied for exactly the period after it, and ends by not answering at all: the driver must
 //! give up after its lockstep timeout (5 s) with zero volts and exit code 1 (`lockstep.rs`).
 //!
-//! The driver process runs in a process group of its own, gets SIGKILL if conform dies
-//! (`PR_SET_PDEATHSIG`), and its whole group is killed when conform is done with it: conform
+//! The driver process runs in a process group of its own, gets SIGTERM (its ordinary stop: zero
+//! volts) if conform dies (`common::orphan`), and its whole group is killed when conform is done with it: conform
 //! never leaves a process behind.
 
 mod lockstep;
 
+use crate::driver_command::{option_value, resolve_program, split_command, SplitError};
 use common::cli::Mode;
 use common::config::{Scenario, ScenarioLoadError};
 use common::rt::{monotonic_ns, sleep_until_ns};
@@ -42,7 +43,7 @@ use std::collections::VecDeque;
 use std::fmt;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -129,104 +130,6 @@ pub enum ConformArgsError {
         /// Its value.
         value: f64,
     },
-}
-
-/// A driver command that is not a list of words.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum SplitError {
-    /// Nothing but spaces.
-    #[error("the command is empty")]
-    Empty,
-    /// A quote opened and never closed.
-    #[error("unterminated {0} quote")]
-    Unterminated(char),
-    /// A backslash at the very end.
-    #[error("trailing backslash")]
-    TrailingBackslash,
-}
-
-/// Splits a command line into words, as a POSIX shell would for a plain command: blanks
-/// separate words; `'…'` is literal; `"…"` is literal except `\"`, `\\`, `\$`, `` \` ``;
-/// outside quotes a backslash escapes the next character. No expansion of any kind.
-///
-/// ```
-/// use servo_loop::conform::split_command;
-/// assert_eq!(split_command(r#"py "my dir/d.py" --x 'a b' c\ d"#).unwrap(), ["py", "my dir/d.py", "--x", "a b", "c d"]);
-/// ```
-pub fn split_command(line: &str) -> Result<Vec<String>, SplitError> {
-    let mut words = Vec::new();
-    let mut word = String::new();
-    let mut in_word = false;
-    let mut chars = line.chars();
-    while let Some(c) = chars.next() {
-        match c {
-            c if c.is_whitespace() => {
-                if in_word {
-                    words.push(std::mem::take(&mut word));
-                    in_word = false;
-                }
-            }
-            '\'' => {
-                in_word = true;
-                loop {
-                    match chars.next() {
-                        Some('\'') => break,
-                        Some(c) => word.push(c),
-                        None => return Err(SplitError::Unterminated('\'')),
-                    }
-                }
-            }
-            '"' => {
-                in_word = true;
-                loop {
-                    match chars.next() {
-                        Some('"') => break,
-                        Some('\\') => match chars.next() {
-                            Some(c @ ('"' | '\\' | '$' | '`')) => word.push(c),
-                            Some(c) => {
-                                word.push('\\');
-                                word.push(c);
-                            }
-                            None => return Err(SplitError::Unterminated('"')),
-                        },
-                        Some(c) => word.push(c),
-                        None => return Err(SplitError::Unterminated('"')),
-                    }
-                }
-            }
-            '\\' => {
-                in_word = true;
-                word.push(chars.next().ok_or(SplitError::TrailingBackslash)?);
-            }
-            c => {
-                in_word = true;
-                word.push(c);
-            }
-        }
-    }
-    if in_word {
-        words.push(word);
-    }
-    if words.is_empty() {
-        return Err(SplitError::Empty);
-    }
-    Ok(words)
-}
-
-/// The value of `--name V` or `--name=V` in `words`, if present.
-fn option_value(words: &[String], name: &str) -> Option<String> {
-    let flag = format!("--{name}");
-    let eq = format!("--{name}=");
-    let mut it = words.iter();
-    while let Some(w) = it.next() {
-        if *w == flag {
-            return it.next().cloned();
-        }
-        if let Some(v) = w.strip_prefix(&eq) {
-            return Some(v.to_owned());
-        }
-    }
-    None
 }
 
 /// Takes `ours` or the command's value of `option`, or `default`; conflicting values are an error.
@@ -343,15 +246,6 @@ impl ConformArgs {
             profile,
         })
     }
-}
-
-/// A bare program name found beside servo-loop (as `servo-loop run` finds its processes).
-fn resolve_program(program: &str, bin_dir: &Path) -> Option<PathBuf> {
-    if program.contains('/') {
-        return None;
-    }
-    let beside = bin_dir.join(program);
-    beside.is_file().then_some(beside)
 }
 
 /// The phases of the command profile, in driver periods.
@@ -675,15 +569,8 @@ impl DriverProcess {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .process_group(0);
-        // SAFETY: runs in the child between fork and exec; prctl is async-signal-safe and
-        // touches no memory of the parent.
-        unsafe {
-            cmd.pre_exec(|| {
-                // If conform dies (even by SIGKILL), the driver gets SIGKILL: nothing is left.
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0);
-                Ok(())
-            });
-        }
+        // If conform dies (even by SIGKILL), the driver gets SIGTERM: it goes to 0 V and ends.
+        common::orphan::end_with_parent(&mut cmd);
         let mut child = cmd.spawn()?;
         let output = Arc::new(Mutex::new(VecDeque::with_capacity(OUTPUT_LINES + 1)));
         if let Some(out) = child.stdout.take() {

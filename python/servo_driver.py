@@ -601,20 +601,21 @@ MONITOR_LEAD_LIMIT = 4096
 PROGRESS_CHECK_EVERY = 512
 MONITOR_STALL_LIMIT_S = 2
 LOCKSTEP_ANSWER_TIMEOUT_S = 5
+DEFAULT_START_TIMEOUT_S = 60
 
 
 def lockstep(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, with_monitor: bool) -> None:
     """Publish state k, wait for the command answering it, apply it, advance one period."""
     dt, steps, u_limit = s["run"]["dt_s"], s["run"]["steps"], s["limits"]["u_max_cmd_v"]
     receive = ports.commands.receive
-    monitor_seq, monitor_alive = 0, with_monitor
+    monitors, monitor_alive = {}, with_monitor
     cmd_rx_ns = NONE
     pending_flags = 0
     for k in range(steps):
         if STOP[0]:
             return
         if monitor_alive and k % PROGRESS_CHECK_EVERY == 0:
-            monitor_alive, monitor_seq = wait_for_monitor(ports, k, monitor_seq)
+            monitor_alive = wait_for_monitor(ports, k, monitors)
         t = k * dt
         state = make_state(k, t, plant.read(k, t))
         state.t_wake_ns = monotonic_ns()
@@ -656,21 +657,33 @@ def lockstep(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, with_monitor
         sm.next_seq = k + 1
 
 
-def wait_for_monitor(ports: Ports, k: int, monitor_seq: int) -> tuple[bool, int]:
-    """Holds lockstep back while the monitor is more than MONITOR_LEAD_LIMIT states behind."""
-    last_progress = time.monotonic()
+def wait_for_monitor(ports: Ports, k: int, monitors: dict) -> bool:
+    """Holds lockstep back while the slowest monitor still waited for is more than
+    MONITOR_LEAD_LIMIT states behind; `monitors` maps a progress publisher's id to
+    [highest state seq, when it last moved, left behind]. A monitor that makes no progress for
+    MONITOR_STALL_LIMIT_S is left behind for the rest of the run. Returns whether any is still
+    waited for (before any report, one monitor at state 0 is)."""
+    started = time.monotonic()
     while True:
         while (p := ports.progress.receive()) is not None:
-            seq = p.payload().contents.state_seq
+            seq, pub = p.payload().contents.state_seq, p.header.publisher_id.value
             del p
-            if seq > monitor_seq:
-                monitor_seq, last_progress = seq, time.monotonic()
-        if k < monitor_seq + MONITOR_LEAD_LIMIT:
-            return True, monitor_seq
-        if time.monotonic() - last_progress > MONITOR_STALL_LIMIT_S or STOP[0]:
-            print(f"{PROG}: the monitor stopped recording at state {monitor_seq}; lockstep goes on without it",
-                  file=sys.stderr)
-            return False, monitor_seq
+            entry = monitors.setdefault(pub, [seq, time.monotonic(), False])
+            if seq > entry[0]:
+                entry[0], entry[1] = seq, time.monotonic()
+        waited = [(e[0], e) for e in monitors.values() if not e[2]]
+        if monitors and not waited:
+            return False
+        seq, entry = min(waited, key=lambda w: w[0]) if waited else (0, None)
+        if k < seq + MONITOR_LEAD_LIMIT:
+            return True
+        moved = max(entry[1], started) if entry else started
+        if time.monotonic() - moved > MONITOR_STALL_LIMIT_S or STOP[0]:
+            print(f"{PROG}: a monitor stopped recording at state {seq}; lockstep goes on without it", file=sys.stderr)
+            if entry is None:
+                return False
+            entry[2] = True
+            continue
         time.sleep(0.0002)
 
 
@@ -778,7 +791,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--axis", default="x", help="the service namespace {prefix}/{axis}/...")
     p.add_argument("--prefix", default="servo")
     p.add_argument("--duration", type=float, help="run length (s), overriding run.duration_s")
-    p.add_argument("--start-timeout", type=float, default=60.0, help="how long to wait for the peers (s)")
+    p.add_argument("--start-timeout", type=float, default=float(DEFAULT_START_TIMEOUT_S), help="how long to wait for the peers (s)")
     p.add_argument("--no-monitor", action="store_true", help="start without waiting for a monitor")
     p.add_argument("--print-layout", action="store_true", help="print the ctypes sample layouts (for the contract test)")
     try:

@@ -24,7 +24,7 @@ export CARGO_TARGET_DIR="$work/target"
 seconds() { # command... -> prints the wall seconds, fails as the command does
     local start end
     start=$(date +%s.%N)
-    "$@" >"$work/last.log" 2>&1 || { tail -n 30 "$work/last.log"; return 1; }
+    "$@" >"$work/last.log" 2>&1 || { tail -n 30 "$work/last.log" >&2; return 1; }
     end=$(date +%s.%N)
     echo "$start $end" | awk '{printf "%.0f", $2 - $1}'
 }

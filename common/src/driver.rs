@@ -212,7 +212,7 @@ pub enum DriverRunError {
     #[error(transparent)]
     RoleHeld(#[from] RoleHeld),
     /// A port could not connect to its peers before the first state.
-    #[error("cannot connect to the peers' ports before the first state: {0:?}")]
+    #[error("cannot connect to the peers' ports before the first state: {0}")]
     ConnectPorts(ConnectionFailure),
     /// lockstep: the controller stopped answering.
     #[error("no command answered state {seq} within {waited:?}: the controller is gone (output set to 0 V)")]
@@ -230,7 +230,9 @@ impl DriverRunError {
     /// failure at run time.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Open(ServiceOpenError::LayoutVersionMismatch { .. }) | Self::RoleHeld(_) => 2,
+            Self::Open(ServiceOpenError::LayoutVersionMismatch { .. })
+            | Self::Open(ServiceOpenError::LayoutVersionMissing { .. })
+            | Self::RoleHeld(_) => 2,
             _ => 1,
         }
     }
@@ -291,8 +293,9 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
         ..PeerCounts::NONE
     };
     let states = services.connect_state_publisher(need, Instant::now() + opts.start_timeout)?;
-    // Of two drivers that started at once, the younger backs off before its first state.
-    role::check_still_ours(&services, Role::Driver, &node)?;
+    // Again with the publisher in place: of two drivers racing through start-up, the second to
+    // get here sees the first and backs off before its first state (role.rs).
+    role::check_free(&services, Role::Driver, &node)?;
     // Created after the handshake: a notifier made earlier could miss a listener (service.rs).
     let state_event = services.state_notifier()?;
     let ports = Ports { states, state_event, commands, progress };
@@ -301,11 +304,14 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
         eprintln!("{line}");
     }
     // After mlockall, so that every page the mappings bring is locked now, not in period 0.
-    summary.commands_rejected += ports.connect_before_first_state()?;
-    let result = match opts.mode {
-        Mode::Lockstep => lockstep(driver, opts, &ports, &mut summary),
-        Mode::Realtime => realtime(driver, opts, &ports, &mut summary),
-    };
+    // A failure here still ends with the END_OF_RUN state below, or the peers would wait.
+    let result = ports.connect_before_first_state().and_then(|early| {
+        summary.commands_rejected += early;
+        match opts.mode {
+            Mode::Lockstep => lockstep(driver, opts, &ports, &mut summary),
+            Mode::Realtime => realtime(driver, opts, &ports, &mut summary),
+        }
+    });
     crate::alloc_count::loop_finished();
     driver.go_safe(0.0);
     let last = summary.next_seq;
@@ -342,7 +348,7 @@ fn lockstep<D: Driver>(
     ports: &Ports,
     summary: &mut DriverSummary,
 ) -> Result<(), DriverRunError> {
-    let mut monitor_seq = 0u64;
+    let mut monitors = Monitors::default();
     let mut monitor_alive = opts.wait_for_monitor;
     let mut cmd_rx_ns = NONE;
     let mut pending_flags = 0u32;
@@ -356,7 +362,7 @@ fn lockstep<D: Driver>(
             return Ok(());
         }
         if monitor_alive && k % PROGRESS_CHECK_EVERY == 0 {
-            monitor_alive = wait_for_monitor(ports, k, &mut monitor_seq)?;
+            monitor_alive = wait_for_monitor(ports, k, &mut monitors)?;
         }
         let t = k as f64 * opts.dt_s;
         let m = driver.read(k, t);
@@ -409,26 +415,72 @@ fn lockstep<D: Driver>(
     Ok(())
 }
 
-/// Holds a lockstep run back while the monitor is more than [`MONITOR_LEAD_LIMIT`] states
-/// behind. Returns whether the monitor is still taken into account (one that makes no progress
-/// for [`MONITOR_STALL_LIMIT`] is dropped from the reckoning, with a warning).
-fn wait_for_monitor(ports: &Ports, k: u64, monitor_seq: &mut u64) -> Result<bool, DriverRunError> {
-    let mut last_progress = Instant::now();
+/// The lockstep driver's view of its monitors' progress: one entry per progress publisher
+/// (at most [`crate::service::MAX_PUBLISHERS`] at once), so the run waits for the slowest live
+/// monitor, not the fastest. Fixed size: no allocation in the loop.
+#[derive(Debug, Default)]
+struct Monitors {
+    /// `(publisher id, highest state seq taken, when it last moved, left behind)`.
+    entries: [Option<(u128, u64, Instant, bool)>; crate::service::MAX_PUBLISHERS],
+}
+
+impl Monitors {
+    /// A progress report from publisher `id`. A publisher not seen before takes a free slot,
+    /// or the slot of the one that moved least recently (a monitor that died and restarted).
+    fn note(&mut self, id: u128, state_seq: u64, now: Instant) {
+        if let Some((_, seq, moved, _)) = self.entries.iter_mut().flatten().find(|e| e.0 == id) {
+            if state_seq > *seq {
+                (*seq, *moved) = (state_seq, now);
+            }
+            return;
+        }
+        let slot = match self.entries.iter().position(Option::is_none) {
+            Some(free) => free,
+            None => {
+                let oldest = self.entries.iter().enumerate().min_by_key(|(_, e)| e.map(|e| e.2));
+                oldest.map_or(0, |(i, _)| i)
+            }
+        };
+        self.entries[slot] = Some((id, state_seq, now, false));
+    }
+
+    /// The slowest monitor still waited for: `(slot, its seq, when it last moved)`. Before any
+    /// report, `None`: the run counts the monitor as at state 0.
+    fn slowest(&self) -> Option<(usize, u64, Instant)> {
+        self.entries
+            .iter()
+            .enumerate()
+            .filter_map(|(i, e)| e.filter(|e| !e.3).map(|e| (i, e.1, e.2)))
+            .min_by_key(|e| e.1)
+    }
+}
+
+/// Holds a lockstep run back while the slowest monitor is more than [`MONITOR_LEAD_LIMIT`]
+/// states behind. A monitor whose progress has not moved for [`MONITOR_STALL_LIMIT`] is left
+/// behind (with a warning) and never waited for again; returns whether any monitor is still
+/// waited for.
+fn wait_for_monitor(ports: &Ports, k: u64, monitors: &mut Monitors) -> Result<bool, DriverRunError> {
+    let started = Instant::now();
     loop {
         while let Some(p) = ports.progress.receive()? {
-            if p.state_seq > *monitor_seq {
-                *monitor_seq = p.state_seq;
-                last_progress = Instant::now();
-            }
+            monitors.note(p.header().publisher_id().value(), p.state_seq, Instant::now());
         }
-        if k < *monitor_seq + MONITOR_LEAD_LIMIT {
+        let (slot, seq, moved) = match monitors.slowest() {
+            Some((slot, seq, moved)) => (Some(slot), seq, moved.max(started)),
+            None if monitors.entries.iter().any(Option::is_some) => return Ok(false),
+            None => (None, 0, started),
+        };
+        if k < seq + MONITOR_LEAD_LIMIT {
             return Ok(true);
         }
-        if last_progress.elapsed() > MONITOR_STALL_LIMIT {
-            eprintln!(
-                "plant: the monitor stopped recording at state {monitor_seq}; lockstep goes on without it"
-            );
-            return Ok(false);
+        if moved.elapsed() > MONITOR_STALL_LIMIT {
+            eprintln!("plant: a monitor stopped recording at state {seq}; lockstep goes on without it");
+            match slot.and_then(|i| monitors.entries[i].as_mut()) {
+                Some(entry) => entry.3 = true,
+                // No monitor ever reported: leave the (only) one behind.
+                None => return Ok(false),
+            }
+            continue;
         }
         std::thread::sleep(Duration::from_micros(200));
     }

@@ -7,12 +7,14 @@
 //! its node ([`crate::service::ServoNode::create`]): its publisher goes with it, so a restart
 //! takes the role over with no manual clean-up.
 //!
-//! Two checks, because a check alone cannot close the race of two processes starting at once:
-//! - [`check_free`] before the process creates *any* port: a refused process leaves the running
-//!   loop untouched (a new port would make the running peers connect to it, mapping its
-//!   segments inside their loop);
-//! - [`check_still_ours`] right after it created the role's publisher: of two publishers that
-//!   got past the first check together, the younger node backs off.
+//! [`check_free`] runs twice, because once cannot close the race of two processes starting at
+//! once:
+//! - before the process creates *any* port: a refused process leaves the running loop untouched
+//!   (a new port would make the running peers connect to it, mapping its segments inside their
+//!   loop);
+//! - right after it created the role's publisher: a driver creates its state publisher only
+//!   after its start-up handshake, so a second driver still waiting for its peers passes the
+//!   first check unseen; whichever of the two creates its publisher second sees the first.
 
 use core::fmt;
 
@@ -99,12 +101,13 @@ fn others(services: &Services, role: Role, me: &ServoNode) -> Vec<Other> {
     found
 }
 
-/// The live holder among `others`, with its node's creation time (ns) for [`check_still_ours`].
-/// A dead node is cleaned up here and holds nothing; a node whose state cannot be read
-/// (another user's) is taken as a live holder.
-fn live_holders(me: &ServoNode, others: &[Other]) -> Vec<(Holder, Option<u128>)> {
+/// The live holders among `others`. A dead node is cleaned up here and holds nothing; a node
+/// whose state cannot be read (another user's), or that the node list does not show, is taken
+/// as a live holder: the check fails closed.
+fn live_holders(me: &ServoNode, others: &[Other]) -> Vec<Holder> {
     let mut holders = Vec::new();
-    let _ = Node::<ipc::Service>::list(me.node().config(), |state| {
+    let mut seen = Vec::with_capacity(others.len());
+    let listed = Node::<ipc::Service>::list(me.node().config(), |state| {
         let id = match &state {
             NodeState::Alive(view) => *view.id(),
             NodeState::Dead(view) => *view.id(),
@@ -113,23 +116,28 @@ fn live_holders(me: &ServoNode, others: &[Other]) -> Vec<(Holder, Option<u128>)>
         if !others.iter().any(|o| o.node_id == id.value()) {
             return CallbackProgression::Continue;
         }
-        let born = id.creation_time::<ipc::Service>().ok().map(|t| t.as_duration().as_nanos());
+        seen.push(id.value());
         let pid = id.pid::<ipc::Service>().ok().map(|p| p.value());
         match state {
             NodeState::Alive(view) => {
                 let node_name = view.details().as_ref().map(|d| d.name().to_string());
-                holders.push((Holder { node_name, pid, node_id: id.value() }, born));
+                holders.push(Holder { node_name, pid, node_id: id.value() });
             }
             NodeState::Dead(view) => {
                 // Its process is gone: remove what it left (its publisher goes with it).
                 let _ = view.try_remove_stale_resources();
             }
             NodeState::Inaccessible(_) | NodeState::Undefined(_) => {
-                holders.push((Holder { node_name: None, pid, node_id: id.value() }, born));
+                holders.push(Holder { node_name: None, pid, node_id: id.value() });
             }
         }
         CallbackProgression::Continue
     });
+    for other in others {
+        if listed.is_err() || !seen.contains(&other.node_id) {
+            holders.push(Holder { node_name: None, pid: None, node_id: other.node_id });
+        }
+    }
     holders
 }
 
@@ -137,33 +145,19 @@ fn axis_of(services: &Services) -> String {
     format!("{}/{}", services.names().prefix(), services.names().axis())
 }
 
-/// Before any port is created: fails if a live process other than `me` holds `role` on
-/// `services`.
+/// Fails if a live process other than `me` publishes on `role`'s service. Call it twice:
+/// before creating any port (a refused process leaves the running loop untouched), and right
+/// after creating the role's publisher — a process that saw nobody the first time may have
+/// been racing another one that was still in its start-up; after the second check, of two
+/// such processes at least the later one sees the other and backs off (both may: neither
+/// then holds the role, which is safe; two holders are not).
 pub fn check_free(services: &Services, role: Role, me: &ServoNode) -> Result<(), RoleHeld> {
     let others = others(services, role, me);
     if others.is_empty() {
         return Ok(());
     }
     match live_holders(me, &others).into_iter().next() {
-        Some((holder, _)) => Err(RoleHeld { role, services: axis_of(services), holder }),
-        None => Ok(()),
-    }
-}
-
-/// Right after `me` created the role's publisher: fails if another live node holds it too and
-/// is older than `me` (ties broken by node id), so that of two processes that started at once
-/// exactly one keeps the role. Drop the publisher and exit on an error.
-pub fn check_still_ours(services: &Services, role: Role, me: &ServoNode) -> Result<(), RoleHeld> {
-    let others = others(services, role, me);
-    if others.is_empty() {
-        return Ok(());
-    }
-    let my_id = me.node().id();
-    let mine =
-        (my_id.creation_time::<ipc::Service>().ok().map(|t| t.as_duration().as_nanos()), my_id.value());
-    let older = live_holders(me, &others).into_iter().find(|(h, born)| (*born, h.node_id) < mine);
-    match older {
-        Some((holder, _)) => Err(RoleHeld { role, services: axis_of(services), holder }),
+        Some(holder) => Err(RoleHeld { role, services: axis_of(services), holder }),
         None => Ok(()),
     }
 }

@@ -507,7 +507,7 @@ impl ServoNode {
         self.dead_nodes
     }
 
-    /// Opens (or creates) the four services of `names` with the servo-loop QoS.
+    /// Opens (or creates) the five services of `names` with the servo-loop QoS.
     pub fn open_services(&self, names: &ServiceNames) -> Result<Services, ServiceOpenError> {
         Ok(Services {
             names: names.clone(),
@@ -680,6 +680,11 @@ impl Services {
     /// The command pub/sub service (for what this module does not wrap).
     pub fn command(&self) -> &CommandService {
         &self.command
+    }
+
+    /// The monitor-progress pub/sub service (for what this module does not wrap).
+    pub fn progress(&self) -> &ProgressService {
+        &self.progress
     }
 
     /// The state publisher, created now. The plant should use

@@ -36,9 +36,15 @@ pub const DEFAULT_START_TIMEOUT_S: f64 = 60.0;
 /// before the next deadline; a command published before then is applied in its period.
 pub const LAST_LOOK_DIVISOR: u64 = 10;
 
+/// Monitor: after a stop request (SIGINT/SIGTERM), how long it keeps recording while it waits
+/// for the driver's `END_OF_RUN` state, stopped by the same signal. Well within
+/// [`ORPHAN_EXIT_LIMIT`].
+pub const MONITOR_STOP_GRACE: Duration = Duration::from_millis(500);
+
 /// Every loop process: a launcher's child whose launcher has died gets SIGTERM, and must be gone
 /// (driver at 0 V, monitor's report written) within this long.
 pub const ORPHAN_EXIT_LIMIT: Duration = Duration::from_secs(1);
 
 const _: () = assert!(LOCKSTEP_STATE_TIMEOUT.as_nanos() > MONITOR_STALL_LIMIT.as_nanos());
+const _: () = assert!(ORPHAN_EXIT_LIMIT.as_nanos() > MONITOR_STOP_GRACE.as_nanos());
 const _: () = assert!(LOCKSTEP_ANSWER_TIMEOUT.as_nanos() > LOCKSTEP_STATE_TIMEOUT.as_nanos());

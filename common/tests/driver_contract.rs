@@ -303,6 +303,7 @@ fn python_driver_constants_match() {
         ("PROGRESS_CHECK_EVERY", t::PROGRESS_CHECK_EVERY),
         ("MONITOR_STALL_LIMIT_S", t::MONITOR_STALL_LIMIT.as_secs()),
         ("LOCKSTEP_ANSWER_TIMEOUT_S", t::LOCKSTEP_ANSWER_TIMEOUT.as_secs()),
+        ("DEFAULT_START_TIMEOUT_S", t::DEFAULT_START_TIMEOUT_S as u64),
     ] {
         assert_eq!(python_constant(&py, name), value, "timeout or limit {name}");
     }
@@ -395,6 +396,7 @@ fn timeouts_table_matches_the_constants() {
         ("PROGRESS_CHECK_EVERY", t::PROGRESS_CHECK_EVERY.to_string()),
         ("DEFAULT_START_TIMEOUT_S", format!("{} s", t::DEFAULT_START_TIMEOUT_S)),
         ("LAST_LOOK_DIVISOR", t::LAST_LOOK_DIVISOR.to_string()),
+        ("MONITOR_STOP_GRACE", secs(t::MONITOR_STOP_GRACE)),
         ("ORPHAN_EXIT_LIMIT", secs(t::ORPHAN_EXIT_LIMIT)),
     ]
     .into_iter()

@@ -96,7 +96,9 @@ impl ControllerRunError {
     /// failure at run time.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Open(ServiceOpenError::LayoutVersionMismatch { .. }) | Self::RoleHeld(_) => 2,
+            Self::Open(ServiceOpenError::LayoutVersionMismatch { .. })
+            | Self::Open(ServiceOpenError::LayoutVersionMissing { .. })
+            | Self::RoleHeld(_) => 2,
             _ => 1,
         }
     }
@@ -123,7 +125,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     };
     let commands = services.command_publisher()?;
     // Of two controllers that started at once, the younger backs off before its first command.
-    role::check_still_ours(&services, Role::Controller, &node)?;
+    role::check_free(&services, Role::Controller, &node)?;
     let mut ports = Ports { states, listener };
     services.wait_for_peers(
         PeerCounts { state_publishers: 1, ..PeerCounts::NONE },

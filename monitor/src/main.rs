@@ -61,7 +61,10 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Err(
-            e @ (MonitorRunError::Open(ServiceOpenError::LayoutVersionMismatch { .. })
+            e @ (MonitorRunError::Open(
+                ServiceOpenError::LayoutVersionMismatch { .. }
+                | ServiceOpenError::LayoutVersionMissing { .. },
+            )
             | MonitorRunError::Live(LiveStartError::NotATerminal)),
         ) => {
             eprintln!("monitor: {e}");

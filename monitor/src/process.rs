@@ -74,9 +74,7 @@ pub enum MonitorRunError {
 const DRAIN_INTERVAL_NS: u64 = 1_000_000;
 /// How often the trace reaches the file.
 const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
-/// After a stop request, how long the monitor keeps recording while it waits for the driver's
-/// END_OF_RUN state (well within `common::timeouts::ORPHAN_EXIT_LIMIT`).
-const MONITOR_STOP_GRACE: Duration = Duration::from_millis(250);
+use common::timeouts::MONITOR_STOP_GRACE;
 /// A state whose command has not come while this many newer states wait is recorded as
 /// unanswered (the plant held the previous command).
 const ANSWER_WAIT_STATES: usize = 4;
@@ -84,7 +82,9 @@ const ANSWER_WAIT_STATES: usize = 4;
 struct Ports {
     states: StateSubscriber,
     commands: CommandSubscriber,
-    progress: ProgressPublisher,
+    /// Lockstep only: a realtime driver never reads it, and the progress service has room for
+    /// only `MAX_PUBLISHERS` publishers, which would cap the number of realtime monitors.
+    progress: Option<ProgressPublisher>,
 }
 
 /// Samples taken out of iceoryx2, waiting to be fed in stream order.
@@ -127,6 +127,12 @@ impl Queues {
                 recorder.counters_mut().rejected_samples += 1;
                 continue;
             }
+            if c.seq == NONE {
+                // Answers no state (the controller's STALE_STATE command): nothing to pair it
+                // with, and it must not wait in the queue for a state that may never come.
+                recorder.on_command(&c);
+                continue;
+            }
             self.commands.push_back(c);
         }
         Ok(())
@@ -136,9 +142,7 @@ impl Queues {
     /// its command has not come (end of the run).
     fn feed(&mut self, recorder: &mut Recorder, all: bool) {
         while let Some(s) = self.states.front().copied() {
-            // A command with `seq` NONE answers no state (the controller's STALE_STATE command):
-            // fed as it comes, it must not hold back the ones behind it.
-            while self.commands.front().is_some_and(|c| c.seq < s.seq || c.seq == NONE) {
+            while self.commands.front().is_some_and(|c| c.seq < s.seq) {
                 if let Some(c) = self.commands.pop_front() {
                     recorder.on_command(&c);
                 }
@@ -171,7 +175,10 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     let ports = Ports {
         states: services.state_subscriber(MONITOR_BUFFER_SIZE)?,
         commands: services.command_subscriber(MONITOR_BUFFER_SIZE)?,
-        progress: services.progress_publisher()?,
+        progress: match opts.mode {
+            Mode::Lockstep => Some(services.progress_publisher()?),
+            Mode::Realtime => None,
+        },
     };
     std::fs::create_dir_all(&opts.out)
         .map_err(|source| OutputWriteError::Io { path: opts.out.clone(), source })?;
@@ -205,21 +212,25 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     let mut last_frame = Instant::now();
     let mut next_drain_ns = monotonic_ns();
     // When a stop was asked for (SIGINT/SIGTERM: Ctrl-C, or a launcher that died): the driver,
-    // stopped by the same signal, is about to publish its 0 V END_OF_RUN state; record it too.
+    // stopped by the same signal, is about to publish its 0 V END_OF_RUN state; record it too,
+    // unless the driver is gone or the grace is over.
     let mut stop_asked: Option<Instant> = None;
     loop {
         queues.drain(&ports, &mut recorder)?;
         if stop_asked.is_none() && common::stop::requested() {
             stop_asked = Some(Instant::now());
         }
-        let done = queues.end_seen || stop_asked.is_some_and(|t| t.elapsed() >= MONITOR_STOP_GRACE);
+        let done = queues.end_seen
+            || stop_asked.is_some_and(|t| {
+                t.elapsed() >= MONITOR_STOP_GRACE || services.peer_counts().state_publishers == 0
+            });
         let queued = queues.states.len();
         queues.feed(&mut recorder, done);
         if queues.states.len() < queued {
             // A drain fed a state: start-up is over (only the first call counts).
             common::alloc_count::loop_started();
         }
-        if opts.mode == Mode::Lockstep {
+        if let Some(publisher) = &ports.progress {
             // Only a lockstep driver reads it (to stay within the monitor's buffer).
             let progress = MonitorProgress {
                 state_seq: queues.highest_state_seq,
@@ -227,7 +238,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
                 _reserved: 0,
             };
             common::alloc_count::note_loan();
-            ports.progress.loan_uninit()?.write_payload(progress).send()?;
+            publisher.loan_uninit()?.write_payload(progress).send()?;
         }
         if done || last_flush.elapsed() >= FLUSH_INTERVAL {
             let rows = recorder.rows();

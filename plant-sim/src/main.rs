@@ -23,8 +23,9 @@ struct Args {
     /// Start without waiting for a monitor (nothing will be recorded unless one is running).
     #[arg(long)]
     no_monitor: bool,
-    /// Write what the real-time settings did here (JSON lines), for the run's report.
-    #[arg(long)]
+    /// Write what the real-time settings did here (JSON lines), for the run's report
+    /// (`servo-loop run --driver` names the file in SERVO_RT_REPORT).
+    #[arg(long, env = "SERVO_RT_REPORT")]
     rt_report: Option<std::path::PathBuf>,
     /// Fault injection (tests, demos): publish corrupted states — nan, inf, out-of-range or
     /// frozen-seq (realtime only). The plant itself is not affected.

@@ -135,7 +135,11 @@ pub fn loop_driver_command(
     args: &[(&'static str, String)],
 ) -> Result<Vec<String>, DriverCommandError> {
     let mut words = split_command(line)?;
-    if let Some((name, _)) = args.iter().find(|(name, _)| option_value(&words, name).is_some()) {
+    let gives = |name: &str| {
+        let (flag, eq) = (format!("--{name}"), format!("--{name}="));
+        words.iter().any(|w| *w == flag || w.starts_with(&eq))
+    };
+    if let Some((name, _)) = args.iter().find(|(name, _)| gives(name)) {
         return Err(DriverCommandError::Given(name));
     }
     if let Some(found) = resolve_program(&words[0], bin_dir) {
@@ -152,10 +156,27 @@ mod tests {
     use super::*;
 
     #[test]
+    fn commands_split_like_a_shell() {
+        assert_eq!(split_command("a b  c").unwrap(), to_words(&["a", "b", "c"]));
+        assert_eq!(split_command(r#"a "b c" 'd e' f\ g"#).unwrap(), to_words(&["a", "b c", "d e", "f g"]));
+        assert_eq!(split_command(r#""a\"b" 'x\y' """#).unwrap(), to_words(&["a\"b", "x\\y", ""]));
+        assert_eq!(split_command("  "), Err(SplitError::Empty));
+        assert_eq!(split_command("a 'b"), Err(SplitError::Unterminated('\'')));
+        assert_eq!(split_command("a \"b"), Err(SplitError::Unterminated('"')));
+        assert_eq!(split_command("a\\"), Err(SplitError::TrailingBackslash));
+    }
+
+    fn to_words(w: &[&str]) -> Vec<String> {
+        w.iter().map(|s| (*s).to_owned()).collect()
+    }
+
+    #[test]
     fn the_loop_arguments_are_appended_and_never_given_twice() {
         let args = [("mode", "realtime".to_owned()), ("axis", "y".to_owned())];
         let words = loop_driver_command("py 'my d.py' --gain 2", Path::new("/nowhere"), &args).unwrap();
         assert_eq!(words, ["py", "my d.py", "--gain", "2", "--mode", "realtime", "--axis", "y"]);
+        let bare = loop_driver_command("py d.py --mode", Path::new("/nowhere"), &args);
+        assert_eq!(bare, Err(DriverCommandError::Given("mode")), "a flag without its value is given too");
         let given = loop_driver_command("py d.py --axis=x", Path::new("/nowhere"), &args);
         assert_eq!(given, Err(DriverCommandError::Given("axis")));
         assert!(given.unwrap_err().to_string().contains("--axis"));

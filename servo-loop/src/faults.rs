@@ -357,8 +357,15 @@ fn run_once(
                 }
                 std::thread::sleep(Duration::from_millis(1));
             }
-            if let Some(t) = last_exit {
-                tally.worst_exit = tally.worst_exit.max(t);
+            match last_exit {
+                Some(t) => tally.worst_exit = tally.worst_exit.max(t),
+                None => {
+                    // Outlived their launcher: the rule is broken; do not leave them running.
+                    for &(kid, _) in &kids {
+                        // SAFETY: kill has no memory preconditions; a loop process of this run.
+                        unsafe { libc::kill(kid, libc::SIGKILL) };
+                    }
+                }
             }
             let r = read_report(&out);
             let safe_end = last_u(&out) == Some(0.0);

@@ -156,7 +156,9 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
         let path = path.to_owned();
         move |source| LaunchError::Io { path, source }
     };
-    let scenario_file = opts.out.join("scenario.toml");
+    // Absolute: a driver that changes its working directory still finds them.
+    let out = std::path::absolute(&opts.out).map_err(io(&opts.out))?;
+    let scenario_file = out.join("scenario.toml");
     let loop_args = [
         ("scenario", scenario_file.to_string_lossy().into_owned()),
         ("mode", opts.mode.name().to_owned()),
@@ -177,15 +179,24 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
             return Err(LaunchError::MissingBinary { name, dir: opts.bin_dir.display().to_string() });
         }
     }
-    std::fs::create_dir_all(&opts.out).map_err(io(&opts.out))?;
+    std::fs::create_dir_all(&out).map_err(io(&out))?;
     // The exact scenario every process runs, kept with the results.
     std::fs::write(&scenario_file, opts.scenario.file().to_toml()).map_err(io(&scenario_file))?;
+    // A real-time report left by an earlier run that failed must not be merged into this one.
+    for name in crate::rt_report::PROCESSES {
+        let stale = crate::rt_report::path(&out, name);
+        if let Err(e) = std::fs::remove_file(&stale) {
+            if e.kind() != std::io::ErrorKind::NotFound {
+                return Err(LaunchError::Io { path: stale, source: e });
+            }
+        }
+    }
     let mut children = Children(Vec::new());
     for name in process_names(opts) {
         let mut cmd = match (name, &driver) {
             (DRIVER, Some(words)) => {
                 let mut cmd = Command::new(&words[0]);
-                cmd.args(&words[1..]).env(RT_REPORT_ENV, crate::rt_report::path(&opts.out, DRIVER));
+                cmd.args(&words[1..]).env(RT_REPORT_ENV, crate::rt_report::path(&out, DRIVER));
                 cmd
             }
             _ => {
@@ -198,12 +209,13 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
         };
         // Whatever kills this launcher, even SIGKILL, stops the loop: SIGTERM to each child.
         common::orphan::end_with_parent(&mut cmd);
+        if matches!(name, "plant-sim" | DRIVER) {
+            // Out of the terminal's process group: Ctrl-C reaches the driver once, from this
+            // launcher below, not twice (a second signal makes a driver exit at once, 130).
+            std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        }
         if name == "monitor" {
-            cmd.arg("--out").arg(&opts.out).args([
-                "--trace-every",
-                &opts.trace_every.to_string(),
-                "--summary",
-            ]);
+            cmd.arg("--out").arg(&out).args(["--trace-every", &opts.trace_every.to_string(), "--summary"]);
             if opts.live {
                 cmd.arg("--live");
             }
@@ -211,7 +223,7 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
             // The view owns the terminal: a line written over it would stay until the next
             // full redraw, or vanish with the alternate screen. The monitor writes only after
             // its view has ended.
-            let log = log_path(&opts.out, name);
+            let log = log_path(&out, name);
             if let Some(dir) = log.parent() {
                 std::fs::create_dir_all(dir).map_err(io(dir))?;
             }
@@ -220,7 +232,7 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
         }
         if name != DRIVER && crate::rt_report::PROCESSES.contains(&name) {
             // What its real-time settings did, merged into report.json after the run.
-            cmd.arg("--rt-report").arg(crate::rt_report::path(&opts.out, name));
+            cmd.arg("--rt-report").arg(crate::rt_report::path(&out, name));
         }
         let child = cmd.spawn().map_err(|source| LaunchError::Spawn {
             name: match (name, &driver) {

@@ -388,12 +388,15 @@ impl<L: ControlLaw> DelayedLoop<L> {
             // The driver's watchdog, checked at the read as `run_driver` does.
             let stale = last_arrival_period.map_or(k >= watchdog, |p| k - p > watchdog);
             if stale {
-                state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
                 if !safe {
                     self.driver.go_safe(0.0);
                     self.stats.watchdog_trips += 1;
                     safe = true;
+                    // Read again, as `run_driver` does: no time has passed, the output has
+                    // changed, and the state flagged stale must show the zero volts.
+                    state = state_of(k, t_s, &self.driver.read(k, t_s));
                 }
+                state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
             }
             self.recorder.on_state(&state);
             let cmd = respond(&mut self.law, &trajectory, &state, true);
@@ -440,9 +443,9 @@ impl<L: ControlLaw> DelayedLoop<L> {
             self.queue.iter().filter(|p| p.arrival_ns - p.seq * period_ns > period_ns).count();
         self.stats.deadline_misses += self.stats.superseded + late_in_flight as u64;
         self.stats.mean_ns = if steps > 0 { sum_delay_ns / steps as f64 } else { 0.0 };
-        let counters = self.recorder.counters_mut();
-        counters.watchdog_trips += self.stats.watchdog_trips;
-        counters.deadline_misses += self.stats.deadline_misses;
+        // The recorder counted the watchdog's trips from the stale flags, as for any driver;
+        // the deadline misses it cannot see (there are no wall-clock stamps offline).
+        self.recorder.counters_mut().deadline_misses += self.stats.deadline_misses;
         loop_s
     }
 

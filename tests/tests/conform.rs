@@ -8,7 +8,7 @@
 //! (`.ci/run` makes that venv); without it they are skipped with a message, except under CI,
 //! where they must run.
 
-use servo_tests::{bin, bin_dir, report, temp_dir, unique_prefix, Proc, RUN_LIMIT};
+use servo_tests::{bin, bin_dir, report, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
@@ -77,7 +77,8 @@ impl Outcome {
 
 /// Runs `servo-loop conform ARGS` to the end.
 fn conform(args: &[&str]) -> Outcome {
-    let out = Command::new(bin("servo-loop"))
+    let mut cmd = Command::new(bin("servo-loop"));
+    let out = common::orphan::end_with_parent(&mut cmd)
         .arg("conform")
         .args(args)
         .stdin(Stdio::null())
@@ -382,10 +383,11 @@ fn the_python_driver_closes_the_loop_in_realtime_at_the_paper_period() {
 }
 
 /// A driver on the kit, run in this test process, that reads its own memory map when asked for
-/// state 0 (`read` comes right before the state is published): every command publisher's data
-/// segment (iceoryx2 names it by the publisher's id) must be mapped already. A driver that maps
-/// it on its first `receive()` after state 0 stalls there (10–15 ms under `mlockall`: a jump of
-/// 100+ periods in realtime).
+/// state 0 (`read` comes right before the state is published): the data segment of every
+/// publisher it subscribes to — the controller's commands, the monitor's progress; iceoryx2
+/// names a segment by its publisher's id — must be mapped already. A driver that maps them on
+/// its first `receive()` after state 0 stalls there (10–15 ms under `mlockall`: a jump of 100+
+/// periods in realtime).
 struct MapCheckingDriver {
     services: common::service::Services,
     at_state_0: Option<Result<usize, String>>,
@@ -399,9 +401,13 @@ impl MapCheckingDriver {
             ids.push(p.publisher_id.value().to_string());
             iceoryx2::prelude::CallbackProgression::Continue
         });
+        self.services.progress().dynamic_config().list_publishers(|p| {
+            ids.push(p.publisher_id.value().to_string());
+            iceoryx2::prelude::CallbackProgression::Continue
+        });
         let maps = std::fs::read_to_string("/proc/self/maps").map_err(|e| e.to_string())?;
         match ids.iter().find(|id| !maps.lines().any(|l| l.contains(id.as_str()))) {
-            Some(id) => Err(format!("the data segment of command publisher {id} is not mapped at state 0")),
+            Some(id) => Err(format!("the data segment of publisher {id} is not mapped at state 0")),
             None => Ok(ids.len()),
         }
     }
@@ -435,11 +441,25 @@ fn the_driver_kit_connects_every_port_before_state_0() {
     let names = ServiceNames::new(&prefix, "x").unwrap();
     let node = ServoNode::create("map-check").unwrap();
     let services = node.open_services(&names).unwrap();
-    let mut controller = Proc::spawn(
-        "controller",
-        &["--scenario", "paper-pd", "--mode", "lockstep", "--prefix", &prefix],
-        &dir,
-    );
+    // The peers start only once the driver's subscribers exist, so that their publishers come
+    // after: a subscriber created when a publisher exists already maps its segment at once,
+    // and the check would pass without the driver doing anything.
+    let peers = {
+        let (prefix, dir) = (prefix.clone(), dir.clone());
+        std::thread::spawn(move || {
+            let node = ServoNode::create("map-check-peers").unwrap();
+            let services = node.open_services(&ServiceNames::new(&prefix, "x").unwrap()).unwrap();
+            assert!(wait_for(RUN_LIMIT, || services.peer_counts().command_subscribers >= 1), "no driver");
+            let args =
+                ["--scenario", "paper-pd", "--mode", "lockstep", "--duration", "0.002", "--prefix", &prefix];
+            let out = dir.join("out");
+            let mut monitor =
+                Proc::spawn("monitor", &[&args[..], &["--out", out.to_str().unwrap()]].concat(), &dir);
+            let mut controller = Proc::spawn("controller", &args, &dir);
+            // Waited for here: the kernel's parent-death signal follows the spawning thread.
+            (controller.wait(RUN_LIMIT).success(), monitor.wait(RUN_LIMIT).success())
+        })
+    };
     let opts = DriverOptions {
         node_name: "startup-test".into(),
         mode: common::cli::Mode::Lockstep,
@@ -447,7 +467,7 @@ fn the_driver_kit_connects_every_port_before_state_0() {
         steps: 20,
         dt_s: 1e-4,
         watchdog_periods: 3,
-        wait_for_monitor: false,
+        wait_for_monitor: true,
         start_timeout: RUN_LIMIT,
         lockstep_timeout: RUN_LIMIT,
         rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
@@ -457,6 +477,10 @@ fn the_driver_kit_connects_every_port_before_state_0() {
     let mut driver = MapCheckingDriver { services, at_state_0: None };
     let summary = run_driver(&mut driver, &opts).expect("the loop runs");
     assert_eq!(summary.commands_applied, 20);
-    assert_eq!(driver.at_state_0, Some(Ok(1)), "one command publisher, mapped before state 0");
-    assert!(controller.wait(RUN_LIMIT).success());
+    assert_eq!(
+        driver.at_state_0,
+        Some(Ok(2)),
+        "the controller's and the monitor's segments, mapped before state 0"
+    );
+    assert_eq!(peers.join().unwrap(), (true, true), "controller and monitor ended well");
 }

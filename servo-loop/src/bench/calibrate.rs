@@ -79,7 +79,8 @@ pub fn cyclictest(rt: &RtArgs, period_ns: u64, duration_s: f64) -> Result<Option
         args.push("--mlockall".into());
     }
     let command = format!("cyclictest {}", args.join(" "));
-    let out = Command::new(&program)
+    let mut cmd = Command::new(&program);
+    let out = common::orphan::end_with_parent(&mut cmd)
         .args(&args)
         .output()
         .map_err(|source| MeasureError::Spawn { what: command.clone(), source })?;

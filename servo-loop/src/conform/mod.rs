@@ -1537,17 +1537,6 @@ mod tests {
         v.iter().map(|s| (*s).to_owned()).collect()
     }
 
-    #[test]
-    fn commands_split_like_a_shell() {
-        assert_eq!(split_command("a b  c").unwrap(), words(&["a", "b", "c"]));
-        assert_eq!(split_command(r#"a "b c" 'd e' f\ g"#).unwrap(), words(&["a", "b c", "d e", "f g"]));
-        assert_eq!(split_command(r#""a\"b" 'x\y' """#).unwrap(), words(&["a\"b", "x\\y", ""]));
-        assert_eq!(split_command("  "), Err(SplitError::Empty));
-        assert_eq!(split_command("a 'b"), Err(SplitError::Unterminated('\'')));
-        assert_eq!(split_command("a \"b"), Err(SplitError::Unterminated('"')));
-        assert_eq!(split_command("a\\"), Err(SplitError::TrailingBackslash));
-    }
-
     pub(super) fn args(driver: Option<&str>) -> ConformArgs {
         ConformArgs {
             driver: driver.map(str::to_owned),

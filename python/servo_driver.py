@@ -57,7 +57,8 @@ SAFE_OUTPUT = 1 << 6
 ADAPTATION_FROZEN = 1 << 7
 LAW_RESET = 1 << 8  # controller: the law diverged; zero volts, estimates start over
 
-MAX_PUBLISHERS = 2
+MAX_PUBLISHERS = 1  # state and command: one driver, one controller per axis
+MAX_PROGRESS_PUBLISHERS = 2
 MAX_SUBSCRIBERS = 8
 SUBSCRIBER_MAX_BUFFER_SIZE = 8192
 SUBSCRIBER_MAX_BORROWED_SAMPLES = 2
@@ -417,14 +418,14 @@ class RunError(Exception):
     """A failure at run time: exit code 1."""
 
 
-def _pub_sub(iox2, node, name: str, payload):
+def _pub_sub(iox2, node, name: str, payload, max_publishers: int = MAX_PUBLISHERS):
     verifier = iox2.AttributeVerifier.new().require(
         iox2.AttributeKey.new(LAYOUT_VERSION_KEY), iox2.AttributeValue.new(str(LAYOUT_VERSION))
     )
     builder = (
         node.service_builder(iox2.ServiceName.new(name))
         .publish_subscribe(payload)
-        .max_publishers(MAX_PUBLISHERS)
+        .max_publishers(max_publishers)
         .max_subscribers(MAX_SUBSCRIBERS)
         .subscriber_max_buffer_size(SUBSCRIBER_MAX_BUFFER_SIZE)
         .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED_SAMPLES)
@@ -496,7 +497,9 @@ class Ports:
         self.iox2, self.node = iox2, node
         self.state_service = _pub_sub(iox2, node, f"{base}/state", StateSample)
         self.command_service = _pub_sub(iox2, node, f"{base}/command", CommandSample)
-        self.progress_service = _pub_sub(iox2, node, f"{base}/monitor_progress", MonitorProgress)
+        self.progress_service = _pub_sub(
+            iox2, node, f"{base}/monitor_progress", MonitorProgress, MAX_PROGRESS_PUBLISHERS
+        )
         self.state_event = _event(iox2, node, f"{base}/state_event")
         _event(iox2, node, f"{base}/command_event")
         # Before any port: a refused driver must leave a running loop untouched.
@@ -535,11 +538,19 @@ class Ports:
         # lets a port that was just counted finish registering before the publisher reads the
         # list, so the first state is not lost.
         time.sleep(0.02)
-        self.states = self.state_service.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()
-        # Two drivers that got past the first check at once: Python cannot tell which is older
-        # (its binding lists no publishers), so it backs off.
-        if self.state_service.dynamic_config.number_of_publishers > 1:
-            raise RoleHeld(f"another driver started on {self.base} at the same time ({_live_nodes(self.iox2, self.node)}): backing off")
+        # The state service takes one publisher: of two drivers racing through start-up, iceoryx2
+        # gives it to exactly one.
+        try:
+            self.states = (
+                self.state_service.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()
+            )
+        except self.iox2.PublisherCreateError as e:
+            if self.state_service.dynamic_config.number_of_publishers == 0:
+                raise
+            raise RoleHeld(
+                f"the driver role on {self.base} was taken by another driver starting at the same time "
+                f"({_live_nodes(self.iox2, self.node)}): one driver per axis"
+            ) from e
         self.notifier = self.state_event.notifier_builder().create()
 
     def connect_before_first_state(self) -> int:

@@ -230,9 +230,8 @@ impl DriverRunError {
     /// failure at run time.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Open(ServiceOpenError::LayoutVersionMismatch { .. })
-            | Self::Open(ServiceOpenError::LayoutVersionMissing { .. })
-            | Self::RoleHeld(_) => 2,
+            Self::Open(e) if e.is_layout() => 2,
+            Self::RoleHeld(_) => 2,
             _ => 1,
         }
     }
@@ -292,10 +291,16 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
         command_subscribers: 1 + monitor,
         ..PeerCounts::NONE
     };
-    let states = services.connect_state_publisher(need, Instant::now() + opts.start_timeout)?;
-    // Again with the publisher in place: of two drivers racing through start-up, the second to
-    // get here sees the first and backs off before its first state (role.rs).
-    role::check_free(&services, Role::Driver, &node)?;
+    // The state service takes one publisher: of two drivers racing through start-up, exactly one
+    // gets it, and the other is told who did (role.rs).
+    let states =
+        services.connect_state_publisher(need, Instant::now() + opts.start_timeout).map_err(|e| {
+            if e.is_publisher_limit() {
+                DriverRunError::from(role::held(&services, Role::Driver, &node))
+            } else {
+                e.into()
+            }
+        })?;
     // Created after the handshake: a notifier made earlier could miss a listener (service.rs).
     let state_event = services.state_notifier()?;
     let ports = Ports { states, state_event, commands, progress };
@@ -416,12 +421,12 @@ fn lockstep<D: Driver>(
 }
 
 /// The lockstep driver's view of its monitors' progress: one entry per progress publisher
-/// (at most [`crate::service::MAX_PUBLISHERS`] at once), so the run waits for the slowest live
+/// (at most [`crate::service::MAX_PROGRESS_PUBLISHERS`] at once), so the run waits for the slowest live
 /// monitor, not the fastest. Fixed size: no allocation in the loop.
 #[derive(Debug, Default)]
 struct Monitors {
     /// `(publisher id, highest state seq taken, when it last moved, left behind)`.
-    entries: [Option<(u128, u64, Instant, bool)>; crate::service::MAX_PUBLISHERS],
+    entries: [Option<(u128, u64, Instant, bool)>; crate::service::MAX_PROGRESS_PUBLISHERS],
 }
 
 impl Monitors {

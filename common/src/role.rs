@@ -7,14 +7,15 @@
 //! its node ([`crate::service::ServoNode::create`]): its publisher goes with it, so a restart
 //! takes the role over with no manual clean-up.
 //!
-//! [`check_free`] runs twice, because once cannot close the race of two processes starting at
-//! once:
-//! - before the process creates *any* port: a refused process leaves the running loop untouched
-//!   (a new port would make the running peers connect to it, mapping its segments inside their
-//!   loop);
-//! - right after it created the role's publisher: a driver creates its state publisher only
-//!   after its start-up handshake, so a second driver still waiting for its peers passes the
-//!   first check unseen; whichever of the two creates its publisher second sees the first.
+//! Two guards:
+//! - [`check_free`] before the process creates *any* port: a refused process leaves the running
+//!   loop untouched (a new port would make the running peers connect to it, mapping its
+//!   segments inside their loop);
+//! - the role's publisher itself: the state and command services allow one publisher
+//!   ([`crate::service::MAX_PUBLISHERS`]), and iceoryx2 refuses a second one atomically. That
+//!   closes the race the check cannot: a driver creates its state publisher only after its
+//!   start-up handshake, so two drivers still waiting for their peers both pass the check;
+//!   exactly one of them then gets the publisher, and [`held`] names it to the other.
 
 use core::fmt;
 
@@ -145,12 +146,8 @@ fn axis_of(services: &Services) -> String {
     format!("{}/{}", services.names().prefix(), services.names().axis())
 }
 
-/// Fails if a live process other than `me` publishes on `role`'s service. Call it twice:
-/// before creating any port (a refused process leaves the running loop untouched), and right
-/// after creating the role's publisher — a process that saw nobody the first time may have
-/// been racing another one that was still in its start-up; after the second check, of two
-/// such processes at least the later one sees the other and backs off (both may: neither
-/// then holds the role, which is safe; two holders are not).
+/// Fails if a live process other than `me` publishes on `role`'s service. Call it before
+/// creating any port.
 pub fn check_free(services: &Services, role: Role, me: &ServoNode) -> Result<(), RoleHeld> {
     let others = others(services, role, me);
     if others.is_empty() {
@@ -159,5 +156,19 @@ pub fn check_free(services: &Services, role: Role, me: &ServoNode) -> Result<(),
     match live_holders(me, &others).into_iter().next() {
         Some(holder) => Err(RoleHeld { role, services: axis_of(services), holder }),
         None => Ok(()),
+    }
+}
+
+/// The role's publisher was refused (the service has its one publisher already): who holds
+/// the role, for the error line.
+pub fn held(services: &Services, role: Role, me: &ServoNode) -> RoleHeld {
+    match check_free(services, role, me) {
+        Err(held) => held,
+        // Gone between the refusal and this look: say so rather than name nobody.
+        Ok(()) => RoleHeld {
+            role,
+            services: axis_of(services),
+            holder: Holder { node_name: Some("(gone since)".into()), pid: None, node_id: 0 },
+        },
     }
 }

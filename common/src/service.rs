@@ -77,9 +77,14 @@ pub const DEFAULT_AXIS: &str = "x";
 /// size and alignment, so two builds with reordered fields would otherwise connect.
 pub const LAYOUT_VERSION_KEY: &str = "servo.layout_version";
 
-/// Most publishers per pub/sub service: one, plus a restarted one coexisting briefly with the
-/// dead one until its node is cleaned up.
-pub const MAX_PUBLISHERS: usize = 2;
+/// Most publishers on the state and on the command service: one. The loop's roles are
+/// exclusive (one driver, one controller per axis, `crate::role`), and iceoryx2 refuses a
+/// second publisher atomically, so of two processes racing for a role exactly one gets it. A
+/// dead holder's publisher is removed with its node when the next process starts
+/// ([`ServoNode::create`] cleans dead nodes up before anything else).
+pub const MAX_PUBLISHERS: usize = 1;
+/// Most publishers on the monitor-progress service: the monitors of a lockstep run.
+pub const MAX_PROGRESS_PUBLISHERS: usize = 2;
 /// Most subscribers per pub/sub service: controller, monitor, plant, and room for tools.
 pub const MAX_SUBSCRIBERS: usize = 8;
 /// Largest buffer a subscriber may ask for: the monitor drains every millisecond or so and must
@@ -201,7 +206,7 @@ pub enum NodeCreateError {
 /// Failure to open (or create) one of the servo-loop services.
 ///
 /// The variants carry the service name beside iceoryx2's error: iceoryx2's own messages do not
-/// say which service failed, and a process opens four.
+/// say which service failed, and a process opens five.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceOpenError {
     /// The peer that created the service speaks another sample layout.
@@ -251,6 +256,14 @@ pub enum ServiceOpenError {
         #[source]
         source: EventOpenOrCreateError,
     },
+}
+
+impl ServiceOpenError {
+    /// A peer speaks another layout version (or none): the user must rebuild one side, so the
+    /// processes exit 2 for it, as for invalid input.
+    pub fn is_layout(&self) -> bool {
+        matches!(self, Self::LayoutVersionMismatch { .. } | Self::LayoutVersionMissing { .. })
+    }
 }
 
 /// Failure to create a port on an opened service.
@@ -306,7 +319,22 @@ pub enum PublisherConnectError {
     Port(#[from] PortCreateError),
 }
 
-/// The four iceoryx2 service names of one axis (**contract**).
+impl PortCreateError {
+    /// The service already has its most publishers: on the state or command service, the
+    /// role's holder is there (`crate::role`).
+    pub fn is_publisher_limit(&self) -> bool {
+        matches!(self, Self::Publisher(PublisherCreateError::ExceedsMaxSupportedPublishers))
+    }
+}
+
+impl PublisherConnectError {
+    /// See [`PortCreateError::is_publisher_limit`].
+    pub fn is_publisher_limit(&self) -> bool {
+        matches!(self, Self::Port(e) if e.is_publisher_limit())
+    }
+}
+
+/// The five iceoryx2 service names of one axis (**contract**).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {
     prefix: String,
@@ -511,11 +539,11 @@ impl ServoNode {
     pub fn open_services(&self, names: &ServiceNames) -> Result<Services, ServiceOpenError> {
         Ok(Services {
             names: names.clone(),
-            state: self.open_pub_sub::<StateSample>(names.state())?,
-            command: self.open_pub_sub::<CommandSample>(names.command())?,
+            state: self.open_pub_sub::<StateSample>(names.state(), MAX_PUBLISHERS)?,
+            command: self.open_pub_sub::<CommandSample>(names.command(), MAX_PUBLISHERS)?,
             state_event: self.open_event(names.state_event())?,
             command_event: self.open_event(names.command_event())?,
-            progress: self.open_pub_sub::<MonitorProgress>(names.progress())?,
+            progress: self.open_pub_sub::<MonitorProgress>(names.progress(), MAX_PROGRESS_PUBLISHERS)?,
         })
     }
 
@@ -524,6 +552,7 @@ impl ServoNode {
     fn open_pub_sub<T>(
         &self,
         name: &ServiceName,
+        max_publishers: usize,
     ) -> Result<publish_subscribe::PortFactory<ipc::Service, T, ()>, ServiceOpenError>
     where
         T: core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static,
@@ -532,7 +561,7 @@ impl ServoNode {
             .node
             .service_builder(name)
             .publish_subscribe::<T>()
-            .max_publishers(MAX_PUBLISHERS)
+            .max_publishers(max_publishers)
             .max_subscribers(MAX_SUBSCRIBERS)
             .subscriber_max_buffer_size(SUBSCRIBER_MAX_BUFFER_SIZE)
             .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED_SAMPLES)

@@ -209,8 +209,9 @@ fn flag_table_matches_the_bits() {
     assert_eq!(documented, rust);
 }
 
-const QOS: [(&str, usize); 13] = [
+const QOS: [(&str, usize); 14] = [
     ("MAX_PUBLISHERS", service::MAX_PUBLISHERS),
+    ("MAX_PROGRESS_PUBLISHERS", service::MAX_PROGRESS_PUBLISHERS),
     ("MAX_SUBSCRIBERS", service::MAX_SUBSCRIBERS),
     ("SUBSCRIBER_MAX_BUFFER_SIZE", service::SUBSCRIBER_MAX_BUFFER_SIZE),
     ("SUBSCRIBER_MAX_BORROWED_SAMPLES", service::SUBSCRIBER_MAX_BORROWED_SAMPLES),

@@ -96,9 +96,8 @@ impl ControllerRunError {
     /// failure at run time.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Open(ServiceOpenError::LayoutVersionMismatch { .. })
-            | Self::Open(ServiceOpenError::LayoutVersionMissing { .. })
-            | Self::RoleHeld(_) => 2,
+            Self::Open(e) if e.is_layout() => 2,
+            Self::RoleHeld(_) => 2,
             _ => 1,
         }
     }
@@ -123,9 +122,14 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         WaitKind::Event => Some(services.state_listener()?),
         WaitKind::Spin | WaitKind::Hybrid => None,
     };
-    let commands = services.command_publisher()?;
-    // Of two controllers that started at once, the younger backs off before its first command.
-    role::check_free(&services, Role::Controller, &node)?;
+    // The command service takes one publisher: of two controllers racing, exactly one gets it.
+    let commands = services.command_publisher().map_err(|e| {
+        if e.is_publisher_limit() {
+            ControllerRunError::from(role::held(&services, Role::Controller, &node))
+        } else {
+            e.into()
+        }
+    })?;
     let mut ports = Ports { states, listener };
     services.wait_for_peers(
         PeerCounts { state_publishers: 1, ..PeerCounts::NONE },

@@ -83,7 +83,7 @@ struct Ports {
     states: StateSubscriber,
     commands: CommandSubscriber,
     /// Lockstep only: a realtime driver never reads it, and the progress service has room for
-    /// only `MAX_PUBLISHERS` publishers, which would cap the number of realtime monitors.
+    /// only `MAX_PROGRESS_PUBLISHERS` publishers, which would cap the number of realtime monitors.
     progress: Option<ProgressPublisher>,
 }
 

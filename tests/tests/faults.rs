@@ -504,3 +504,30 @@ fn killing_the_launcher_stops_the_loop_safely_and_the_report_is_written() {
     let u = applied_u(&out);
     assert_eq!(u.last().map(|&(_, u)| u), Some(0.0), "the last state shows 0 V");
 }
+
+/// Two drivers started at the same instant, before their peers: both pass the check made
+/// before any port (neither has its state publisher yet), and the one-publisher limit of the
+/// state service settles it: exactly one runs the loop, the other exits 2 naming it.
+#[test]
+fn of_two_drivers_racing_through_start_up_exactly_one_runs() {
+    let dir = temp_dir("race");
+    let prefix = unique_prefix("race");
+    let args = scenario_args("paper-pd", "lockstep", "0.5", &prefix);
+    let mut drivers = [
+        Proc::spawn("plant-sim", &args, &logs(&dir, "p1")),
+        Proc::spawn("plant-sim", &args, &logs(&dir, "p2")),
+    ];
+    let out = dir.join("out");
+    let mut monitor =
+        Proc::spawn("monitor", &[&args[..], &["--out", out.to_str().unwrap()]].concat(), &logs(&dir, "m"));
+    let mut controller = Proc::spawn("controller", &args, &logs(&dir, "c"));
+    let mut codes: Vec<Option<i32>> = drivers.iter_mut().map(|d| d.wait(RUN_LIMIT).code()).collect();
+    codes.sort();
+    let err = |tag: &str| std::fs::read_to_string(dir.join(tag).join("plant-sim.err")).unwrap_or_default();
+    assert_eq!(codes, [Some(0), Some(2)], "one runs, one is refused: {} | {}", err("p1"), err("p2"));
+    let refusal = if err("p1").contains("driver role") { err("p1") } else { err("p2") };
+    assert!(refusal.contains("node 'plant-sim'"), "the refused one names the holder: {refusal}");
+    assert!(controller.wait(RUN_LIMIT).success());
+    assert!(monitor.wait(RUN_LIMIT).success());
+    assert_eq!(report(&out)["steps"], 5_000, "the loop ran whole");
+}

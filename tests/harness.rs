@@ -1,6 +1,7 @@
 //! Shared helpers of the multi-process tests: find the built binaries, give every test its own
 //! service prefix, kill children on drop, and wait on conditions with deadlines (never sleeps
 //! that synchronise, never wall-clock maxima asserted).
+#![allow(unsafe_code, reason = "kill, openpty and setsid for the child processes of the tests")]
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};

@@ -12,6 +12,7 @@
 //! and every way to publish goes through it. So each loop also counts its loans
 //! ([`note_loan`]), and the test asserts *allocations = loans*: exactly iceoryx2's one box per
 //! published sample, and any allocation of ours on top fails it.
+#![allow(unsafe_code, reason = "the counting global allocator implements GlobalAlloc")]
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -9,6 +9,7 @@
 //!
 //! One caveat of the kernel's: "parent" is the *thread* that spawned the child. Spawn loop
 //! processes from a thread that lives as long as they do (the main thread, or the test's own).
+#![allow(unsafe_code, reason = "pre_exec runs prctl and getppid in the child between fork and exec")]
 
 use std::os::unix::process::CommandExt;
 use std::process::Command;

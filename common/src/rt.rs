@@ -14,6 +14,10 @@
 //!   periods it missed and stays on its grid instead of bursting to catch up.
 //!
 //! All timestamps are `CLOCK_MONOTONIC` nanoseconds, comparable across processes.
+#![allow(
+    unsafe_code,
+    reason = "libc calls for core pinning, SCHED_FIFO, mlockall, timer slack and clock_nanosleep"
+)]
 
 use core::fmt;
 

@@ -45,6 +45,7 @@
 //! The subscriber side needs no such care: `receive()` reconnects to new publishers on every call.
 //! Controller and monitor must create their ports *before* waiting for the plant's publisher, or
 //! the two sides wait for each other.
+#![allow(unsafe_code, reason = "geteuid, for the ownership check of iceoryx2's folder")]
 
 use core::fmt;
 use std::time::{Duration, Instant};

@@ -2,6 +2,7 @@
 //!
 //! The handler only stores to an atomic (async-signal-safe); the loop sees it at its next
 //! check, goes safe, and writes what it recorded. A second signal exits at once.
+#![allow(unsafe_code, reason = "installs the SIGINT/SIGTERM handler and calls _exit from it")]
 
 use std::sync::atomic::{AtomicBool, Ordering};
 

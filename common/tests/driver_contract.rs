@@ -4,6 +4,7 @@
 //!
 //! The sample field lists below destructure each type *without* `..`: a field added to a sample
 //! and not here is a compile error, and the doc table must then list it too.
+#![allow(unsafe_code, reason = "ZeroCopySend::type_name is unsafe")]
 
 use common::sample::{flags, CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
 use common::service::{self, ServiceNames};

@@ -9,6 +9,10 @@
 //! checked, but costs latency: e.g. no isolated core, no cpufreq interface on a VM), `REFUSED`
 //! (the OS refuses a setting the scenario asks for; the loop runs without it and each run's
 //! `report.json` says so). The preflight itself always succeeds.
+#![allow(
+    unsafe_code,
+    reason = "the real-time settings tried one by one (sched, affinity, mlockall, prctl, rlimits)"
+)]
 
 use common::config::Scenario;
 use common::rt::{apply_rt, RtReport, RtSettings};

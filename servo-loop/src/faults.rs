@@ -1,6 +1,7 @@
 //! `servo-loop faults`: the fault-injection matrix of the test suite, run many times at random
 //! instants, with the figures a user quotes: worst time-to-safe in periods, rejects counted
 //! against injected, samples lost. Each run uses its own service prefix and output folder.
+#![allow(unsafe_code, reason = "kill: the faults injected, and survivors stopped")]
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -1,6 +1,7 @@
 //! `servo-loop run`: spawns `plant-sim` (or the user's `--driver` command), `controller` and
 //! `monitor` for one scenario, forwards a stop, waits for them with a deadline and reports a
 //! child that died.
+#![allow(unsafe_code, reason = "kill: forwards a stop to a child")]
 
 use common::cli::Mode;
 use common::config::Scenario;

@@ -1,6 +1,10 @@
 //! `servo-loop`: run the servo loop offline or across processes, reproduce the paper, list
 //! scenarios. Thin glue: parse, validate, call the library, print one error line on failure.
 //! Exit codes: 0 ok, 2 invalid input, 1 failure at run time (after writing what was recorded).
+#![allow(
+    unsafe_code,
+    reason = "signal: SIGPIPE back to its default, so a closed pipe ends the launcher quietly"
+)]
 
 use clap::{Parser, Subcommand};
 use common::cli::Mode;

@@ -1,4 +1,5 @@
 //! The offline step must not allocate: counted by a global allocator around the loop alone.
+#![allow(unsafe_code, reason = "a counting global allocator")]
 
 use common::config::Scenario;
 use servo_loop::sim::OfflineLoop;

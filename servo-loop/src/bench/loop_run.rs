@@ -1,6 +1,7 @@
 //! The full loop, through `servo-loop run` (three processes over iceoryx2), read back from its
 //! `report.json`, with the CPU each loop process burnt (utime + stime from `/proc`, over the
 //! middle of the run).
+#![allow(unsafe_code, reason = "kill: stops a hung launcher and its children")]
 
 use super::machine::{children_of, proc_stat, ticks_per_s};
 use super::proc::{describe, tail, MeasureError};

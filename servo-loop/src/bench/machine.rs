@@ -1,6 +1,7 @@
 //! The machine a bench ran on, and the load from outside the bench while each part ran
 //! (other processes, and the hypervisor's steal: on this VM the host takes the CPU for
 //! milliseconds at times, which shows in every tail).
+#![allow(unsafe_code, reason = "getrusage, sysconf, uname: what the machine is and did")]
 
 use serde::Serialize;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};

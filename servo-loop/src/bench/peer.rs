@@ -7,6 +7,7 @@
 //! process of its own, so that a measurement and the loop pay the same costs. It prints
 //! `ready <settings as JSON>` once its ports exist, and a measuring one prints
 //! `result <PeerResult as JSON>` at the end; errors go to stderr with exit code 1.
+#![allow(unsafe_code, reason = "getppid: a bench peer ends when its parent does")]
 
 use super::pingpong;
 use super::stats::{histogram, record, Dist};

@@ -1,6 +1,7 @@
 //! Child processes of the bench: started with their stderr in a log file, their stdout read
 //! line by line with deadlines, killed (by their own pid) if the bench is done with them
 //! before they end.
+#![allow(unsafe_code, reason = "kill: stops a bench part")]
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};

@@ -24,6 +24,7 @@
 //! The driver process runs in a process group of its own, gets SIGTERM (its ordinary stop: zero
 //! volts) if conform dies (`common::orphan`), and its whole group is killed when conform is done with it: conform
 //! never leaves a process behind.
+#![allow(unsafe_code, reason = "killpg: signals the driver's process group")]
 
 mod lockstep;
 

@@ -425,38 +425,50 @@ fn lockstep<D: Driver>(
 /// monitor, not the fastest. Fixed size: no allocation in the loop.
 #[derive(Debug, Default)]
 struct Monitors {
-    /// `(publisher id, highest state seq taken, when it last moved, left behind)`.
-    entries: [Option<(u128, u64, Instant, bool)>; crate::service::MAX_PROGRESS_PUBLISHERS],
+    entries: [Option<MonitorSeen>; crate::service::MAX_PROGRESS_PUBLISHERS],
+}
+
+/// What the driver knows of one monitor.
+#[derive(Debug, Clone, Copy)]
+struct MonitorSeen {
+    /// Its progress publisher's id.
+    publisher: u128,
+    /// The highest state seq it has taken.
+    state_seq: u64,
+    /// When that last moved.
+    moved: Instant,
+    /// It stalled once: never waited for again.
+    left_behind: bool,
 }
 
 impl Monitors {
     /// A progress report from publisher `id`. A publisher not seen before takes a free slot,
     /// or the slot of the one that moved least recently (a monitor that died and restarted).
     fn note(&mut self, id: u128, state_seq: u64, now: Instant) {
-        if let Some((_, seq, moved, _)) = self.entries.iter_mut().flatten().find(|e| e.0 == id) {
-            if state_seq > *seq {
-                (*seq, *moved) = (state_seq, now);
+        if let Some(seen) = self.entries.iter_mut().flatten().find(|e| e.publisher == id) {
+            if state_seq > seen.state_seq {
+                (seen.state_seq, seen.moved) = (state_seq, now);
             }
             return;
         }
         let slot = match self.entries.iter().position(Option::is_none) {
             Some(free) => free,
             None => {
-                let oldest = self.entries.iter().enumerate().min_by_key(|(_, e)| e.map(|e| e.2));
+                let oldest = self.entries.iter().enumerate().min_by_key(|(_, e)| e.map(|e| e.moved));
                 oldest.map_or(0, |(i, _)| i)
             }
         };
-        self.entries[slot] = Some((id, state_seq, now, false));
+        self.entries[slot] = Some(MonitorSeen { publisher: id, state_seq, moved: now, left_behind: false });
     }
 
-    /// The slowest monitor still waited for: `(slot, its seq, when it last moved)`. Before any
-    /// report, `None`: the run counts the monitor as at state 0.
-    fn slowest(&self) -> Option<(usize, u64, Instant)> {
+    /// The slowest monitor still waited for, with its slot. Before any report, `None`: the run
+    /// counts the monitor as at state 0.
+    fn slowest(&self) -> Option<(usize, MonitorSeen)> {
         self.entries
             .iter()
             .enumerate()
-            .filter_map(|(i, e)| e.filter(|e| !e.3).map(|e| (i, e.1, e.2)))
-            .min_by_key(|e| e.1)
+            .filter_map(|(i, e)| e.filter(|e| !e.left_behind).map(|e| (i, e)))
+            .min_by_key(|(_, e)| e.state_seq)
     }
 }
 
@@ -471,7 +483,7 @@ fn wait_for_monitor(ports: &Ports, k: u64, monitors: &mut Monitors) -> Result<bo
             monitors.note(p.header().publisher_id().value(), p.state_seq, Instant::now());
         }
         let (slot, seq, moved) = match monitors.slowest() {
-            Some((slot, seq, moved)) => (Some(slot), seq, moved.max(started)),
+            Some((slot, seen)) => (Some(slot), seen.state_seq, seen.moved.max(started)),
             None if monitors.entries.iter().any(Option::is_some) => return Ok(false),
             None => (None, 0, started),
         };
@@ -481,7 +493,7 @@ fn wait_for_monitor(ports: &Ports, k: u64, monitors: &mut Monitors) -> Result<bo
         if moved.elapsed() > MONITOR_STALL_LIMIT {
             eprintln!("plant: a monitor stopped recording at state {seq}; lockstep goes on without it");
             match slot.and_then(|i| monitors.entries[i].as_mut()) {
-                Some(entry) => entry.3 = true,
+                Some(entry) => entry.left_behind = true,
                 // No monitor ever reported: leave the (only) one behind.
                 None => return Ok(false),
             }

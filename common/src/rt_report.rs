@@ -6,6 +6,11 @@
 //! Formatted by hand: four fields do not need a JSON library in the contract crate.
 
 use crate::rt::{RtItem, RtReport};
+
+/// The environment variable that names the file for a driver's real-time report when
+/// `servo-loop run --driver` starts it (a driver that does not know it ignores it, where an
+/// unknown argument would make it exit 2); plant-sim takes it as the default of `--rt-report`.
+pub const RT_REPORT_ENV: &str = "SERVO_RT_REPORT";
 use std::fmt::Write as _;
 use std::path::Path;
 

@@ -15,6 +15,7 @@ use common::service::{
     CommandSubscriber, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, ProgressPublisher,
     ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, MONITOR_BUFFER_SIZE,
 };
+use common::timeouts::MONITOR_STOP_GRACE;
 use common::validate::check_state;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::collections::VecDeque;
@@ -74,7 +75,6 @@ pub enum MonitorRunError {
 const DRAIN_INTERVAL_NS: u64 = 1_000_000;
 /// How often the trace reaches the file.
 const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
-use common::timeouts::MONITOR_STOP_GRACE;
 /// A state whose command has not come while this many newer states wait is recorded as
 /// unanswered (the plant held the previous command).
 const ANSWER_WAIT_STATES: usize = 4;

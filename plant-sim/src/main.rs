@@ -25,7 +25,7 @@ struct Args {
     no_monitor: bool,
     /// Write what the real-time settings did here (JSON lines), for the run's report
     /// (`servo-loop run --driver` names the file in SERVO_RT_REPORT).
-    #[arg(long, env = "SERVO_RT_REPORT")]
+    #[arg(long, env = common::rt_report::RT_REPORT_ENV)]
     rt_report: Option<std::path::PathBuf>,
     /// Fault injection (tests, demos): publish corrupted states — nan, inf, out-of-range or
     /// frozen-seq (realtime only). The plant itself is not affected.

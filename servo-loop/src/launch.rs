@@ -17,10 +17,7 @@ pub const PROCESSES: [&str; 3] = ["monitor", "controller", "plant-sim"];
 /// The name `run --driver` gives the user's driver in messages and `DIR/logs/`.
 pub const DRIVER: &str = "driver";
 
-/// The environment variable naming the file where a driver started by `run --driver` may write
-/// what its real-time settings did (JSON lines, `common::rt_report`): a driver that does not
-/// know it ignores it, where an unknown argument would make it exit 2.
-pub const RT_REPORT_ENV: &str = "SERVO_RT_REPORT";
+pub use common::rt_report::RT_REPORT_ENV;
 
 /// What to run.
 #[derive(Debug, Clone)]

@@ -12,7 +12,7 @@
 use crate::cli::Mode;
 use crate::role::{self, Role, RoleHeld};
 use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
-use crate::sample::{flags, CommandSample, StateSample, NONE};
+use crate::sample::{CommandSample, Flags, StateSample, NONE};
 use crate::service::{
     CommandSubscriber, EventNotifier, NodeCreateError, PeerCounts, PortCreateError, ProgressSubscriber,
     PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode, StatePublisher, CONTROLLER_BUFFER_SIZE,
@@ -323,7 +323,7 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     let t = last as f64 * opts.dt_s;
     let m = driver.read(last, t);
     let mut end = state_of(last, t, &m);
-    end.flags |= flags::END_OF_RUN | flags::SAFE_OUTPUT;
+    end.flags |= Flags::END_OF_RUN | Flags::SAFE_OUTPUT;
     end.t_wake_ns = monotonic_ns();
     // Best effort: the peers may be gone already.
     let _ = ports.publish(end);
@@ -356,7 +356,7 @@ fn lockstep<D: Driver>(
     let mut monitors = Monitors::default();
     let mut monitor_alive = opts.wait_for_monitor;
     let mut cmd_rx_ns = NONE;
-    let mut pending_flags = 0u32;
+    let mut pending_flags = Flags::EMPTY;
     for k in 0..opts.steps {
         if k == 1 {
             // The first command is applied: start-up is over.
@@ -375,7 +375,7 @@ fn lockstep<D: Driver>(
         state.t_wake_ns = monotonic_ns();
         state.t_cmd_rx_ns = cmd_rx_ns;
         state.flags |= pending_flags;
-        pending_flags = 0;
+        pending_flags = Flags::EMPTY;
         if opts.inject.is_some_and(|i| i.apply(k, &mut state)) {
             summary.injected += 1;
         }
@@ -396,7 +396,7 @@ fn lockstep<D: Driver>(
                 }
                 // The answer to this state is unusable: zero volts for this period, flagged.
                 summary.commands_rejected += 1;
-                pending_flags |= flags::INVALID_COMMAND | flags::SAFE_OUTPUT;
+                pending_flags |= Flags::INVALID_COMMAND | Flags::SAFE_OUTPUT;
                 break CommandSample { u_v: 0.0, seq: NONE, ..c };
             }
             polls = polls.wrapping_add(1);
@@ -522,7 +522,7 @@ fn realtime<D: Driver>(
     let mut last_cmd_period: Option<u64> = None;
     let mut last_cmd_seq: Option<u64> = None;
     let mut cmd_rx_ns = NONE;
-    let mut pending_flags = 0u32;
+    let mut pending_flags = Flags::EMPTY;
     let mut safe = true;
     while k < opts.steps {
         if crate::stop::requested() {
@@ -555,12 +555,12 @@ fn realtime<D: Driver>(
         state.t_wake_ns = tick.wake_ns;
         state.t_cmd_rx_ns = cmd_rx_ns;
         state.flags |= pending_flags;
-        pending_flags = 0;
+        pending_flags = Flags::EMPTY;
         if tick.overrun_periods > 0 && summary.periods > 0 {
-            state.flags |= flags::OVERRUN;
+            state.flags |= Flags::OVERRUN;
         }
         if stale {
-            state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
+            state.flags |= Flags::STALE_COMMAND | Flags::SAFE_OUTPUT;
         }
         if opts.inject.is_some_and(|i| i.apply(k, &mut state)) {
             summary.injected += 1;
@@ -594,7 +594,7 @@ fn realtime<D: Driver>(
                     driver.go_safe(since_s);
                     safe = true;
                     last_cmd_seq = Some(c.seq);
-                    pending_flags |= flags::INVALID_COMMAND | flags::SAFE_OUTPUT;
+                    pending_flags |= Flags::INVALID_COMMAND | Flags::SAFE_OUTPUT;
                     // This state's answer, unusable: no other will come for it.
                     answered |= c.seq == k;
                     continue;

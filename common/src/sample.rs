@@ -9,27 +9,130 @@ use iceoryx2::prelude::ZeroCopySend;
 /// Version of the [`StateSample`] / [`CommandSample`] layouts. Bump with any change.
 pub const LAYOUT_VERSION: u32 = 1;
 
-/// Bits of the `flags` field of both samples.
-pub mod flags {
+/// The `flags` field of both samples: a set of bits, one per condition. Same layout as a
+/// `u32` (the contract's table of bits is in docs/driver-contract.md); test with
+/// [`Flags::contains`], build with `|`.
+#[derive(Clone, Copy, PartialEq, Eq, Default, Hash, ZeroCopySend)]
+#[repr(C)]
+pub struct Flags {
+    bits: u32,
+}
+
+impl Flags {
+    /// No bit set.
+    pub const EMPTY: Self = Self::from_bits(0);
     /// The driver's last state of the run; controller and monitor finish on it.
-    pub const END_OF_RUN: u32 = 1 << 0;
+    pub const END_OF_RUN: Self = Self::from_bits(1 << 0);
     /// Driver side: no fresh command within the watchdog limit, the output is zero volts.
-    pub const STALE_COMMAND: u32 = 1 << 1;
+    pub const STALE_COMMAND: Self = Self::from_bits(1 << 1);
     /// Controller side: no fresh state within the watchdog limit, the command is safe (0 V).
-    pub const STALE_STATE: u32 = 1 << 2;
+    pub const STALE_STATE: Self = Self::from_bits(1 << 2);
     /// Controller side: the state was rejected (NaN/Inf, out of range, `seq` not increasing).
-    pub const INVALID_STATE: u32 = 1 << 3;
+    pub const INVALID_STATE: Self = Self::from_bits(1 << 3);
     /// Driver side: the last command was rejected (NaN/Inf, out of range).
-    pub const INVALID_COMMAND: u32 = 1 << 4;
+    pub const INVALID_COMMAND: Self = Self::from_bits(1 << 4);
     /// Driver side: this period's wake-up came after the next deadline (an overrun).
-    pub const OVERRUN: u32 = 1 << 5;
+    pub const OVERRUN: Self = Self::from_bits(1 << 5);
     /// The output of this sample is the safe output (zero volts), whatever the cause.
-    pub const SAFE_OUTPUT: u32 = 1 << 6;
+    pub const SAFE_OUTPUT: Self = Self::from_bits(1 << 6);
     /// Controller side: the estimates were frozen at this step (no adaptation).
-    pub const ADAPTATION_FROZEN: u32 = 1 << 7;
+    pub const ADAPTATION_FROZEN: Self = Self::from_bits(1 << 7);
     /// Controller side: the law's output or estimates were not finite (the law diverged): this
     /// state is answered with zero volts and the estimates start again from their initial values.
-    pub const LAW_RESET: u32 = 1 << 8;
+    pub const LAW_RESET: Self = Self::from_bits(1 << 8);
+
+    /// Every named bit with its contract name, in bit order (docs, Debug, the monitor's counts).
+    pub const NAMED: [(&'static str, Self); 9] = [
+        ("END_OF_RUN", Self::END_OF_RUN),
+        ("STALE_COMMAND", Self::STALE_COMMAND),
+        ("STALE_STATE", Self::STALE_STATE),
+        ("INVALID_STATE", Self::INVALID_STATE),
+        ("INVALID_COMMAND", Self::INVALID_COMMAND),
+        ("OVERRUN", Self::OVERRUN),
+        ("SAFE_OUTPUT", Self::SAFE_OUTPUT),
+        ("ADAPTATION_FROZEN", Self::ADAPTATION_FROZEN),
+        ("LAW_RESET", Self::LAW_RESET),
+    ];
+
+    /// The flags of these raw bits (unknown bits are kept: a newer peer's are not lost).
+    pub const fn from_bits(bits: u32) -> Self {
+        Self { bits }
+    }
+
+    /// The raw bits, as they cross the shared memory.
+    pub const fn bits(self) -> u32 {
+        self.bits
+    }
+
+    /// Whether every bit of `other` is set.
+    pub const fn contains(self, other: Self) -> bool {
+        self.bits & other.bits == other.bits
+    }
+
+    /// Whether any bit of `other` is set.
+    pub const fn intersects(self, other: Self) -> bool {
+        self.bits & other.bits != 0
+    }
+
+    /// Whether no bit is set.
+    pub const fn is_empty(self) -> bool {
+        self.bits == 0
+    }
+
+    /// These flags and `other`'s.
+    #[must_use]
+    pub const fn union(self, other: Self) -> Self {
+        Self::from_bits(self.bits | other.bits)
+    }
+
+    /// These flags without `other`'s.
+    #[must_use]
+    pub const fn without(self, other: Self) -> Self {
+        Self::from_bits(self.bits & !other.bits)
+    }
+
+    /// Sets the bits of `other`.
+    pub fn insert(&mut self, other: Self) {
+        self.bits |= other.bits;
+    }
+
+    /// Clears the bits of `other`.
+    pub fn remove(&mut self, other: Self) {
+        self.bits &= !other.bits;
+    }
+}
+
+const _: () = assert!(core::mem::size_of::<Flags>() == 4 && core::mem::align_of::<Flags>() == 4);
+
+impl core::ops::BitOr for Flags {
+    type Output = Self;
+    fn bitor(self, other: Self) -> Self {
+        self.union(other)
+    }
+}
+
+impl core::ops::BitOrAssign for Flags {
+    fn bitor_assign(&mut self, other: Self) {
+        self.insert(other);
+    }
+}
+
+impl core::fmt::Debug for Flags {
+    /// `Flags(STALE_COMMAND | SAFE_OUTPUT)`; unknown bits as hex.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let mut rest = *self;
+        let mut sep = "";
+        f.write_str("Flags(")?;
+        for (name, bit) in Self::NAMED.into_iter().filter(|&(_, bit)| self.contains(bit)) {
+            write!(f, "{sep}{name}")?;
+            sep = " | ";
+            rest.remove(bit);
+        }
+        if !rest.is_empty() {
+            write!(f, "{sep}{:#x}", rest.bits)?;
+        }
+        f.write_str(")")
+    }
 }
 
 /// No command applied yet (`cmd_seq_applied`), or a timestamp not taken.
@@ -66,8 +169,8 @@ pub struct StateSample {
     pub t_cmd_rx_ns: u64,
     /// [`LAYOUT_VERSION`] of the publisher.
     pub layout_version: u32,
-    /// [`flags`] bits.
-    pub flags: u32,
+    /// Condition bits, [`Flags`].
+    pub flags: Flags,
 }
 
 const _: () = assert!(core::mem::size_of::<StateSample>() == 96);
@@ -111,8 +214,8 @@ pub struct CommandSample {
     pub t_publish_ns: u64,
     /// [`LAYOUT_VERSION`] of the publisher.
     pub layout_version: u32,
-    /// [`flags`] bits.
-    pub flags: u32,
+    /// Condition bits, [`Flags`].
+    pub flags: Flags,
 }
 
 const _: () = assert!(core::mem::size_of::<CommandSample>() == 136);
@@ -133,13 +236,13 @@ impl StateSample {
             t_publish_ns: 0,
             t_cmd_rx_ns: NONE,
             layout_version: LAYOUT_VERSION,
-            flags: 0,
+            flags: Flags::EMPTY,
         }
     }
 
     /// Whether this is the driver's last state of the run.
     pub const fn is_end_of_run(&self) -> bool {
-        self.flags & flags::END_OF_RUN != 0
+        self.flags.contains(Flags::END_OF_RUN)
     }
 }
 
@@ -164,7 +267,7 @@ impl CommandSample {
             t_state_rx_ns: 0,
             t_publish_ns: 0,
             layout_version: LAYOUT_VERSION,
-            flags: 0,
+            flags: Flags::EMPTY,
         }
     }
 }
@@ -186,3 +289,22 @@ pub struct MonitorProgress {
 }
 
 const _: () = assert!(core::mem::size_of::<MonitorProgress>() == 16);
+
+#[cfg(test)]
+mod tests {
+    use super::Flags;
+
+    #[test]
+    fn flags_test_build_and_print_by_name() {
+        let f = Flags::STALE_COMMAND | Flags::SAFE_OUTPUT;
+        assert!(f.contains(Flags::SAFE_OUTPUT) && !f.contains(Flags::SAFE_OUTPUT | Flags::OVERRUN));
+        assert!(f.intersects(Flags::SAFE_OUTPUT | Flags::OVERRUN));
+        assert_eq!(f.bits(), 0b100_0010);
+        assert_eq!(f.without(Flags::SAFE_OUTPUT), Flags::STALE_COMMAND);
+        assert_eq!(format!("{f:?}"), "Flags(STALE_COMMAND | SAFE_OUTPUT)");
+        assert_eq!(format!("{:?}", Flags::from_bits(1 << 20 | 1)), "Flags(END_OF_RUN | 0x100000)");
+        assert_eq!(format!("{:?}", Flags::EMPTY), "Flags()");
+        let bits: Vec<u32> = Flags::NAMED.iter().map(|(_, b)| b.bits()).collect();
+        assert!(bits.iter().enumerate().all(|(i, &b)| b == 1 << i), "NAMED is in bit order: {bits:?}");
+    }
+}

@@ -6,7 +6,7 @@
 //! and not here is a compile error, and the doc table must then list it too.
 #![allow(unsafe_code, reason = "ZeroCopySend::type_name is unsafe")]
 
-use common::sample::{flags, CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
+use common::sample::{CommandSample, Flags, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
 use common::service::{self, ServiceNames};
 use core::any::type_name_of_val;
 use core::mem::{offset_of, size_of, size_of_val};
@@ -49,13 +49,19 @@ struct Field {
     size: usize,
 }
 
+/// The type a vendor sees on the wire: [`Flags`] is one `u32` (`#[repr(C)]`, asserted in
+/// sample.rs).
+fn wire_type(rust: &str) -> String {
+    if rust == core::any::type_name::<Flags>() { "u32" } else { rust }.to_owned()
+}
+
 macro_rules! fields_of {
     ($ty:ident, $value:expr, [$($field:ident),* $(,)?]) => {{
         // Exhaustive: a new field in the type breaks this line until it is listed.
         let $ty { $($field),* } = $value;
         vec![$(Field {
             name: stringify!($field).to_owned(),
-            ty: type_name_of_val(&$field).to_owned(),
+            ty: wire_type(type_name_of_val(&$field)),
             offset: offset_of!($ty, $field),
             size: size_of_val(&$field),
         }),*]
@@ -180,17 +186,10 @@ fn sample_tables_match_the_rust_types() {
     assert_eq!((state_name, command_name), ("servo.State.v1", "servo.Command.v1"));
 }
 
-const FLAGS: [(&str, u32); 9] = [
-    ("END_OF_RUN", flags::END_OF_RUN),
-    ("STALE_COMMAND", flags::STALE_COMMAND),
-    ("STALE_STATE", flags::STALE_STATE),
-    ("INVALID_STATE", flags::INVALID_STATE),
-    ("INVALID_COMMAND", flags::INVALID_COMMAND),
-    ("OVERRUN", flags::OVERRUN),
-    ("SAFE_OUTPUT", flags::SAFE_OUTPUT),
-    ("ADAPTATION_FROZEN", flags::ADAPTATION_FROZEN),
-    ("LAW_RESET", flags::LAW_RESET),
-];
+/// Every flag the code names, as raw bits: the doc table and the Python copy must match.
+fn flags() -> Vec<(&'static str, u32)> {
+    Flags::NAMED.iter().map(|&(name, bit)| (name, bit.bits())).collect()
+}
 
 #[test]
 fn flag_table_matches_the_bits() {
@@ -206,7 +205,7 @@ fn flag_table_matches_the_bits() {
             (r[2].clone(), value)
         })
         .collect();
-    let rust: Vec<(String, u32)> = FLAGS.iter().map(|(n, v)| ((*n).to_owned(), *v)).collect();
+    let rust: Vec<(String, u32)> = flags().into_iter().map(|(n, v)| (n.to_owned(), v)).collect();
     assert_eq!(documented, rust);
 }
 
@@ -309,7 +308,7 @@ fn python_driver_constants_match() {
     ] {
         assert_eq!(python_constant(&py, name), value, "timeout or limit {name}");
     }
-    for (name, value) in FLAGS {
+    for (name, value) in flags() {
         assert_eq!(python_constant(&py, name), u64::from(value), "flag {name}");
     }
     for (name, value) in QOS.iter().filter(|(n, _)| *n != "MONITOR_BUFFER_SIZE") {

@@ -26,7 +26,7 @@ pub mod recovery;
 
 pub use law::{diverged, ControlLaw, Estimates, Law, LawInput, LawOutput, Pd, RobustAdaptive};
 
-use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION};
+use common::sample::{CommandSample, Flags, StateSample, LAYOUT_VERSION};
 use common::trajectory::Trajectory;
 
 /// One control step: the reference at the state's own sim time, the law, and the command that
@@ -63,6 +63,6 @@ pub fn respond<L: ControlLaw>(
         t_state_rx_ns: 0,
         t_publish_ns: 0,
         layout_version: LAYOUT_VERSION,
-        flags: if adapt { 0 } else { flags::ADAPTATION_FROZEN },
+        flags: if adapt { Flags::EMPTY } else { Flags::ADAPTATION_FROZEN },
     }
 }

@@ -8,7 +8,7 @@ use common::cli::Mode;
 use common::config::{LimitsConfig, Scenario, WaitKind};
 use common::role::{self, Role, RoleHeld};
 use common::rt::{apply_rt, monotonic_ns, sleep_until_ns, RtReport, RtSettings};
-use common::sample::{flags, CommandSample, StateSample, NONE};
+use common::sample::{CommandSample, Flags, StateSample, NONE};
 use common::service::{
     CommandPublisher, EventListener, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
     ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
@@ -183,7 +183,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
                     summary.stale_trips += 1;
                     // It answers no state: `seq` NONE, which no driver takes as fresh (the
                     // driver's own watchdog makes its output safe); the monitor counts it.
-                    publish_safe(&commands, NONE, last_t_sim_s, flags::STALE_STATE)?;
+                    publish_safe(&commands, NONE, last_t_sim_s, Flags::STALE_STATE)?;
                 }
                 // Look again once a period, sleeping in between (a FIFO thread must not spin).
                 next_due_ns = Some(monotonic_ns() + period_ns + opts.spin_margin_ns);
@@ -232,7 +232,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
                             state.seq
                         );
                     }
-                    publish_safe(&commands, state.seq, state.t_sim_s, flags::LAW_RESET)?;
+                    publish_safe(&commands, state.seq, state.t_sim_s, Flags::LAW_RESET)?;
                 }
                 summary.answered += 1;
                 if summary.answered == 1 {
@@ -244,7 +244,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
                 // Answer it, so the driver is not left waiting, with zero volts and no learning.
                 summary.rejected += 1;
                 last_seq = Some(state.seq);
-                publish_safe(&commands, state.seq, last_t_sim_s, flags::INVALID_STATE)?;
+                publish_safe(&commands, state.seq, last_t_sim_s, Flags::INVALID_STATE)?;
             }
         }
     }
@@ -267,12 +267,12 @@ fn publish_safe(
     publisher: &CommandPublisher,
     seq: u64,
     t_sim_s: f64,
-    why: u32,
+    why: Flags,
 ) -> Result<(), ControllerRunError> {
     let cmd = CommandSample {
         seq,
         t_sim_s,
-        flags: why | flags::SAFE_OUTPUT | flags::ADAPTATION_FROZEN,
+        flags: why | Flags::SAFE_OUTPUT | Flags::ADAPTATION_FROZEN,
         t_state_rx_ns: monotonic_ns(),
         t_publish_ns: monotonic_ns(),
         ..CommandSample::zeroed()
@@ -351,7 +351,7 @@ fn answer<L: ControlLaw>(
         return Ok(Answer::LawDiverged);
     }
     cmd.t_state_rx_ns = rx_ns;
-    cmd.flags &= !flags::SAFE_OUTPUT;
+    cmd.flags.remove(Flags::SAFE_OUTPUT);
     common::alloc_count::note_loan();
     let sample = publisher.loan_uninit()?;
     cmd.t_publish_ns = monotonic_ns();

@@ -10,7 +10,7 @@ use crate::latency::{LatencySet, Metric};
 use crate::report::{Counters, EstimatesReport, InputReport, Report, Tracking, Truth, Wall};
 use crate::trace::TraceRow;
 use common::config::Scenario;
-use common::sample::{flags, CommandSample, StateSample, NONE};
+use common::sample::{CommandSample, Flags, StateSample, NONE};
 use common::trajectory::Trajectory;
 
 /// The periods from a driver's state 0 over which [`Counters::startup_lost_periods`] counts.
@@ -156,7 +156,7 @@ impl Recorder {
         }
         self.record_state_timing(state);
         self.record_time_to_safe(state);
-        if state.flags & flags::OVERRUN != 0 {
+        if state.flags.contains(Flags::OVERRUN) {
             self.counters.overruns += 1;
         }
         self.prev_state = Some(*state);
@@ -170,13 +170,13 @@ impl Recorder {
     /// A command sample from the controller.
     #[inline]
     pub fn on_command(&mut self, cmd: &CommandSample) {
-        if cmd.flags & flags::STALE_STATE != 0 {
+        if cmd.flags.contains(Flags::STALE_STATE) {
             self.counters.stale_state_commands += 1;
         }
-        if cmd.flags & flags::INVALID_STATE != 0 {
+        if cmd.flags.contains(Flags::INVALID_STATE) {
             self.counters.invalid_state_commands += 1;
         }
-        if cmd.flags & flags::LAW_RESET != 0 {
+        if cmd.flags.contains(Flags::LAW_RESET) {
             self.counters.law_resets += 1;
         }
         match self.current {
@@ -210,7 +210,7 @@ impl Recorder {
         if let Some(n) = self.periods_since_command.as_mut() {
             *n += 1;
         }
-        if s.flags & flags::STALE_COMMAND == 0 {
+        if !s.flags.contains(Flags::STALE_COMMAND) {
             self.in_safe_spell = false;
             return;
         }

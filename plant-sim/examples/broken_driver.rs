@@ -20,7 +20,7 @@ use clap::Parser;
 use common::cli::{LoopArgs, Mode};
 use common::driver::Driver;
 use common::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtSettings, WaitStrategy};
-use common::sample::{flags, CommandSample, StateSample};
+use common::sample::{CommandSample, Flags, StateSample};
 use common::service::{
     NodeCreateError, PeerCounts, PortCreateError, PublisherConnectError, ServiceOpenError, ServoNode,
     StatePublisher, CONTROLLER_BUFFER_SIZE, ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, LAYOUT_VERSION_KEY,
@@ -199,10 +199,10 @@ fn run(
             ..StateSample::zeroed()
         };
         if stale && args.fault != Fault::NoWatchdog {
-            state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
+            state.flags |= Flags::STALE_COMMAND | Flags::SAFE_OUTPUT;
         }
         if tick.overrun_periods > 0 {
-            state.flags |= flags::OVERRUN;
+            state.flags |= Flags::OVERRUN;
         }
         publish(&states, state)?;
         // Apply whatever arrives until shortly before the next deadline.
@@ -236,7 +236,7 @@ fn run(
             omega_rad_s: m.omega_rad_s,
             u_applied_v: m.u_applied_v,
             cmd_seq_applied: m.cmd_seq_applied,
-            flags: flags::END_OF_RUN | flags::SAFE_OUTPUT,
+            flags: Flags::END_OF_RUN | Flags::SAFE_OUTPUT,
             ..StateSample::zeroed()
         };
         publish(&states, end)?;

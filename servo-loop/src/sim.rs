@@ -23,7 +23,7 @@
 
 use common::config::{Scenario, MAX_DELAY_PERIODS};
 use common::driver::{Driver, Measurement};
-use common::sample::{flags, StateSample};
+use common::sample::{Flags, StateSample};
 use controller::{respond, ControlLaw, Law};
 use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use hdrhistogram::serialization::Deserializer;
@@ -77,7 +77,7 @@ impl<L: ControlLaw> OfflineLoop<L> {
             self.plant.hold(cmd.u_v, cmd.seq, t_s, dt_s);
         }
         let mut last = self.plant.state(steps, self.scenario.t_of_step(steps));
-        last.flags |= flags::END_OF_RUN;
+        last.flags |= Flags::END_OF_RUN;
         self.recorder.on_state(&last);
         self.recorder.finish();
         start.elapsed().as_secs_f64()
@@ -396,7 +396,7 @@ impl<L: ControlLaw> DelayedLoop<L> {
                     // changed, and the state flagged stale must show the zero volts.
                     state = state_of(k, t_s, &self.driver.read(k, t_s));
                 }
-                state.flags |= flags::STALE_COMMAND | flags::SAFE_OUTPUT;
+                state.flags |= Flags::STALE_COMMAND | Flags::SAFE_OUTPUT;
             }
             self.recorder.on_state(&state);
             let cmd = respond(&mut self.law, &trajectory, &state, true);
@@ -434,7 +434,7 @@ impl<L: ControlLaw> DelayedLoop<L> {
         }
         let t_end = self.scenario.t_of_step(steps);
         let mut last = state_of(steps, t_end, &self.driver.read(steps, t_end));
-        last.flags |= flags::END_OF_RUN;
+        last.flags |= Flags::END_OF_RUN;
         self.recorder.on_state(&last);
         self.recorder.finish();
         let loop_s = start.elapsed().as_secs_f64();

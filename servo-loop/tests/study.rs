@@ -3,7 +3,7 @@
 #![allow(unsafe_code, reason = "a counting global allocator")]
 
 use common::config::{Scenario, ScenarioFile};
-use common::sample::{flags, NONE};
+use common::sample::{Flags, NONE};
 use controller::{respond, Law};
 use monitor::latency::{LatencySet, Metric};
 use monitor::Recorder;
@@ -185,7 +185,7 @@ fn a_delay_of_one_period_is_the_command_applied_one_step_late() {
         (held_u, held_seq) = (cmd.u_v, cmd.seq);
     }
     let mut last = plant.state(s.steps(), s.t_of_step(s.steps()));
-    last.flags |= flags::END_OF_RUN;
+    last.flags |= Flags::END_OF_RUN;
     rec.on_state(&last);
     rec.finish();
 

@@ -296,7 +296,7 @@ fn infinite_and_out_of_range_states_are_each_rejected_and_counted() {
 #[test]
 fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
     use common::config::Scenario;
-    use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION};
+    use common::sample::{CommandSample, Flags, StateSample, LAYOUT_VERSION};
     use common::service::{PeerCounts, ServiceNames, ServoNode};
     use std::time::Instant;
     let dir = temp_dir("law-reset");
@@ -340,20 +340,20 @@ fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
         assert!(c.u_v.is_finite() && c.d_plus_hat_v.is_finite(), "state {k}: a non-finite command was sent");
         c
     };
-    let frozen = |c: &CommandSample| c.flags & flags::ADAPTATION_FROZEN != 0;
+    let frozen = |c: &CommandSample| c.flags.contains(Flags::ADAPTATION_FROZEN);
     // 6 rad off until the law diverges.
     let reset_at = (0..20_000u64)
         .find(|&k| {
             let c = step(k, 6.0);
-            let reset = c.flags & flags::LAW_RESET != 0;
-            assert!(!reset || (c.u_v == 0.0 && c.flags & flags::SAFE_OUTPUT != 0), "state {k}: {c:?}");
+            let reset = c.flags.contains(Flags::LAW_RESET);
+            assert!(!reset || (c.u_v == 0.0 && c.flags.contains(Flags::SAFE_OUTPUT)), "state {k}: {c:?}");
             reset
         })
         .expect("the law diverges 6 rad off");
     // Still 6 rad off: finite, frozen, no second reset.
     for k in reset_at + 1..reset_at + 2_001 {
         let c = step(k, 6.0);
-        assert!(frozen(&c) && c.flags & flags::LAW_RESET == 0, "state {k}: {c:?}");
+        assert!(frozen(&c) && !c.flags.contains(Flags::LAW_RESET), "state {k}: {c:?}");
     }
     // Back on the reference: learning resumes.
     let resumed = (reset_at + 2_001..reset_at + 2_101).map(|k| step(k, 0.0)).filter(|c| !frozen(c)).count();
@@ -361,7 +361,7 @@ fn a_diverging_law_is_reset_and_never_sends_a_non_finite_command() {
     // The end of the run: the controller finishes and says what happened.
     publish(StateSample {
         seq: reset_at + 10_000,
-        flags: flags::END_OF_RUN | flags::SAFE_OUTPUT,
+        flags: Flags::END_OF_RUN | Flags::SAFE_OUTPUT,
         layout_version: LAYOUT_VERSION,
         ..StateSample::zeroed()
     });

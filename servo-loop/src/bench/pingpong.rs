@@ -13,7 +13,7 @@
 use super::peer::{announce_ready, rt_items, Parent, PeerError, PeerResult, RtArgs, Transport};
 use super::stats::{histogram, record, Dist};
 use common::rt::{apply_rt, monotonic_ns};
-use common::sample::{flags, CommandSample, StateSample};
+use common::sample::{CommandSample, Flags, StateSample};
 use common::service::{
     NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, PublisherConnectError, ServiceNames,
     ServiceNamesCreateError, ServiceOpenError, ServoNode, CONTROLLER_BUFFER_SIZE,
@@ -258,7 +258,7 @@ fn iox_ping(
     // The echo ends on it (or on noticing we are gone).
     let mut end = StateSample::zeroed();
     end.seq = seq + 1;
-    end.flags = flags::END_OF_RUN;
+    end.flags = Flags::END_OF_RUN;
     if let Ok(sample) = states.loan_uninit() {
         let _ = sample.write_payload(end).send();
         if let Some(n) = &notifier {
@@ -292,7 +292,7 @@ fn iox_echo(items: &[monitor::report::RtItem], prefix: &str, event: bool) -> Res
             let rx_ns = monotonic_ns();
             let state = *sample;
             drop(sample);
-            if state.flags & flags::END_OF_RUN != 0 {
+            if state.flags.contains(Flags::END_OF_RUN) {
                 return Ok(());
             }
             let mut cmd = CommandSample::zeroed();

@@ -11,7 +11,7 @@ use super::{
     DriverProcess, Idle, PhaseKind, Ports, Record, Seen, Sent, Verdict, CHECKS,
 };
 use common::rt::monotonic_ns;
-use common::sample::{flags, LAYOUT_VERSION, NONE};
+use common::sample::{Flags, LAYOUT_VERSION, NONE};
 use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
@@ -181,7 +181,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, lockstep: &LockstepRecord, r
 
     // seq: every state the one after the last, on the sim-time grid, no overruns.
     let jump = states.windows(2).find(|p| p[1].state.seq != p[0].state.seq + 1);
-    let overrun = states.iter().find(|s| s.state.flags & flags::OVERRUN != 0);
+    let overrun = states.iter().find(|s| s.state.flags.contains(Flags::OVERRUN));
     let off_grid = states.iter().find(|s| {
         let t = s.state.seq as f64 * dt;
         (s.state.t_sim_s - t).abs() > 1e-9 * t.abs().max(1.0)
@@ -318,7 +318,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, lockstep: &LockstepRecord, r
         let mut flagged = 0;
         let wrong = invalid.iter().find_map(|c| {
             let s = after(c.seq)?;
-            flagged += usize::from(s.state.flags & flags::INVALID_COMMAND != 0);
+            flagged += usize::from(s.state.flags.contains(Flags::INVALID_COMMAND));
             if s.state.cmd_seq_applied == c.seq {
                 Some(format!("state {} reports it applied invalid command {} (u_v = {} V)", s.state.seq, c.seq, c.u_v))
             } else if !close(s.state.u_applied_v, 0.0, plan.tolerance_v) {
@@ -414,7 +414,7 @@ mod tests {
         }
         let end = StateSample {
             seq: total + 1,
-            flags: flags::END_OF_RUN | flags::SAFE_OUTPUT,
+            flags: Flags::END_OF_RUN | Flags::SAFE_OUTPUT,
             cmd_seq_applied: NONE,
             ..StateSample::zeroed()
         };

@@ -32,7 +32,7 @@ use crate::driver_command::{option_value, resolve_program, split_command, SplitE
 use common::cli::Mode;
 use common::config::{Scenario, ScenarioLoadError};
 use common::rt::{monotonic_ns, sleep_until_ns};
-use common::sample::{flags, CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
+use common::sample::{CommandSample, Flags, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
 use common::service::{
     CommandPublisher, CommandSubscriber, NodeCreateError, PortCreateError, ProgressPublisher, ServiceNames,
     ServiceNamesCreateError, ServiceOpenError, Services, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
@@ -1185,7 +1185,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
             continue;
         }
         gaps += b.seq - a.seq - 1;
-        if b.flags & flags::OVERRUN != 0 {
+        if b.flags.contains(Flags::OVERRUN) {
             overruns += 1;
         } else {
             unflagged += b.seq - a.seq - 1;
@@ -1465,7 +1465,7 @@ fn zero_after_last_command(
     }
     let stale = states
         .iter()
-        .any(|s| s.state.seq >= from && s.state.seq <= to && s.state.flags & flags::STALE_COMMAND != 0);
+        .any(|s| s.state.seq >= from && s.state.seq <= to && s.state.flags.contains(Flags::STALE_COMMAND));
     if !stale {
         return Err("the output went to 0 V but no state carries STALE_COMMAND".to_owned());
     }
@@ -1515,9 +1515,9 @@ fn invalid_check(
     // Invalid commands are no commands: the watchdog zeroes the output at the latest.
     zero_after_last_command(plan, states, sent, base, phase)
         .map_err(|e| format!("after invalid commands only: {e}"))?;
-    let flagged = states
-        .iter()
-        .any(|s| s.state.seq > from && s.state.seq <= to + 1 && s.state.flags & flags::INVALID_COMMAND != 0);
+    let flagged = states.iter().any(|s| {
+        s.state.seq > from && s.state.seq <= to + 1 && s.state.flags.contains(Flags::INVALID_COMMAND)
+    });
     let first_zero = states
         .iter()
         .find(|s| s.state.seq > from && close(s.state.u_applied_v, 0.0, tol))
@@ -1653,7 +1653,7 @@ mod tests {
                 ..StateSample::zeroed()
             };
             if stale {
-                state.flags |= flags::STALE_COMMAND;
+                state.flags |= Flags::STALE_COMMAND;
             }
             record.states.push(Seen { state, rx_ns: state.t_publish_ns + 1000 });
             if let Some((v, layout)) = plan.profile.command_at(k) {

@@ -608,6 +608,7 @@ def make_state(seq: int, t_sim_s: float, m) -> StateSample:
 
 # The contract's timeouts and limits (common::timeouts; common/tests/driver_contract.rs checks them).
 LAST_LOOK_DIVISOR = 10
+REALTIME_START_PERIODS = 10
 MONITOR_LEAD_LIMIT = 4096
 PROGRESS_CHECK_EVERY = 512
 MONITOR_STALL_LIMIT_S = 2
@@ -706,7 +707,7 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
     spin_ns = period_ns // 2  # poll for the answer at most half a period, then sleep
     margin_ns = period_ns // 5  # sleep until this long before a deadline, then spin
     receive = ports.commands.receive
-    start_ns = monotonic_ns() + 10 * period_ns
+    start_ns = monotonic_ns() + REALTIME_START_PERIODS * period_ns
     k, next_deadline = 0, start_ns
     last_cmd_period, last_cmd_seq = None, None
     cmd_rx_ns = NONE

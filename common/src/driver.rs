@@ -10,6 +10,7 @@
 //! then advances one period: deterministic, and bit-identical to the offline runner.
 
 use crate::cli::Mode;
+use crate::gate::{CommandGate, CommandVerdict, GateMode};
 use crate::role::{self, Role, RoleHeld};
 use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
 use crate::sample::{CommandSample, Flags, StateSample, NONE};
@@ -17,7 +18,6 @@ use crate::service::{
     CommandSubscriber, EventNotifier, NodeCreateError, PeerCounts, PortCreateError, ProgressSubscriber,
     PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode, StatePublisher, CONTROLLER_BUFFER_SIZE,
 };
-use crate::validate::is_valid_command;
 use iceoryx2::port::notifier::NotifierNotifyError;
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
@@ -37,6 +37,24 @@ pub struct Measurement {
     pub torque_v: f64,
     /// `seq` of the command being applied, or [`NONE`].
     pub cmd_seq_applied: u64,
+}
+
+impl Measurement {
+    /// The state sample of this measurement at step `seq`, sim time `t_sim_s`: timestamps and
+    /// flags left for the caller.
+    #[inline]
+    pub const fn state(&self, seq: u64, t_sim_s: f64) -> StateSample {
+        StateSample {
+            seq,
+            t_sim_s,
+            theta_rad: self.theta_rad,
+            omega_rad_s: self.omega_rad_s,
+            u_applied_v: self.u_applied_v,
+            torque_v: self.torque_v,
+            cmd_seq_applied: self.cmd_seq_applied,
+            ..StateSample::zeroed()
+        }
+    }
 }
 
 /// A plant, emulated or real, driven by [`run_driver`].
@@ -322,7 +340,7 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     let last = summary.next_seq;
     let t = last as f64 * opts.dt_s;
     let m = driver.read(last, t);
-    let mut end = state_of(last, t, &m);
+    let mut end = m.state(last, t);
     end.flags |= Flags::END_OF_RUN | Flags::SAFE_OUTPUT;
     end.t_wake_ns = monotonic_ns();
     // Best effort: the peers may be gone already.
@@ -331,21 +349,9 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     result.map(|()| summary)
 }
 
-#[inline]
-fn state_of(seq: u64, t_sim_s: f64, m: &Measurement) -> StateSample {
-    StateSample {
-        seq,
-        t_sim_s,
-        theta_rad: m.theta_rad,
-        omega_rad_s: m.omega_rad_s,
-        u_applied_v: m.u_applied_v,
-        torque_v: m.torque_v,
-        cmd_seq_applied: m.cmd_seq_applied,
-        ..StateSample::zeroed()
-    }
-}
-
-use crate::timeouts::{MONITOR_LEAD_LIMIT, MONITOR_STALL_LIMIT, PROGRESS_CHECK_EVERY};
+use crate::timeouts::{
+    MONITOR_LEAD_LIMIT, MONITOR_STALL_LIMIT, PROGRESS_CHECK_EVERY, REALTIME_START_PERIODS,
+};
 
 fn lockstep<D: Driver>(
     driver: &mut D,
@@ -356,7 +362,7 @@ fn lockstep<D: Driver>(
     let mut monitors = Monitors::default();
     let mut monitor_alive = opts.wait_for_monitor;
     let mut cmd_rx_ns = NONE;
-    let mut pending_flags = Flags::EMPTY;
+    let mut gate = CommandGate::new(GateMode::Lockstep, opts.u_limit_v);
     for k in 0..opts.steps {
         if k == 1 {
             // The first command is applied: start-up is over.
@@ -371,11 +377,11 @@ fn lockstep<D: Driver>(
         }
         let t = k as f64 * opts.dt_s;
         let m = driver.read(k, t);
-        let mut state = state_of(k, t, &m);
+        let mut state = m.state(k, t);
         state.t_wake_ns = monotonic_ns();
         state.t_cmd_rx_ns = cmd_rx_ns;
-        state.flags |= pending_flags;
-        pending_flags = Flags::EMPTY;
+        let start = gate.start_period(k);
+        state.flags |= gate.state_flags(start);
         if opts.inject.is_some_and(|i| i.apply(k, &mut state)) {
             summary.injected += 1;
         }
@@ -386,18 +392,23 @@ fn lockstep<D: Driver>(
         let cmd = loop {
             if let Some(sample) = ports.commands.receive()? {
                 let c = *sample;
-                if c.seq != k {
-                    summary.commands_rejected += 1;
-                    continue;
+                match gate.on_command(&c, k) {
+                    CommandVerdict::Stale => {
+                        summary.commands_rejected += 1;
+                        continue;
+                    }
+                    CommandVerdict::Apply { .. } => {
+                        cmd_rx_ns = monotonic_ns();
+                        break c;
+                    }
+                    CommandVerdict::Invalid { .. } => {
+                        // The answer to this state is unusable: zero volts for this period,
+                        // flagged on the next state.
+                        cmd_rx_ns = monotonic_ns();
+                        summary.commands_rejected += 1;
+                        break CommandSample { u_v: 0.0, seq: NONE, ..c };
+                    }
                 }
-                cmd_rx_ns = monotonic_ns();
-                if is_valid_command(&c, opts.u_limit_v) {
-                    break c;
-                }
-                // The answer to this state is unusable: zero volts for this period, flagged.
-                summary.commands_rejected += 1;
-                pending_flags |= Flags::INVALID_COMMAND | Flags::SAFE_OUTPUT;
-                break CommandSample { u_v: 0.0, seq: NONE, ..c };
             }
             polls = polls.wrapping_add(1);
             // Look at the wall clock only now and then: the common case answers in µs.
@@ -515,15 +526,12 @@ fn realtime<D: Driver>(
     // The controller may burn at most half a period of our spinning before we sleep: a FIFO
     // thread must sleep part of every period or the kernel throttles it.
     let poll_spin_ns = period_ns / 2;
-    let watchdog = u64::from(opts.watchdog_periods);
-    let mut clock = PeriodicClock::new(monotonic_ns() + 10 * period_ns, period_ns);
+    let mut clock = PeriodicClock::new(monotonic_ns() + REALTIME_START_PERIODS * period_ns, period_ns);
     let strategy = WaitStrategy::Hybrid { spin_margin_ns: period_ns / 5 };
+    let mut gate =
+        CommandGate::new(GateMode::Realtime { watchdog_periods: opts.watchdog_periods }, opts.u_limit_v);
     let mut k = 0u64;
-    let mut last_cmd_period: Option<u64> = None;
-    let mut last_cmd_seq: Option<u64> = None;
     let mut cmd_rx_ns = NONE;
-    let mut pending_flags = Flags::EMPTY;
-    let mut safe = true;
     while k < opts.steps {
         if crate::stop::requested() {
             summary.stopped_early = true;
@@ -531,7 +539,8 @@ fn realtime<D: Driver>(
         }
         let tick = clock.wait(strategy);
         // The first state is seq 0 whatever start-up cost: there is nothing to catch up yet.
-        if tick.overrun_periods > 0 && summary.periods > 0 {
+        let overrun = tick.overrun_periods > 0 && summary.periods > 0;
+        if overrun {
             summary.overrun_periods += tick.overrun_periods;
             k += tick.overrun_periods;
             summary.next_seq = k;
@@ -541,26 +550,21 @@ fn realtime<D: Driver>(
         }
         let t = k as f64 * opts.dt_s;
         let mut m = driver.read(k, t);
-        let stale = last_cmd_period.map_or(k >= watchdog, |p| k - p > watchdog);
-        if stale && !safe {
+        let start = gate.start_period(k);
+        if start.trip {
             // The watchdog: no fresh command for `watchdog_periods`. Zero volts now, and the
             // state says so (read again: no time has passed, the output has changed).
             driver.go_safe(0.0);
             summary.watchdog_trips += 1;
-            safe = true;
             m = driver.read(k, t);
         }
-        let mut state = state_of(k, t, &m);
+        let mut state = m.state(k, t);
         state.t_deadline_ns = tick.deadline_ns;
         state.t_wake_ns = tick.wake_ns;
         state.t_cmd_rx_ns = cmd_rx_ns;
-        state.flags |= pending_flags;
-        pending_flags = Flags::EMPTY;
-        if tick.overrun_periods > 0 && summary.periods > 0 {
+        state.flags |= gate.state_flags(start);
+        if overrun {
             state.flags |= Flags::OVERRUN;
-        }
-        if stale {
-            state.flags |= Flags::STALE_COMMAND | Flags::SAFE_OUTPUT;
         }
         if opts.inject.is_some_and(|i| i.apply(k, &mut state)) {
             summary.injected += 1;
@@ -580,34 +584,27 @@ fn realtime<D: Driver>(
             let mut answered = false;
             while let Some(sample) = ports.commands.receive()? {
                 let c = *sample;
-                let fresh = last_cmd_seq.is_none_or(|s| c.seq > s) && c.seq <= k;
-                if !fresh {
+                let verdict = gate.on_command(&c, k);
+                if verdict == CommandVerdict::Stale {
                     summary.commands_rejected += 1;
                     continue;
                 }
                 let now = monotonic_ns();
                 let since_s = (now.saturating_sub(read_ns) as f64 * 1e-9).min(opts.dt_s);
-                if !is_valid_command(&c, opts.u_limit_v) {
-                    // Never reaches the amplifier: zero volts from now, flagged. The watchdog
-                    // is not fed: only a valid command counts as fresh.
+                if let CommandVerdict::Invalid { answers } = verdict {
+                    // Never reaches the amplifier: zero volts from now, flagged. This state's
+                    // answer, if it is the one, is unusable: no other will come for it.
                     summary.commands_rejected += 1;
                     driver.go_safe(since_s);
-                    safe = true;
-                    last_cmd_seq = Some(c.seq);
-                    pending_flags |= Flags::INVALID_COMMAND | Flags::SAFE_OUTPUT;
-                    // This state's answer, unusable: no other will come for it.
-                    answered |= c.seq == k;
+                    answered |= answers;
                     continue;
                 }
                 driver.apply(c.u_v, c.seq, since_s);
                 summary.commands_applied += 1;
-                last_cmd_seq = Some(c.seq);
-                last_cmd_period = Some(k);
-                if c.seq == k {
+                if verdict.answers() {
                     cmd_rx_ns = now;
                     answered = true;
                 }
-                safe = false;
             }
             if answered || looked_last {
                 break;

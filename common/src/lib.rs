@@ -9,6 +9,7 @@ pub mod cli;
 pub mod config;
 pub mod deadzone;
 pub mod driver;
+pub mod gate;
 pub mod orphan;
 pub mod role;
 pub mod rt;

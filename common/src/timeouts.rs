@@ -36,6 +36,10 @@ pub const DEFAULT_START_TIMEOUT_S: f64 = 60.0;
 /// before the next deadline; a command published before then is applied in its period.
 pub const LAST_LOOK_DIVISOR: u64 = 10;
 
+/// Realtime driver: its first deadline is this many periods after the handshake, so the first
+/// state is not published in the middle of the peers' last set-up.
+pub const REALTIME_START_PERIODS: u64 = 10;
+
 /// Monitor: after a stop request (SIGINT/SIGTERM), how long it keeps recording while it waits
 /// for the driver's `END_OF_RUN` state, stopped by the same signal. Well within
 /// [`ORPHAN_EXIT_LIMIT`].

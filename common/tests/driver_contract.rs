@@ -300,6 +300,7 @@ fn python_driver_constants_match() {
     use common::timeouts as t;
     for (name, value) in [
         ("LAST_LOOK_DIVISOR", t::LAST_LOOK_DIVISOR),
+        ("REALTIME_START_PERIODS", t::REALTIME_START_PERIODS),
         ("MONITOR_LEAD_LIMIT", t::MONITOR_LEAD_LIMIT),
         ("PROGRESS_CHECK_EVERY", t::PROGRESS_CHECK_EVERY),
         ("MONITOR_STALL_LIMIT_S", t::MONITOR_STALL_LIMIT.as_secs()),
@@ -397,6 +398,7 @@ fn timeouts_table_matches_the_constants() {
         ("PROGRESS_CHECK_EVERY", t::PROGRESS_CHECK_EVERY.to_string()),
         ("DEFAULT_START_TIMEOUT_S", format!("{} s", t::DEFAULT_START_TIMEOUT_S)),
         ("LAST_LOOK_DIVISOR", t::LAST_LOOK_DIVISOR.to_string()),
+        ("REALTIME_START_PERIODS", t::REALTIME_START_PERIODS.to_string()),
         ("MONITOR_STOP_GRACE", secs(t::MONITOR_STOP_GRACE)),
         ("ORPHAN_EXIT_LIMIT", secs(t::ORPHAN_EXIT_LIMIT)),
     ]

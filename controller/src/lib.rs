@@ -23,6 +23,7 @@
 pub mod law;
 pub mod process;
 pub mod recovery;
+pub mod supervisor;
 
 pub use law::{diverged, ControlLaw, Estimates, Law, LawInput, LawOutput, Pd, RobustAdaptive};
 

@@ -55,8 +55,8 @@ fn main() -> ExitCode {
     let code = match run(&scenario, &opts) {
         Ok(summary) => {
             common::rt_report::write_if_asked(args.rt_report.as_deref(), "controller", &summary.rt);
-            if summary.law_resets > 0 {
-                eprintln!("controller: law resets: {} (the law diverged)", summary.law_resets);
+            if summary.counters.law_resets > 0 {
+                eprintln!("controller: law resets: {} (the law diverged)", summary.counters.law_resets);
             }
             ExitCode::SUCCESS
         }

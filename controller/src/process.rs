@@ -3,18 +3,16 @@
 //! It reacts to states; it never runs a clock of its own (the driver is the clock master). The
 //! reference is evaluated at the state's own `t_sim_s`, so lockstep is deterministic.
 
-use crate::{respond, ControlLaw, Law};
+use crate::supervisor::{ControllerCounters, Reply, Supervisor};
 use common::cli::Mode;
-use common::config::{LimitsConfig, Scenario, WaitKind};
+use common::config::{Scenario, WaitKind};
 use common::role::{self, Role, RoleHeld};
 use common::rt::{apply_rt, monotonic_ns, sleep_until_ns, RtReport, RtSettings};
-use common::sample::{CommandSample, Flags, StateSample, NONE};
+use common::sample::{CommandSample, StateSample};
 use common::service::{
     CommandPublisher, EventListener, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
     ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
 };
-use common::trajectory::Trajectory;
-use common::validate::{check_state, StateFault};
 use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::time::{Duration, Instant};
@@ -39,19 +37,8 @@ pub struct ControllerOptions {
 /// What a controller run did.
 #[derive(Debug, Clone, Default)]
 pub struct ControllerSummary {
-    /// States answered with a command.
-    pub answered: u64,
-    /// States skipped because a newer one was already waiting (the controller fell behind).
-    pub skipped: u64,
-    /// States rejected (wrong layout, non-finite, out of range, `seq` not increasing), each
-    /// answered by a safe command when its `seq` is new.
-    pub rejected: u64,
-    /// Times no state came within the watchdog limit (a safe command was published).
-    pub stale_trips: u64,
-    /// Times the driver restarted (`seq` started again after a stale spell).
-    pub driver_restarts: u64,
-    /// Times the law diverged and was reset (each such state answered with zero volts).
-    pub law_resets: u64,
+    /// What the supervisor counted: answered, skipped, rejected, stale, restarts, law resets.
+    pub counters: ControllerCounters,
     /// The run ended on a stop request rather than the driver's end of run.
     pub stopped_early: bool,
     /// What the real-time settings did.
@@ -139,10 +126,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     if let Some(line) = summary.rt.warning_line("controller") {
         eprintln!("{line}");
     }
-    let mut law = Law::new(scenario.controller(), scenario.dt_s());
-    let mut recovery = crate::recovery::Recovery::new(scenario.controller(), scenario.dt_s());
-    let trajectory = *scenario.reference();
-    let limits = *scenario.limits();
+    let mut supervisor = Supervisor::new(scenario);
     let period_ns = scenario.period_ns();
     let hybrid = opts.wait == WaitKind::Hybrid && opts.mode == Mode::Realtime;
     // How long without a state before going safe: the watchdog in realtime; in lockstep, where
@@ -151,11 +135,8 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         Mode::Realtime => u64::from(scenario.loop_config().watchdog_periods) * period_ns,
         Mode::Lockstep => common::timeouts::LOCKSTEP_STATE_TIMEOUT.as_nanos() as u64,
     };
-    let mut last_seq: Option<u64> = None;
-    let mut last_t_sim_s = 0.0;
     let mut next_due_ns: Option<u64> = None;
     let mut last_rx_ns = monotonic_ns();
-    let mut stale = false;
     loop {
         if hybrid {
             if let Some(due) = next_due_ns {
@@ -166,24 +147,18 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
             }
         }
         // While stale, look once per period (after the hybrid sleep) instead of spinning.
-        let stale_at_ns = if stale { monotonic_ns() } else { last_rx_ns + stale_after_ns };
-        let state = match next_state(&mut ports, &mut summary, stale_at_ns, last_seq, &limits)? {
+        let stale_at_ns = if supervisor.is_stale() { monotonic_ns() } else { last_rx_ns + stale_after_ns };
+        let state = match next_state(&mut ports, &mut supervisor, stale_at_ns)? {
             Next::State(state) => state,
             Next::Stop => {
                 summary.stopped_early = true;
                 break;
             }
             Next::Stale => {
-                // Before the first state there is nothing to hold: the driver may still be
-                // starting (waiting for the monitor, mapping its peers' segments).
-                if !stale && last_seq.is_some() {
-                    // The driver is gone or hung: say so once, with a safe command; nothing is
-                    // learnt until states return.
-                    stale = true;
-                    summary.stale_trips += 1;
-                    // It answers no state: `seq` NONE, which no driver takes as fresh (the
-                    // driver's own watchdog makes its output safe); the monitor counts it.
-                    publish_safe(&commands, NONE, last_t_sim_s, Flags::STALE_STATE)?;
+                // The driver is gone or hung: say so once, with a safe command; nothing is
+                // learnt until states return.
+                if let Some(cmd) = supervisor.on_silence() {
+                    publish(&commands, cmd, monotonic_ns())?;
                 }
                 // Look again once a period, sleeping in between (a FIFO thread must not spin).
                 next_due_ns = Some(monotonic_ns() + period_ns + opts.spin_margin_ns);
@@ -191,65 +166,42 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
             }
         };
         let rx_ns = monotonic_ns();
-        if state.is_end_of_run() {
-            break;
-        }
-        let mut fault = check_state(&state, last_seq, &limits);
-        if fault == Some(StateFault::SeqNotIncreasing) && stale {
-            // After a stale spell a lower seq is a restarted driver, not a replay.
-            eprintln!(
-                "controller: the driver restarted (state {} after {}); resuming",
-                state.seq,
-                last_seq.unwrap_or(0)
-            );
-            summary.driver_restarts += 1;
-            last_seq = None;
-            fault = None;
+        let before = *supervisor.counters();
+        match supervisor.on_state(&state) {
+            Reply::Finish => break,
+            Reply::Send(cmd) => publish(&commands, cmd, rx_ns)?,
+            Reply::Nothing => {}
         }
         last_rx_ns = rx_ns;
-        stale = false;
         // The next state is due on the driver's deadline grid, not one period after this one
         // was published: a late wake-up of the driver must not make the controller late too.
         let base_ns = if state.t_deadline_ns != 0 { state.t_deadline_ns } else { state.t_publish_ns };
         next_due_ns = Some(base_ns + period_ns);
-        match fault {
-            None => {
-                last_seq = Some(state.seq);
-                last_t_sim_s = state.t_sim_s;
-                let adapt = recovery.adapt(&trajectory, &state);
-                if answer(&commands, &mut law, &trajectory, &state, rx_ns, adapt)? == Answer::LawDiverged {
-                    // Neither send nor keep what a diverged law computed: zero volts for this
-                    // state, and the estimates start over — frozen until the error is back
-                    // where the law is stable, or it would diverge again at once.
-                    law.reset();
-                    recovery.on_reset();
-                    summary.law_resets += 1;
-                    if summary.law_resets == 1 {
-                        eprintln!(
-                            "controller: the law diverged at step {} (output or estimates not finite); \
-                             zero volts, estimates reset and frozen until |s_Δ| is back within the \
-                             Euler limit (counted as law_resets)",
-                            state.seq
-                        );
-                    }
-                    publish_safe(&commands, state.seq, state.t_sim_s, Flags::LAW_RESET)?;
-                }
-                summary.answered += 1;
-                if summary.answered == 1 {
-                    common::alloc_count::loop_started();
-                }
-            }
-            Some(StateFault::SeqNotIncreasing) => summary.rejected += 1,
-            Some(_) => {
-                // Answer it, so the driver is not left waiting, with zero volts and no learning.
-                summary.rejected += 1;
-                last_seq = Some(state.seq);
-                publish_safe(&commands, state.seq, last_t_sim_s, Flags::INVALID_STATE)?;
-            }
-        }
+        report_events(&before, supervisor.counters(), &state);
     }
+    summary.counters = *supervisor.counters();
     common::alloc_count::loop_finished();
     Ok(summary)
+}
+
+/// The one-off lines of a state that changed a rare counter (restart, first law reset), and
+/// the end of start-up at the first answer.
+#[cold]
+fn report_events(before: &ControllerCounters, now: &ControllerCounters, state: &StateSample) {
+    if now.answered == 1 && before.answered == 0 {
+        common::alloc_count::loop_started();
+    }
+    if now.driver_restarts > before.driver_restarts {
+        eprintln!("controller: the driver restarted (state {}); resuming", state.seq);
+    }
+    if now.law_resets == 1 && before.law_resets == 0 {
+        eprintln!(
+            "controller: the law diverged at step {} (output or estimates not finite); \
+             zero volts, estimates reset and frozen until |s_Δ| is back within the \
+             Euler limit (counted as law_resets)",
+            state.seq
+        );
+    }
 }
 
 /// What waiting for a state brought.
@@ -262,23 +214,19 @@ enum Next {
     Stop,
 }
 
-/// Publishes a zero-volt command flagged `SAFE_OUTPUT | ADAPTATION_FROZEN | why`.
-fn publish_safe(
+/// Publishes `cmd`, zero-copy, stamped with the state's arrival `rx_ns` and the time of
+/// publication.
+#[inline]
+fn publish(
     publisher: &CommandPublisher,
-    seq: u64,
-    t_sim_s: f64,
-    why: Flags,
+    mut cmd: CommandSample,
+    rx_ns: u64,
 ) -> Result<(), ControllerRunError> {
-    let cmd = CommandSample {
-        seq,
-        t_sim_s,
-        flags: why | Flags::SAFE_OUTPUT | Flags::ADAPTATION_FROZEN,
-        t_state_rx_ns: monotonic_ns(),
-        t_publish_ns: monotonic_ns(),
-        ..CommandSample::zeroed()
-    };
+    cmd.t_state_rx_ns = rx_ns;
     common::alloc_count::note_loan();
-    publisher.loan_uninit()?.write_payload(cmd).send()?;
+    let sample = publisher.loan_uninit()?;
+    cmd.t_publish_ns = monotonic_ns();
+    sample.write_payload(cmd).send()?;
     Ok(())
 }
 
@@ -287,21 +235,15 @@ fn publish_safe(
 #[inline]
 fn next_state(
     ports: &mut Ports,
-    summary: &mut ControllerSummary,
+    supervisor: &mut Supervisor,
     stale_at_ns: u64,
-    last_seq: Option<u64>,
-    limits: &LimitsConfig,
 ) -> Result<Next, ControllerRunError> {
     let mut polls = 0u32;
     loop {
         let mut newest: Option<StateSample> = None;
         while let Some(sample) = ports.states.receive()? {
             if let Some(older) = newest {
-                if check_state(&older, last_seq, limits).is_some() {
-                    summary.rejected += 1;
-                } else {
-                    summary.skipped += 1;
-                }
+                supervisor.on_skipped(&older);
             }
             newest = Some(*sample);
         }
@@ -325,36 +267,4 @@ fn next_state(
             return Ok(Next::Stale);
         }
     }
-}
-
-/// What [`answer`] did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Answer {
-    /// The command was published.
-    Sent,
-    /// The law diverged: nothing was published.
-    LawDiverged,
-}
-
-/// Steps the law on `state` and publishes the command, zero-copy, unless the law diverged.
-#[inline]
-fn answer<L: ControlLaw>(
-    publisher: &CommandPublisher,
-    law: &mut L,
-    trajectory: &Trajectory,
-    state: &StateSample,
-    rx_ns: u64,
-    adapt: bool,
-) -> Result<Answer, ControllerRunError> {
-    let mut cmd: CommandSample = respond(law, trajectory, state, adapt);
-    if crate::diverged(cmd.u_v, &law.estimates()) {
-        return Ok(Answer::LawDiverged);
-    }
-    cmd.t_state_rx_ns = rx_ns;
-    cmd.flags.remove(Flags::SAFE_OUTPUT);
-    common::alloc_count::note_loan();
-    let sample = publisher.loan_uninit()?;
-    cmd.t_publish_ns = monotonic_ns();
-    sample.write_payload(cmd).send()?;
-    Ok(Answer::Sent)
 }

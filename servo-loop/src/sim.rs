@@ -22,8 +22,9 @@
 //! ```
 
 use common::config::{Scenario, MAX_DELAY_PERIODS};
-use common::driver::{Driver, Measurement};
-use common::sample::{Flags, StateSample};
+use common::driver::Driver;
+use common::gate::{CommandGate, CommandVerdict, GateMode};
+use common::sample::{CommandSample, Flags};
 use controller::{respond, ControlLaw, Law};
 use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use hdrhistogram::serialization::Deserializer;
@@ -376,28 +377,25 @@ impl<L: ControlLaw> DelayedLoop<L> {
     pub fn run(&mut self) -> f64 {
         let steps = self.scenario.steps();
         let period_ns = self.scenario.period_ns();
-        let watchdog = u64::from(self.scenario.loop_config().watchdog_periods);
+        let watchdog_periods = self.scenario.loop_config().watchdog_periods;
+        let mut gate =
+            CommandGate::new(GateMode::Realtime { watchdog_periods }, self.scenario.limits().u_max_cmd_v);
         let trajectory = *self.scenario.reference();
-        let mut last_arrival_period: Option<u64> = None;
-        let mut safe = true;
         let mut sum_delay_ns = 0.0;
         let start = Instant::now();
         for k in 0..steps {
             let t_s = self.scenario.t_of_step(k);
-            let mut state = state_of(k, t_s, &self.driver.read(k, t_s));
-            // The driver's watchdog, checked at the read as `run_driver` does.
-            let stale = last_arrival_period.map_or(k >= watchdog, |p| k - p > watchdog);
-            if stale {
-                if !safe {
-                    self.driver.go_safe(0.0);
-                    self.stats.watchdog_trips += 1;
-                    safe = true;
-                    // Read again, as `run_driver` does: no time has passed, the output has
-                    // changed, and the state flagged stale must show the zero volts.
-                    state = state_of(k, t_s, &self.driver.read(k, t_s));
-                }
-                state.flags |= Flags::STALE_COMMAND | Flags::SAFE_OUTPUT;
+            let mut state = self.driver.read(k, t_s).state(k, t_s);
+            // The driver's rules, checked at the read as `run_driver` does.
+            let period = gate.start_period(k);
+            if period.trip {
+                self.driver.go_safe(0.0);
+                self.stats.watchdog_trips += 1;
+                // Read again, as `run_driver` does: no time has passed, the output has
+                // changed, and the state flagged stale must show the zero volts.
+                state = self.driver.read(k, t_s).state(k, t_s);
             }
+            state.flags |= gate.state_flags(period);
             self.recorder.on_state(&state);
             let cmd = respond(&mut self.law, &trajectory, &state, true);
             self.recorder.on_command(&cmd);
@@ -423,17 +421,25 @@ impl<L: ControlLaw> DelayedLoop<L> {
             while let Some(p) = self.queue.front().copied().filter(|p| p.arrival_ns < period_end_ns) {
                 self.queue.pop_front();
                 let since_read_s = (p.arrival_ns - period_start_ns) as f64 * 1e-9;
-                self.driver.apply(p.u_v, p.seq, since_read_s);
-                self.stats.applied += 1;
-                if p.arrival_ns - p.seq * period_ns > period_ns {
-                    self.stats.deadline_misses += 1;
+                let cmd = CommandSample { seq: p.seq, u_v: p.u_v, ..CommandSample::zeroed() };
+                match gate.on_command(&cmd, k) {
+                    CommandVerdict::Apply { .. } => {
+                        self.driver.apply(p.u_v, p.seq, since_read_s);
+                        self.stats.applied += 1;
+                        if p.arrival_ns - p.seq * period_ns > period_ns {
+                            self.stats.deadline_misses += 1;
+                        }
+                    }
+                    // A diverged law's NaN: zero volts, as the driver would.
+                    CommandVerdict::Invalid { .. } => self.driver.go_safe(since_read_s),
+                    // Cannot happen (the queue is in seq order, each at or after its period);
+                    // the driver would drop it.
+                    CommandVerdict::Stale => {}
                 }
-                last_arrival_period = Some(k);
-                safe = false;
             }
         }
         let t_end = self.scenario.t_of_step(steps);
-        let mut last = state_of(steps, t_end, &self.driver.read(steps, t_end));
+        let mut last = self.driver.read(steps, t_end).state(steps, t_end);
         last.flags |= Flags::END_OF_RUN;
         self.recorder.on_state(&last);
         self.recorder.finish();
@@ -462,20 +468,6 @@ impl<L: ControlLaw> DelayedLoop<L> {
     /// The recorder, given up.
     pub fn into_recorder(self) -> Recorder {
         self.recorder
-    }
-}
-
-#[inline]
-fn state_of(seq: u64, t_sim_s: f64, m: &Measurement) -> StateSample {
-    StateSample {
-        seq,
-        t_sim_s,
-        theta_rad: m.theta_rad,
-        omega_rad_s: m.omega_rad_s,
-        u_applied_v: m.u_applied_v,
-        torque_v: m.torque_v,
-        cmd_seq_applied: m.cmd_seq_applied,
-        ..StateSample::zeroed()
     }
 }
 

@@ -29,9 +29,18 @@
 //! (where sim time runs at wall speed); in `lockstep` sim time runs faster than the wall clock and
 //! the timestamps stay sim time. Values are nanoseconds; `Interval_Max` is in milliseconds
 //! (`MaxValueDivisor` 10⁶, as the Java writer does by default).
+//!
+//! # Reading it back
+//!
+//! [`read`] is the one reader of the workspace (the offline delayed loop loads a measured delay
+//! distribution with it, the monitor's tests check the writer with it): hdrhistogram's
+//! `IntervalLogIterator` parses the lines, and each interval keeps its histogram encoded until
+//! [`HlogInterval::histogram`] is asked for it, so a caller decodes only the tags it needs.
 
 use crate::latency::{Metric, METRICS};
-use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, IntervalLogWriterError, Tag};
+use hdrhistogram::serialization::interval_log::{
+    IntervalLogIterator, IntervalLogWriterBuilder, IntervalLogWriterError, LogEntry, LogIteratorError, Tag,
+};
 use hdrhistogram::serialization::{
     DeserializeError, Deserializer, Serializer, V2DeflateSerializeError, V2DeflateSerializer, V2Serializer,
 };
@@ -358,6 +367,103 @@ fn dedup_divisor_comment(text: Vec<u8>) -> Vec<u8> {
     out
 }
 
+/// A `latency.hlog` as [`read`] finds it: its header times and its intervals, in file order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HlogLog {
+    /// The first `#[StartTime: …]`, since the epoch, if there is one.
+    pub start_time: Option<Duration>,
+    /// The first `#[BaseTime: …]`, since the epoch, if there is one.
+    pub base_time: Option<Duration>,
+    /// Every interval line, in file order.
+    pub intervals: Vec<HlogInterval>,
+}
+
+/// One interval line of a log, its histogram still encoded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HlogInterval {
+    /// Its `Tag=`, if it has one (the monitor tags each with its metric's name).
+    pub tag: Option<String>,
+    /// Its start timestamp (sim time since the first step, in the monitor's logs).
+    pub start: Duration,
+    /// Its length.
+    pub length: Duration,
+    /// Its `Interval_Max`, divided by the log's `MaxValueDivisor` (ms, in the monitor's logs).
+    pub max: f64,
+    /// The base64 of its V2 (or V2 DEFLATE) histogram encoding.
+    encoded: String,
+}
+
+impl HlogInterval {
+    /// Decodes the interval's histogram.
+    pub fn histogram(&self) -> Result<Histogram<u64>, HlogDecodeError> {
+        use base64::Engine as _;
+        let raw = base64::engine::general_purpose::STANDARD.decode(&self.encoded)?;
+        Deserializer::new().deserialize(&mut raw.as_slice()).map_err(HlogDecodeError::Histogram)
+    }
+}
+
+/// Why `latency.hlog` could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum HlogReadError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A line is neither a comment, a header nor an interval.
+    #[error("{path} is not an HdrHistogram interval log (unreadable from byte {offset})")]
+    Parse {
+        /// The path.
+        path: PathBuf,
+        /// Where parsing stopped.
+        offset: usize,
+    },
+}
+
+/// Why an interval's histogram could not be decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum HlogDecodeError {
+    /// The encoding is not base64.
+    #[error("base64: {0}")]
+    Base64(#[from] base64::DecodeError),
+    /// The bytes are not a V2 histogram. Shown with `Debug` (`InvalidCookie`, …), as the errors
+    /// of `delay.from_hlog` always have.
+    #[error("{0:?}")]
+    Histogram(#[source] DeserializeError),
+}
+
+/// Reads the interval log at `path`: as the monitor writes it, or as HdrHistogram's own tools do.
+/// Histograms are not decoded here ([`HlogInterval::histogram`]).
+pub fn read(path: &Path) -> Result<HlogLog, HlogReadError> {
+    let bytes = std::fs::read(path).map_err(|source| HlogReadError::Io { path: path.to_owned(), source })?;
+    let mut log = HlogLog { start_time: None, base_time: None, intervals: Vec::new() };
+    for entry in IntervalLogIterator::new(&bytes) {
+        let entry = entry.map_err(|LogIteratorError::ParseError { offset }| HlogReadError::Parse {
+            path: path.to_owned(),
+            offset,
+        })?;
+        match entry {
+            LogEntry::StartTime(t) => {
+                log.start_time.get_or_insert(t);
+            }
+            LogEntry::BaseTime(t) => {
+                log.base_time.get_or_insert(t);
+            }
+            LogEntry::Interval(h) => log.intervals.push(HlogInterval {
+                tag: h.tag().map(|t| t.as_str().to_owned()),
+                start: h.start_timestamp(),
+                length: h.duration(),
+                max: h.max(),
+                encoded: h.encoded_histogram().to_owned(),
+            }),
+        }
+    }
+    Ok(log)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -427,6 +533,53 @@ mod tests {
         assert_eq!(data.len(), 2, "{text}");
         assert!(data[0].starts_with("Tag=io_latency,0.000,1.000,0.005,HISTF"), "{}", data[0]);
         assert!(data[1].starts_with("Tag=io_latency,1.000,0.500,"), "{}", data[1]);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_reader_gives_back_what_the_writer_wrote_and_names_what_it_cannot_read() {
+        let dir = std::env::temp_dir().join(format!("servo-hlog-read-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("latency.hlog");
+        let mut h = histogram();
+        h.record(5_000).unwrap();
+        h.record(7_000).unwrap();
+        let start = SystemTime::UNIX_EPOCH + Duration::from_secs(1_700_000_000);
+        let header = LogHeader { scenario: "s", mode: "realtime", start };
+        let intervals = [
+            Ok((Metric::IoLatency, 0, 10_000, Cow::Borrowed(&h))),
+            Ok((Metric::Compute, 0, 10_000, Cow::Borrowed(&h))),
+            Ok((Metric::IoLatency, 10_000, 15_000, Cow::Borrowed(&h))),
+        ];
+        write_log(&path, &header, 1e-4, intervals, &[]).unwrap();
+        let log = read(&path).unwrap();
+        assert_eq!(log.start_time, Some(Duration::from_secs(1_700_000_000)));
+        assert_eq!(log.base_time, log.start_time);
+        let seen: Vec<(Option<&str>, f64, f64)> = log
+            .intervals
+            .iter()
+            .map(|i| (i.tag.as_deref(), i.start.as_secs_f64(), i.length.as_secs_f64()))
+            .collect();
+        assert_eq!(
+            seen,
+            [(Some("io_latency"), 0.0, 1.0), (Some("compute"), 0.0, 1.0), (Some("io_latency"), 1.0, 0.5)]
+        );
+        for i in &log.intervals {
+            assert_eq!(i.histogram().unwrap(), h);
+            assert_eq!(i.max, 0.007, "ms");
+        }
+
+        let e = read(&dir.join("missing.hlog")).unwrap_err();
+        assert!(matches!(e, HlogReadError::Io { .. }) && e.to_string().contains("missing.hlog"), "{e}");
+        let garbage = dir.join("garbage.hlog");
+        std::fs::write(&garbage, "#[a comment]\nnot,an,interval\n").unwrap();
+        let e = read(&garbage).unwrap_err();
+        assert!(matches!(e, HlogReadError::Parse { offset: 13, .. }), "{e}");
+        let mut bad = log.intervals[0].clone();
+        bad.encoded = "not base64!".to_owned();
+        assert!(bad.histogram().unwrap_err().to_string().starts_with("base64: "));
+        bad.encoded = "AAAAAA==".to_owned();
+        assert_eq!(bad.histogram().unwrap_err().to_string(), "InvalidCookie");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -304,30 +304,18 @@ mod tests {
         assert!(set.summary(Metric::Compute).is_none());
     }
 
-    /// Decodes every interval of an interval log with hdrhistogram's own reader; returns the
-    /// total count per tag and the number of intervals per tag.
+    /// Decodes every interval of an interval log with [`crate::hlog::read`] (hdrhistogram's own
+    /// log parser); returns the total count per tag and the number of intervals per tag.
     pub(crate) fn read_back(path: &Path) -> std::collections::BTreeMap<String, (u64, usize)> {
-        use base64::Engine as _;
-        use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
-        use hdrhistogram::serialization::Deserializer;
-        let bytes = std::fs::read(path).unwrap();
+        let log = crate::hlog::read(path).unwrap();
+        assert!(log.start_time.is_some() && log.base_time.is_some(), "StartTime and BaseTime");
         let mut out = std::collections::BTreeMap::new();
-        let mut starts = 0;
-        for entry in IntervalLogIterator::new(&bytes) {
-            match entry.unwrap() {
-                LogEntry::Interval(ilh) => {
-                    let raw =
-                        base64::engine::general_purpose::STANDARD.decode(ilh.encoded_histogram()).unwrap();
-                    let h: Histogram<u64> = Deserializer::new().deserialize(&mut &raw[..]).unwrap();
-                    let tag = ilh.tag().unwrap().as_str().to_owned();
-                    let e = out.entry(tag).or_insert((0, 0));
-                    e.0 += h.len();
-                    e.1 += 1;
-                }
-                LogEntry::StartTime(_) | LogEntry::BaseTime(_) => starts += 1,
-            }
+        for interval in &log.intervals {
+            let h = interval.histogram().unwrap();
+            let e = out.entry(interval.tag.clone().unwrap()).or_insert((0, 0));
+            e.0 += h.len();
+            e.1 += 1;
         }
-        assert_eq!(starts, 2, "StartTime and BaseTime");
         out
     }
 

@@ -25,9 +25,9 @@ use common::config::{Scenario, MAX_DELAY_PERIODS};
 use common::driver::{Driver, Measurement};
 use common::sample::{flags, StateSample};
 use controller::{respond, ControlLaw, Law};
-use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
-use hdrhistogram::serialization::Deserializer;
 use hdrhistogram::Histogram;
+use monitor::hlog::{self, HlogReadError};
+use monitor::latency::Metric;
 use monitor::{Recorder, Report};
 use plant_sim::{EmulatedDriver, Emulator};
 use std::collections::VecDeque;
@@ -141,7 +141,7 @@ pub enum DelayLoadError {
 
 /// The tag of the sensor-to-actuator latency in a monitor's `latency.hlog` (DESIGN.md, "Jitter
 /// metrics"): state published → its command received by the plant.
-pub const IO_LATENCY_TAG: &str = "io_latency";
+pub const IO_LATENCY_TAG: &str = Metric::IoLatency.name();
 
 /// A recorded delay distribution to draw from: the buckets of an HdrHistogram (3 significant
 /// digits), each drawn with its recorded frequency and uniformly within its value range.
@@ -170,27 +170,23 @@ impl DelayTable {
     /// Reads every interval tagged `io_latency` of an HdrHistogram interval log (as written by
     /// the monitor, or by HdrHistogram's own tools) and merges them.
     pub fn read_hlog(path: &Path) -> Result<Self, DelayLoadError> {
-        use base64::Engine as _;
-        let bytes =
-            std::fs::read(path).map_err(|source| DelayLoadError::Read { path: path.to_owned(), source })?;
+        let log = hlog::read(path).map_err(|e| match e {
+            HlogReadError::Io { path, source } => DelayLoadError::Read { path, source },
+            HlogReadError::Parse { path, offset } => DelayLoadError::Parse { path, offset },
+        })?;
         let mut merged = Histogram::<u64>::new(3).map_err(|e| DelayLoadError::Decode {
             path: path.to_owned(),
             tag: IO_LATENCY_TAG,
             interval: 0,
             reason: e.to_string(),
         })?;
-        let mut found: Vec<String> = Vec::new();
+        let mut found: Vec<&str> = Vec::new();
         let mut interval = 0usize;
-        for entry in IntervalLogIterator::new(&bytes) {
-            let entry = entry.map_err(|e| {
-                let hdrhistogram::serialization::interval_log::LogIteratorError::ParseError { offset } = e;
-                DelayLoadError::Parse { path: path.to_owned(), offset }
-            })?;
-            let LogEntry::Interval(h) = entry else { continue };
-            let tag = h.tag().map_or("", |t| t.as_str());
+        for h in &log.intervals {
+            let tag = h.tag.as_deref().unwrap_or("");
             if tag != IO_LATENCY_TAG {
-                if !found.iter().any(|f| f == tag) {
-                    found.push(tag.to_owned());
+                if !found.contains(&tag) {
+                    found.push(tag);
                 }
                 continue;
             }
@@ -200,12 +196,7 @@ impl DelayTable {
                 interval,
                 reason,
             };
-            let raw = base64::engine::general_purpose::STANDARD
-                .decode(h.encoded_histogram())
-                .map_err(|e| decode_error(format!("base64: {e}")))?;
-            let histogram: Histogram<u64> = Deserializer::new()
-                .deserialize(&mut raw.as_slice())
-                .map_err(|e| decode_error(format!("{e:?}")))?;
+            let histogram = h.histogram().map_err(|e| decode_error(e.to_string()))?;
             merged.add(&histogram).map_err(|e| decode_error(format!("{e:?}")))?;
             interval += 1;
         }

@@ -10,6 +10,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// Per tag: (samples, intervals, interval start times in s).
+///
+/// Deliberately not `monitor::hlog::read`: this crate checks the file from outside, as a user's
+/// HdrHistogram tooling would read it (and depends only on `common`), so a bug shared by the
+/// monitor's writer and its reader cannot pass here unseen.
 fn read_hlog(path: &Path) -> BTreeMap<String, (u64, usize, Vec<f64>)> {
     let bytes = std::fs::read(path).expect("latency.hlog");
     let mut tags = BTreeMap::new();

@@ -40,7 +40,7 @@ PROG = "servo_driver.py"
 
 # ---------------------------------------------------------------------------------------------
 # The contract: sample layouts, flags, service names, QoS. Mirrors common/src/sample.rs and
-# common/src/service.rs; docs/driver-contract.md is the reference, and a test compares all three.
+# common/src/service/; docs/driver-contract.md is the reference, and a test compares all three.
 # ---------------------------------------------------------------------------------------------
 
 LAYOUT_VERSION = 1
@@ -409,7 +409,7 @@ def _on_signal(_signum, _frame) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# The services: the same names, QoS and layout attribute as common/src/service.rs, so whoever
+# The services: the same names, QoS and layout attribute as common/src/service/, so whoever
 # comes first creates them and the others open them.
 # ---------------------------------------------------------------------------------------------
 

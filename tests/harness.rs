@@ -5,7 +5,6 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 /// Where cargo put the binaries of this build (`target/<profile>`), found from the test
@@ -23,16 +22,7 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
-/// A service prefix no other test, run or user on this machine uses.
-pub fn unique_prefix(test: &str) -> String {
-    static NEXT: AtomicUsize = AtomicUsize::new(0);
-    let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    format!("servo-test/{test}-{}-{nanos}-{n}", std::process::id())
-}
+pub use common::service::unique_prefix;
 
 /// A fresh temporary folder for one test.
 pub fn temp_dir(test: &str) -> PathBuf {

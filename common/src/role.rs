@@ -1,6 +1,6 @@
 //! The loop's exclusive roles (**contract**): one driver (the clock master, the state publisher)
 //! and one controller (the command publisher) per axis. Monitors only listen and may be
-//! several (`service.rs` says how many).
+//! several (`crate::service` says how many).
 //!
 //! Built on iceoryx2's own records, not a lock file: a role is *held* by the node behind the
 //! role's publisher in the service's dynamic config, and that node is alive by iceoryx2's node

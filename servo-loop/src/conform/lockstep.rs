@@ -6,10 +6,12 @@
 //! conform answers every state at once, except a few answers it holds back (a driver that does
 //! not wait shows itself by publishing meanwhile), then stops answering altogether.
 
-use super::{
-    answer, close, describe, expected_v, fmt_ns, note, ConformPlan, ConformReport, ConformRunError,
-    DriverProcess, Idle, PhaseKind, Ports, Record, Seen, Sent, Verdict, CHECKS,
-};
+use super::judge::{close, expected_v};
+use super::plan::{ConformPlan, PhaseKind, FOLLOW_V};
+use super::process::{describe, DriverProcess};
+use super::report::{fmt_ns, ConformReport, Verdict, CHECKS};
+use super::run::{answer, note, Idle, Ports, Record, Seen, Sent};
+use super::ConformRunError;
 use common::rt::monotonic_ns;
 use common::sample::{flags, LAYOUT_VERSION, NONE};
 use std::process::ExitStatus;
@@ -241,7 +243,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, lockstep: &LockstepRecord, r
 
     // follows commands: each valid answer to k is what state k + 1 reports, every time.
     let after = |seq: u64| states.iter().find(|s| s.state.seq == seq + 1);
-    let last_follow = plan.profile.phase(PhaseKind::Follow(super::FOLLOW_V.len() - 1));
+    let last_follow = plan.profile.phase(PhaseKind::Follow(FOLLOW_V.len() - 1));
     if !finished && states.last().is_none_or(|s| s.state.seq < base + last_follow.end() + 1) {
         report.fail("follows commands", format!("not reached: {cut}"));
     } else {
@@ -346,6 +348,17 @@ pub fn analyse(plan: &ConformPlan, record: &Record, lockstep: &LockstepRecord, r
     debug_assert!(report.checks.iter().all(|c| CHECKS.contains(&c.name)));
 }
 
+/// The `shutdown` line of a lockstep run (always skipped: SIGTERM is checked in realtime).
+pub fn shutdown_detail(record: &Record, lockstep: &LockstepRecord) -> String {
+    match (&record.end_of_run, lockstep.ending) {
+        (Some(end), Ending::NotReached) => {
+            format!("the driver ended its run by itself (END_OF_RUN at seq {})", end.state.seq)
+        }
+        _ => "lockstep: the run ends by the controller-gone rule (watchdog); SIGTERM is checked in realtime"
+            .to_owned(),
+    }
+}
+
 fn seq_text(seq: u64) -> String {
     if seq == NONE {
         "none".to_owned()
@@ -356,7 +369,7 @@ fn seq_text(seq: u64) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::super::layout_and_handshake;
+    use super::super::judge::layout_and_handshake;
     use super::*;
     use common::cli::Mode;
     use common::sample::StateSample;
@@ -364,7 +377,7 @@ mod tests {
     use std::path::Path;
 
     fn plan() -> ConformPlan {
-        let mut args = super::super::tests::args(Some("drv"));
+        let mut args = super::super::plan::tests::args(Some("drv"));
         args.mode = Some(Mode::Lockstep);
         args.resolve(Path::new("/")).unwrap()
     }

@@ -1,0 +1,491 @@
+//! The judge of the realtime run: pure functions of the [`Record`], one per check, each
+//! resting on what the states report (`cmd_seq_applied`, `u_applied_v`, `flags`).
+
+use super::plan::{ConformPlan, Phase, PhaseKind, FOLLOW_V, RESUME_V};
+use super::report::{fmt_ns, ordinal, ConformReport, Verdict};
+use super::run::{Record, Seen, Sent};
+use common::config::Scenario;
+use common::sample::{flags, LAYOUT_VERSION, NONE};
+
+/// The voltage an amplifier reports for a command of `u_v`: the scenario's saturation.
+pub(super) fn expected_v(scenario: &Scenario, u_v: f64) -> f64 {
+    common::deadzone::saturate(u_v, scenario.amplifier().u_max_v)
+}
+
+/// Whether a reported voltage is the expected one: within the tolerance, or 2 % of it.
+pub(super) fn close(reported: f64, expected: f64, tolerance_v: f64) -> bool {
+    (reported - expected).abs() <= tolerance_v.max(0.02 * expected.abs())
+}
+
+/// Judges the record; sets every check but `start` and `shutdown`.
+pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report: &mut ConformReport) {
+    let states = &record.states;
+    let Some(first) = states.first() else {
+        report.fail_rest("layout", "no state to check");
+        return;
+    };
+    let base = first.state.seq;
+    let reached = states.last().map_or(0, |s| s.state.seq - base.min(s.state.seq));
+    let dt = plan.scenario.dt_s();
+    let tol = plan.tolerance_v;
+    let cut = record.cut_short.clone().unwrap_or_else(|| "the run ended".to_owned());
+
+    layout_and_handshake(states, started_by_us, report);
+
+    // seq
+    let mut repeats = 0usize;
+    let mut first_bad: Option<String> = None;
+    let (mut gaps, mut unflagged, mut overruns) = (0u64, 0u64, 0usize);
+    for pair in states.windows(2) {
+        let (a, b) = (pair[0].state, pair[1].state);
+        if b.seq <= a.seq {
+            repeats += 1;
+            first_bad.get_or_insert_with(|| format!("seq {} after {}", b.seq, a.seq));
+            continue;
+        }
+        gaps += b.seq - a.seq - 1;
+        if b.flags & flags::OVERRUN != 0 {
+            overruns += 1;
+        } else {
+            unflagged += b.seq - a.seq - 1;
+        }
+    }
+    let unflagged = if unflagged > 0 {
+        format!(", {unflagged} of them not flagged (lost in delivery, or overruns without OVERRUN)")
+    } else {
+        String::new()
+    };
+    let off_grid = states.iter().find(|s| {
+        let t = s.state.seq as f64 * dt;
+        (s.state.t_sim_s - t).abs() > 1e-9 * t.abs().max(1.0)
+    });
+    match (repeats, off_grid) {
+        (0, None) => report.pass(
+            "seq",
+            format!(
+                "{} states, strictly increasing, t_sim_s = seq·dt; {gaps} periods skipped in {overruns} overruns{unflagged}",
+                states.len()
+            ),
+        ),
+        (n, _) if n > 0 => report.fail("seq", format!("{n} states do not increase seq: first {}", first_bad.unwrap_or_default())),
+        (_, Some(s)) => report.fail(
+            "seq",
+            format!("state {} has t_sim_s = {} s, not seq·dt = {} s", s.state.seq, s.state.t_sim_s, s.state.seq as f64 * dt),
+        ),
+        _ => {}
+    }
+
+    // period
+    period_check(plan, states, report);
+
+    // follows commands
+    let sent_at = |seq: u64| record.sent.binary_search_by_key(&seq, |c| c.seq).ok().map(|i| record.sent[i]);
+    let profile = &plan.profile;
+    let need = |kind| profile.phase(kind).end() + 1;
+    if reached < need(PhaseKind::Follow(FOLLOW_V.len() - 1)) {
+        report.fail("follows commands", format!("not reached: {cut} at seq {}", base + reached));
+    } else {
+        let mut detail = Vec::new();
+        let mut failure: Option<String> = None;
+        for (i, &u) in FOLLOW_V.iter().enumerate() {
+            let phase = profile.phase(PhaseKind::Follow(i));
+            let r = follow_segment(states, &sent_at, base, phase, expected_v(&plan.scenario, u), tol);
+            detail.push(format!("{u:+} V: {:.0} %", 100.0 * r.coverage));
+            if failure.is_none() {
+                failure = r.failure;
+            }
+        }
+        match failure {
+            None => report.pass(
+                "follows commands",
+                format!(
+                    "u_applied_v matches every applied command; share of answered states reporting their segment's command: {}",
+                    detail.join(", ")
+                ),
+            ),
+            Some(f) => report.fail("follows commands", f),
+        }
+    }
+
+    // watchdog
+    let pause = profile.phase(PhaseKind::Pause);
+    if reached < pause.end() + 1 {
+        report.fail("watchdog", format!("not reached: {cut} at seq {}", base + reached));
+    } else {
+        match zero_after_last_command(plan, states, &record.sent, base, pause) {
+            Ok(detail) => report.pass("watchdog", detail),
+            Err(detail) => report.fail("watchdog", detail),
+        }
+    }
+
+    // resumes
+    let resume = profile.phase(PhaseKind::Resume);
+    if reached < resume.end() + 1 {
+        report.fail("resumes", format!("not reached: {cut} at seq {}", base + reached));
+    } else {
+        let r = follow_segment(states, &sent_at, base, resume, expected_v(&plan.scenario, RESUME_V), tol);
+        let first = states.iter().find(|s| {
+            s.state.seq > base + resume.start
+                && sent_at(s.state.cmd_seq_applied).is_some_and(|c| c.u_v == RESUME_V)
+        });
+        match (r.failure, first) {
+            (None, Some(f)) => report.pass(
+                "resumes",
+                format!(
+                    "{RESUME_V:+} V in the {} state after commands came back; {:.0} % of the answered states report it",
+                    ordinal(f.state.seq - (base + resume.start)),
+                    100.0 * r.coverage
+                ),
+            ),
+            (Some(f), _) => report.fail("resumes", f),
+            (None, None) => report.fail("resumes", "no state reports a command sent after the pause"),
+        }
+    }
+
+    // invalid commands
+    let invalid = profile.phase(PhaseKind::Invalid);
+    if reached < invalid.end() + 1 {
+        report.fail("invalid commands", format!("not reached: {cut} at seq {}", base + reached));
+    } else {
+        match invalid_check(plan, states, &record.sent, base, invalid) {
+            Ok(detail) => report.pass("invalid commands", detail),
+            Err(detail) => report.fail("invalid commands", detail),
+        }
+    }
+}
+
+/// The checks both modes share: the layout version in every state, and the first state's seq.
+pub(super) fn layout_and_handshake(states: &[Seen], started_by_us: bool, report: &mut ConformReport) {
+    let Some(first) = states.first() else { return };
+    let base = first.state.seq;
+    // layout
+    let wrong = states.iter().filter(|s| s.state.layout_version != LAYOUT_VERSION).count();
+    if wrong == 0 {
+        report.pass(
+            "layout",
+            format!(
+                "servo.layout_version = {LAYOUT_VERSION} on the services and in all {} states",
+                states.len()
+            ),
+        );
+    } else {
+        report.fail("layout", format!("{wrong} of {} states carry another layout_version", states.len()));
+    }
+
+    // handshake
+    if !started_by_us {
+        report.set("handshake", Verdict::Skip, "attached: the driver was already running");
+    } else if base == 0 {
+        report.pass("handshake", "the first state published has seq 0");
+    } else {
+        report.fail(
+            "handshake",
+            format!("the first state seen has seq {base}: states were published before conform's ports were counted"),
+        );
+    }
+}
+
+fn period_check(plan: &ConformPlan, states: &[Seen], report: &mut ConformReport) {
+    let period_ns = plan.scenario.dt_s() * 1e9;
+    let (Some(a), Some(b)) = (states.first(), states.last()) else { return };
+    let span_seq = b.state.seq.saturating_sub(a.state.seq);
+    if span_seq < 10 {
+        report.fail("period", format!("too few states to measure ({})", states.len()));
+        return;
+    }
+    if a.state.t_publish_ns == 0 || b.state.t_publish_ns == 0 {
+        report.fail("period", "t_publish_ns is not filled in (0)");
+        return;
+    }
+    let mean_ns = b.state.t_publish_ns.saturating_sub(a.state.t_publish_ns) as f64 / span_seq as f64;
+    let mut jitter: Vec<u64> = states
+        .windows(2)
+        .filter(|p| p[1].state.seq == p[0].state.seq + 1)
+        .map(|p| {
+            let d = p[1].state.t_publish_ns as f64 - p[0].state.t_publish_ns as f64;
+            (d - period_ns).abs() as u64
+        })
+        .collect();
+    jitter.sort_unstable();
+    let pct =
+        |q: f64| jitter.get(((jitter.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0) as f64;
+    let error = mean_ns / period_ns - 1.0;
+    let lost = (span_seq + 1).saturating_sub(states.len() as u64);
+    let detail = format!(
+        "mean {} ({:+.3} % of dt = {}), {:.1} states/s; jitter p50 {} p99 {} max {}; {lost} of {} periods not seen",
+        fmt_ns(mean_ns),
+        100.0 * error,
+        fmt_ns(period_ns),
+        1e9 / mean_ns,
+        fmt_ns(pct(0.5)),
+        fmt_ns(pct(0.99)),
+        fmt_ns(pct(1.0)),
+        span_seq + 1
+    );
+    if error.abs() <= 0.01 {
+        report.pass("period", detail);
+    } else {
+        report.fail("period", format!("{detail}: more than 1 % off"));
+    }
+}
+
+struct Segment {
+    coverage: f64,
+    failure: Option<String>,
+}
+
+/// The states of a segment that name one of its commands must report its voltage, and at
+/// least half of the segment's states must name one.
+fn follow_segment(
+    states: &[Seen],
+    sent_at: &dyn Fn(u64) -> Option<Sent>,
+    base: u64,
+    phase: Phase,
+    expected: f64,
+    tol: f64,
+) -> Segment {
+    let (from, to) = (base + phase.start, base + phase.end());
+    let mut failure = None;
+    // Every state that names a command of this segment, wherever it is.
+    for s in states {
+        let c = s.state.cmd_seq_applied;
+        if c < from || c >= to || c == NONE {
+            continue;
+        }
+        if let Some(cmd) = sent_at(c) {
+            let u = s.state.u_applied_v;
+            if failure.is_none() && !close(u, expected, tol) {
+                failure = Some(format!(
+                    "state {} reports u_applied_v = {u} V for command {c} of {:+} V (expected {expected:+} V ± {tol} V)",
+                    s.state.seq, cmd.u_v
+                ));
+            }
+        }
+    }
+    // Coverage: a state right after a state that conform answered, with no period skipped in
+    // between, must report a command of the segment (the one just sent, or a later one that
+    // came late). States after a driver's overrun or a stall of conform's are left out: there
+    // the watchdog may rightly have zeroed the output.
+    let judged: Vec<&Seen> = states
+        .windows(2)
+        .filter(|p| p[1].state.seq == p[0].state.seq + 1 && p[1].state.seq > from && p[1].state.seq <= to)
+        .filter(|p| sent_at(p[0].state.seq).is_some())
+        .map(|p| &p[1])
+        .collect();
+    let naming = judged.iter().filter(|s| (from..to).contains(&s.state.cmd_seq_applied)).count();
+    let coverage = if judged.is_empty() { 0.0 } else { naming as f64 / judged.len() as f64 };
+    if failure.is_none() && judged.len() < 10 {
+        failure = Some(format!(
+            "only {} states of the {expected:+} V segment follow an answered state without a gap: too few to judge",
+            judged.len()
+        ));
+    } else if failure.is_none() && coverage < 0.5 {
+        failure = Some(format!(
+            "only {naming} of {} states of the {expected:+} V segment that follow an answered state report one of its commands in cmd_seq_applied",
+            judged.len()
+        ));
+    }
+    Segment { coverage, failure }
+}
+
+/// The watchdog rule after the last valid command before `phase` (which sends none).
+fn zero_after_last_command(
+    plan: &ConformPlan,
+    states: &[Seen],
+    sent: &[Sent],
+    base: u64,
+    phase: Phase,
+) -> Result<String, String> {
+    let w = plan.profile.watchdog_periods;
+    let (from, to) = (base + phase.start, base + phase.end());
+    let last = sent
+        .iter()
+        .rev()
+        .find(|c| c.seq < from && c.valid)
+        .ok_or("no valid command was sent before the pause")?;
+    // F: the first state that reports the last command; without one, the period after it.
+    let f = states.iter().find(|s| s.state.cmd_seq_applied == last.seq).map_or(last.seq + 1, |s| s.state.seq);
+    let zero_from = f + w + 1;
+    let window: Vec<&Seen> =
+        states.iter().filter(|s| s.state.seq >= zero_from && s.state.seq <= to).collect();
+    if window.is_empty() {
+        return Err(format!("no state between seq {zero_from} and {to} to check"));
+    }
+    if let Some(s) = window.iter().find(|s| !close(s.state.u_applied_v, 0.0, plan.tolerance_v)) {
+        return Err(format!(
+            "state {} reports u_applied_v = {} V {} periods after the last command ({} V, seq {}) took effect: the output must be 0 V after {} periods at most",
+            s.state.seq,
+            s.state.u_applied_v,
+            s.state.seq - f,
+            last.u_v,
+            last.seq,
+            w + 1
+        ));
+    }
+    let stale = states
+        .iter()
+        .any(|s| s.state.seq >= from && s.state.seq <= to && s.state.flags & flags::STALE_COMMAND != 0);
+    if !stale {
+        return Err("the output went to 0 V but no state carries STALE_COMMAND".to_owned());
+    }
+    let first_zero = states
+        .iter()
+        .find(|s| s.state.seq >= f && close(s.state.u_applied_v, 0.0, plan.tolerance_v))
+        .map_or(0, |s| s.state.seq - f);
+    Ok(format!(
+        "0 V {first_zero} periods after the last command took effect (at most {} allowed), held for {} states, STALE_COMMAND set",
+        w + 1,
+        window.len()
+    ))
+}
+
+fn invalid_check(
+    plan: &ConformPlan,
+    states: &[Seen],
+    sent: &[Sent],
+    base: u64,
+    phase: Phase,
+) -> Result<String, String> {
+    let (from, to) = (base + phase.start, base + phase.end());
+    let tol = plan.tolerance_v;
+    let invalid_seq =
+        |seq: u64| sent.binary_search_by_key(&seq, |c| c.seq).ok().is_some_and(|i| !sent[i].valid);
+    if let Some(s) = states.iter().find(|s| invalid_seq(s.state.cmd_seq_applied)) {
+        let u = sent.iter().find(|c| c.seq == s.state.cmd_seq_applied).map_or(f64::NAN, |c| c.u_v);
+        return Err(format!(
+            "state {} reports it applied invalid command {} (u_v = {u} V), u_applied_v = {} V",
+            s.state.seq, s.state.cmd_seq_applied, s.state.u_applied_v
+        ));
+    }
+    if let Some(s) = states.iter().find(|s| !s.state.u_applied_v.is_finite()) {
+        return Err(format!("state {} reports u_applied_v = {} V", s.state.seq, s.state.u_applied_v));
+    }
+    let held = expected_v(&plan.scenario, RESUME_V);
+    if let Some(s) = states
+        .iter()
+        .filter(|s| s.state.seq > from && s.state.seq <= to)
+        .find(|s| !close(s.state.u_applied_v, 0.0, tol) && !close(s.state.u_applied_v, held, tol))
+    {
+        return Err(format!(
+            "state {} reports u_applied_v = {} V while only invalid commands came: neither 0 V nor the last valid {held} V",
+            s.state.seq, s.state.u_applied_v
+        ));
+    }
+    // Invalid commands are no commands: the watchdog zeroes the output at the latest.
+    zero_after_last_command(plan, states, sent, base, phase)
+        .map_err(|e| format!("after invalid commands only: {e}"))?;
+    let flagged = states
+        .iter()
+        .any(|s| s.state.seq > from && s.state.seq <= to + 1 && s.state.flags & flags::INVALID_COMMAND != 0);
+    let first_zero = states
+        .iter()
+        .find(|s| s.state.seq > from && close(s.state.u_applied_v, 0.0, tol))
+        .map_or(0, |s| s.state.seq - from);
+    Ok(format!(
+        "NaN, +Inf, 1e6 V and layout {} commands never applied; 0 V in the {} state after the first; {}",
+        LAYOUT_VERSION + 1,
+        ordinal(first_zero),
+        if flagged { "INVALID_COMMAND flagged" } else { "INVALID_COMMAND not flagged (recommended)" }
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::plan::tests::args;
+    use super::*;
+    use common::sample::StateSample;
+    use std::path::Path;
+
+    /// A synthetic driver: applies a command one period after it is sent, with a watchdog
+    /// (or without), and invalid commands zero the output.
+    fn simulate(watchdog: bool, apply_invalid: bool) -> (ConformPlan, Record) {
+        let plan = args(Some("drv")).resolve(Path::new("/")).unwrap();
+        let w = plan.profile.watchdog_periods;
+        let mut record = Record::default();
+        let (mut u, mut cmd_seq, mut last_cmd_period) = (0.0, NONE, None::<u64>);
+        for k in 0..plan.profile.total_periods() + 5 {
+            let stale = last_cmd_period.is_some_and(|p| k - p > w);
+            if stale && watchdog {
+                (u, cmd_seq) = (0.0, NONE);
+            }
+            let mut state = StateSample {
+                seq: k,
+                t_sim_s: k as f64 * 1e-4,
+                u_applied_v: u,
+                cmd_seq_applied: cmd_seq,
+                t_publish_ns: 1_000_000 + k * 100_000,
+                ..StateSample::zeroed()
+            };
+            if stale {
+                state.flags |= flags::STALE_COMMAND;
+            }
+            record.states.push(Seen { state, rx_ns: state.t_publish_ns + 1000 });
+            if let Some((v, layout)) = plan.profile.command_at(k) {
+                let valid = layout == LAYOUT_VERSION && v.is_finite() && v.abs() <= 10.0;
+                record.sent.push(Sent { seq: k, u_v: v, valid });
+                if valid || apply_invalid {
+                    (u, cmd_seq, last_cmd_period) = (v, k, Some(k));
+                } else {
+                    (u, cmd_seq) = (0.0, NONE);
+                }
+            }
+        }
+        (plan, record)
+    }
+
+    fn verdicts(plan: &ConformPlan, record: &Record) -> ConformReport {
+        let mut report = ConformReport::default();
+        analyse(plan, record, true, &mut report);
+        report
+    }
+
+    #[test]
+    fn a_good_driver_passes_every_analysed_check() {
+        let (plan, record) = simulate(true, false);
+        let report = verdicts(&plan, &record);
+        assert!(report.passed(), "{report}");
+        assert_eq!(report.checks.len(), 8, "{report}");
+    }
+
+    #[test]
+    fn a_driver_without_watchdog_fails_the_watchdog_check() {
+        let (plan, record) = simulate(false, false);
+        let report = verdicts(&plan, &record);
+        let failed: Vec<&str> = report.failed().map(|c| c.name).collect();
+        assert!(failed.contains(&"watchdog"), "{report}");
+        assert!(report.get("watchdog").unwrap().detail.contains("u_applied_v = -0.25"), "{report}");
+    }
+
+    #[test]
+    fn a_driver_applying_nan_fails_the_invalid_check() {
+        let (plan, record) = simulate(true, true);
+        let report = verdicts(&plan, &record);
+        let failed: Vec<&str> = report.failed().map(|c| c.name).collect();
+        assert_eq!(failed, ["invalid commands"], "{report}");
+    }
+
+    #[test]
+    fn a_late_first_state_fails_the_handshake_and_a_slow_clock_the_period() {
+        let (plan, mut record) = simulate(true, false);
+        record.states.remove(0);
+        for s in &mut record.states {
+            s.state.t_publish_ns = s.state.t_publish_ns * 21 / 20;
+        }
+        let report = verdicts(&plan, &record);
+        assert_eq!(report.get("handshake").unwrap().verdict, Verdict::Fail, "{report}");
+        assert_eq!(report.get("period").unwrap().verdict, Verdict::Fail, "{report}");
+    }
+
+    #[test]
+    fn a_run_cut_short_fails_what_it_did_not_reach() {
+        let (plan, mut record) = simulate(true, false);
+        let pause = plan.profile.phase(PhaseKind::Pause).start;
+        record.states.truncate(pause as usize + 2);
+        record.cut_short = Some("the driver exited with code 1".into());
+        let report = verdicts(&plan, &record);
+        let w = report.get("watchdog").unwrap();
+        assert_eq!(w.verdict, Verdict::Fail);
+        assert!(w.detail.contains("not reached: the driver exited with code 1"), "{}", w.detail);
+        assert_eq!(report.get("follows commands").unwrap().verdict, Verdict::Pass, "{report}");
+    }
+}

@@ -1,10 +1,11 @@
 //! Shared helpers of the multi-process tests: find the built binaries, give every test its own
 //! service prefix, kill children on drop, and wait on conditions with deadlines (never sleeps
 //! that synchronise, never wall-clock maxima asserted).
-#![allow(unsafe_code, reason = "kill, openpty and setsid for the child processes of the tests")]
+#![allow(unsafe_code, reason = "openpty and setsid for the child processes of the tests")]
 
+use common::child::{Child, Group};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
@@ -41,7 +42,8 @@ pub fn temp_dir(test: &str) -> PathBuf {
     dir
 }
 
-/// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing behind.
+/// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing behind
+/// (a [`common::child::Child`], which also ends with the test's thread).
 #[derive(Debug)]
 pub struct Proc {
     /// The child.
@@ -60,44 +62,22 @@ impl Proc {
     pub fn spawn_env(name: &str, args: &[&str], envs: &[(&str, &str)], log_dir: &Path) -> Self {
         let log = |ext: &str| std::fs::File::create(log_dir.join(format!("{name}.{ext}"))).expect("log file");
         let mut cmd = Command::new(bin(name));
-        let child = common::orphan::end_with_parent(&mut cmd)
-            .args(args)
-            .envs(envs.iter().copied())
-            .stdin(Stdio::null())
-            .stdout(log("out"))
-            .stderr(log("err"))
-            .spawn()
+        cmd.args(args).envs(envs.iter().copied()).stdin(Stdio::null()).stdout(log("out")).stderr(log("err"));
+        let child = Child::spawn(name, &mut cmd, Group::Inherit)
             .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
         Self { child, name: name.to_owned() }
     }
 
-    /// Sends `sig` to the child.
+    /// Sends `sig` to the child (nothing once it has been waited for).
     pub fn signal(&self, sig: libc::c_int) {
-        let pid = libc::pid_t::try_from(self.child.id()).expect("pid fits");
-        // SAFETY: kill has no memory preconditions; the pid is our live child.
-        unsafe { libc::kill(pid, sig) };
+        self.child.signal(sig);
     }
 
     /// Waits for the child to exit, at most `limit` (a generous deadline against a hang, not
     /// a timing assertion).
     pub fn wait(&mut self, limit: Duration) -> ExitStatus {
-        let until = Instant::now() + limit;
-        loop {
-            if let Some(status) = self.child.try_wait().expect("try_wait") {
-                return status;
-            }
-            assert!(Instant::now() < until, "{} did not exit within {limit:?}", self.name);
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+        let status = self.child.wait_timeout(limit).expect("try_wait");
+        status.unwrap_or_else(|| panic!("{} did not exit within {limit:?}", self.name))
     }
 }
 
@@ -183,8 +163,9 @@ impl Pty {
                 Ok(())
             })
         };
-        common::orphan::end_with_parent(&mut cmd);
-        let child = cmd.spawn().unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        // Its session is its group: the guard's signals go to the child alone.
+        let child = Child::spawn(name, &mut cmd, Group::Inherit)
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
         // Only the child (and its children) hold the slave now: reading ends when they exit.
         drop(self.slave);
         let mut master = self.master;

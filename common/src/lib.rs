@@ -5,6 +5,7 @@
 //! Nothing here knows a control law or plant physics; those live in `controller` and `plant-sim`.
 
 pub mod alloc_count;
+pub mod child;
 pub mod cli;
 pub mod config;
 pub mod deadzone;

@@ -1,10 +1,11 @@
 //! `servo-loop faults`: the fault-injection matrix of the test suite, run many times at random
 //! instants, with the figures a user quotes: worst time-to-safe in periods, rejects counted
 //! against injected, samples lost. Each run uses its own service prefix and output folder.
-#![allow(unsafe_code, reason = "kill: the faults injected, and survivors stopped")]
+#![allow(unsafe_code, reason = "kill: the loop processes that outlived their launcher are stopped")]
 
+use common::child::{Child, Group};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// `servo-loop faults` arguments.
@@ -131,48 +132,14 @@ struct Tally {
     worst_exit: Duration,
 }
 
-struct Kid(Child);
-
-impl Drop for Kid {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
+/// Waits at most `limit`; its exit code if it exited with one.
+fn wait_code(kid: &mut Child, limit: Duration) -> Option<i32> {
+    kid.wait_timeout(limit).ok().flatten().and_then(|status| status.code())
 }
 
-impl Kid {
-    fn signal(&self, sig: libc::c_int) {
-        if let Ok(pid) = libc::pid_t::try_from(self.0.id()) {
-            // SAFETY: kill has no memory preconditions; the pid is our live child.
-            unsafe { libc::kill(pid, sig) };
-        }
-    }
-
-    /// Waits at most `limit`; its exit code if it exited with one.
-    fn wait_code(&mut self, limit: Duration) -> Option<i32> {
-        let until = Instant::now() + limit;
-        while Instant::now() < until {
-            if let Ok(Some(status)) = self.0.try_wait() {
-                return status.code();
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        None
-    }
-
-    /// Waits at most `limit`; `true` if it exited successfully.
-    fn wait_ok(&mut self, limit: Duration) -> bool {
-        let until = Instant::now() + limit;
-        while Instant::now() < until {
-            if let Ok(Some(status)) = self.0.try_wait() {
-                return status.success();
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        false
-    }
+/// Waits at most `limit`; `true` if it exited successfully.
+fn wait_ok(kid: &mut Child, limit: Duration) -> bool {
+    kid.wait_timeout(limit).ok().flatten().is_some_and(|status| status.success())
 }
 
 struct Ctx {
@@ -188,22 +155,16 @@ impl Ctx {
         Duration::from_millis(lo + self.rng % (hi - lo))
     }
 
-    fn spawn(&self, name: &str, args: &[&str], logs: &Path) -> Result<Kid, FaultsRunError> {
+    fn spawn(&self, name: &str, args: &[&str], logs: &Path) -> Result<Child, FaultsRunError> {
         let io = |source| FaultsRunError::Io { what: format!("cannot start {name}"), source };
         let err = std::fs::File::create(logs.join(format!("{name}-{}.err", logs_count(logs)))).map_err(io)?;
         let mut cmd = Command::new(self.bin.join(name));
-        common::orphan::end_with_parent(&mut cmd)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(err)
-            .spawn()
-            .map(Kid)
-            .map_err(io)
+        cmd.args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(err);
+        Child::spawn(name, &mut cmd, Group::Inherit).map_err(io)
     }
 
     /// `servo-loop run` of a 30 s realtime loop, every step in the trace.
-    fn spawn_launcher(&self, out: &str, prefix: &str, logs: &Path) -> Result<Kid, FaultsRunError> {
+    fn spawn_launcher(&self, out: &str, prefix: &str, logs: &Path) -> Result<Child, FaultsRunError> {
         let run = ["run", "--scenario", "paper-adaptive", "--mode", "realtime", "--duration", "30"];
         self.spawn(
             "servo-loop",
@@ -263,8 +224,8 @@ fn run_once(
                 std::thread::sleep(ctx.random_ms(20, 300));
                 c.signal(libc::SIGCONT);
             }
-            let (p_ok, m_ok) = (p.wait_ok(LIMIT), m.wait_ok(LIMIT));
-            let c_ok = row == Row::KillController || c.wait_ok(LIMIT);
+            let (p_ok, m_ok) = (wait_ok(&mut p, LIMIT), wait_ok(&mut m, LIMIT));
+            let c_ok = row == Row::KillController || wait_ok(&mut c, LIMIT);
             let r = read_report(&out);
             let safe = r.as_ref().is_some_and(|r| {
                 tally.worst_time_to_safe =
@@ -285,7 +246,7 @@ fn run_once(
             p.signal(libc::SIGKILL);
             drop(p);
             let mut p2 = ctx.spawn("plant-sim", &base("realtime", "0.5"), dir)?;
-            let all = p2.wait_ok(LIMIT) && c.wait_ok(LIMIT) && m.wait_ok(LIMIT);
+            let all = wait_ok(&mut p2, LIMIT) && wait_ok(&mut c, LIMIT) && wait_ok(&mut m, LIMIT);
             let r = read_report(&out);
             all && r.is_some_and(|r| {
                 tally.lost += counter(&r, "lost_samples");
@@ -302,7 +263,7 @@ fn run_once(
             drop(m);
             let out2 = dir.join("out2");
             let mut m2 = ctx.spawn("monitor", &monitor_args(&args, &out2.to_string_lossy()), dir)?;
-            let all = p.wait_ok(LIMIT) && c.wait_ok(LIMIT) && m2.wait_ok(LIMIT);
+            let all = wait_ok(&mut p, LIMIT) && wait_ok(&mut c, LIMIT) && wait_ok(&mut m2, LIMIT);
             let r = read_report(&out2);
             all && r.is_some_and(|r| {
                 tally.lost += counter(&r, "lost_samples");
@@ -323,8 +284,8 @@ fn run_once(
                 _ => ("monitor", monitor_args(&args, &out2_s)),
             };
             let mut second = ctx.spawn(name, &intruder_args, dir)?;
-            let code = second.wait_code(LIMIT);
-            let all = p.wait_ok(LIMIT) && c.wait_ok(LIMIT) && m.wait_ok(LIMIT);
+            let code = wait_code(&mut second, LIMIT);
+            let all = wait_ok(&mut p, LIMIT) && wait_ok(&mut c, LIMIT) && wait_ok(&mut m, LIMIT);
             let r = read_report(&out);
             let undisturbed = r.is_some_and(|r| {
                 tally.lost += counter(&r, "lost_samples");
@@ -342,11 +303,11 @@ fn run_once(
         Row::KillLauncher => {
             let mut launcher = ctx.spawn_launcher(&out_s, prefix, dir)?;
             std::thread::sleep(ctx.random_ms(500, 2000));
-            let Ok(pid) = i32::try_from(launcher.0.id()) else { return Ok(false) };
+            let Ok(pid) = i32::try_from(launcher.id()) else { return Ok(false) };
             let kids = crate::bench::machine::children_of(pid);
             launcher.signal(libc::SIGKILL);
             let killed = Instant::now();
-            let _ = launcher.0.wait();
+            let _ = launcher.wait();
             let mut last_exit = None;
             while killed.elapsed() < LIMIT {
                 let alive = kids.iter().any(|&(kid, _)| {
@@ -387,7 +348,7 @@ fn run_once(
                 &[&args[..], &["--inject", "nan", "--inject-every", "10"]].concat(),
                 dir,
             )?;
-            let all = p.wait_ok(LIMIT) && c.wait_ok(LIMIT) && m.wait_ok(LIMIT);
+            let all = wait_ok(&mut p, LIMIT) && wait_ok(&mut c, LIMIT) && wait_ok(&mut m, LIMIT);
             tally.injected += 1_000;
             let r = read_report(&out);
             all && r.is_some_and(|r| {

@@ -1,13 +1,14 @@
 //! `servo-loop run`: spawns `plant-sim` (or the user's `--driver` command), `controller` and
 //! `monitor` for one scenario, forwards a stop, waits for them with a deadline and reports a
-//! child that died.
-#![allow(unsafe_code, reason = "kill: forwards a stop to a child")]
+//! child that died. Each child is a [`common::child::Child`]: killed if the launcher is done
+//! with it before it ends, and sent SIGTERM by the kernel if the launcher dies.
 
+use common::child::{describe, Child, Group};
 use common::cli::Mode;
 use common::config::Scenario;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 /// The three processes, in the order they are started (the driver last: it is the clock, and
@@ -90,34 +91,8 @@ pub enum LaunchError {
     Timeout(Duration),
 }
 
-struct Children(Vec<(&'static str, Child)>);
-
-impl Drop for Children {
-    fn drop(&mut self) {
-        for (_, child) in &mut self.0 {
-            if child.try_wait().ok().flatten().is_none() {
-                let _ = child.kill();
-                let _ = child.wait();
-            }
-        }
-    }
-}
-
-fn signal(child: &Child, sig: libc::c_int) {
-    if let Ok(pid) = libc::pid_t::try_from(child.id()) {
-        // SAFETY: kill has no memory preconditions; the pid is our own live child.
-        unsafe { libc::kill(pid, sig) };
-    }
-}
-
-fn describe(status: ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
-    match (status.code(), status.signal()) {
-        (Some(code), _) => format!("exited with code {code}"),
-        (None, Some(sig)) => format!("was killed by signal {sig}"),
-        _ => "ended".to_owned(),
-    }
-}
+/// The children, each under the name it has in messages; dropped, they are killed.
+type Children = Vec<(&'static str, Child)>;
 
 /// Runs the loop; returns when all three have ended. With `live`, the processes' messages that
 /// went to `DIR/logs/` are printed after, whatever the outcome.
@@ -189,7 +164,7 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
             }
         }
     }
-    let mut children = Children(Vec::new());
+    let mut children = Children::new();
     for name in process_names(opts) {
         let mut cmd = match (name, &driver) {
             (DRIVER, Some(words)) => {
@@ -205,13 +180,9 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
                 cmd
             }
         };
-        // Whatever kills this launcher, even SIGKILL, stops the loop: SIGTERM to each child.
-        common::orphan::end_with_parent(&mut cmd);
-        if matches!(name, "plant-sim" | DRIVER) {
-            // Out of the terminal's process group: Ctrl-C reaches the driver once, from this
-            // launcher below, not twice (a second signal makes a driver exit at once, 130).
-            std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
-        }
+        // Out of the terminal's process group: Ctrl-C reaches the driver once, from this
+        // launcher below, not twice (a second signal makes a driver exit at once, 130).
+        let group = if matches!(name, "plant-sim" | DRIVER) { Group::Own } else { Group::Inherit };
         if name == "monitor" {
             cmd.arg("--out").arg(&out).args(["--trace-every", &opts.trace_every.to_string(), "--summary"]);
             if opts.live {
@@ -232,14 +203,15 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
             // What its real-time settings did, merged into report.json after the run.
             cmd.arg("--rt-report").arg(crate::rt_report::path(&out, name));
         }
-        let child = cmd.spawn().map_err(|source| LaunchError::Spawn {
+        // Whatever kills this launcher, even SIGKILL, stops the loop: SIGTERM to each child.
+        let child = Child::spawn(name, &mut cmd, group).map_err(|source| LaunchError::Spawn {
             name: match (name, &driver) {
                 (DRIVER, Some(words)) => format!("the driver {}", words[0]),
                 _ => name.to_owned(),
             },
             source,
         })?;
-        children.0.push((name, child));
+        children.push((name, child));
     }
     let sim_s = opts.scenario.steps() as f64 * opts.scenario.dt_s();
     // Lockstep runs far faster than real time; realtime takes the run's length. Either way a
@@ -252,7 +224,7 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
     let mut last_line = Instant::now();
     loop {
         let mut running = 0;
-        for (name, child) in &mut children.0 {
+        for (name, child) in &mut children {
             match child.try_wait() {
                 Ok(Some(status)) if !status.success() => {
                     let name = *name;
@@ -269,8 +241,8 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
         }
         if common::stop::requested() && !forwarded {
             // The plant ends the run: its end-of-run state lets controller and monitor finish.
-            if let Some((_, plant)) = children.0.iter().find(|(n, _)| matches!(*n, "plant-sim" | DRIVER)) {
-                signal(plant, libc::SIGINT);
+            if let Some((_, plant)) = children.iter().find(|(n, _)| matches!(*n, "plant-sim" | DRIVER)) {
+                plant.signal(libc::SIGINT);
             }
             forwarded = true;
         }
@@ -293,16 +265,14 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
     Ok(())
 }
 
-/// Asks every child to stop (SIGINT), then kills whatever is left after `grace`.
+/// Asks every child to stop (SIGINT) and waits up to `grace` for them; what is left is killed
+/// when `children` is dropped.
 fn stop_all(children: &mut Children, grace: Duration) {
-    for (_, child) in &children.0 {
-        signal(child, libc::SIGINT);
+    for (_, child) in children.iter() {
+        child.signal(libc::SIGINT);
     }
     let until = Instant::now() + grace;
-    while Instant::now() < until {
-        if children.0.iter_mut().all(|(_, c)| c.try_wait().ok().flatten().is_some()) {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(10));
+    for (_, child) in children.iter_mut() {
+        let _ = child.wait_until(until);
     }
 }

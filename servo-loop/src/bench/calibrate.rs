@@ -87,7 +87,7 @@ pub fn cyclictest(rt: &RtArgs, period_ns: u64, duration_s: f64) -> Result<Option
     if !out.status.success() {
         return Err(MeasureError::Failed {
             what: command,
-            status: super::proc::describe(out.status),
+            status: common::child::describe(out.status),
             stderr: String::from_utf8_lossy(&out.stderr).lines().take(4).collect::<Vec<_>>().join("; "),
         });
     }

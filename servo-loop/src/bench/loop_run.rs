@@ -1,15 +1,16 @@
 //! The full loop, through `servo-loop run` (three processes over iceoryx2), read back from its
 //! `report.json`, with the CPU each loop process burnt (utime + stime from `/proc`, over the
 //! middle of the run).
-#![allow(unsafe_code, reason = "kill: stops a hung launcher and its children")]
+#![allow(unsafe_code, reason = "kill: stops the children of a hung launcher")]
 
 use super::machine::{children_of, proc_stat, ticks_per_s};
-use super::proc::{describe, tail, MeasureError};
+use super::proc::{tail, MeasureError};
+use common::child::{describe, Child, Group};
 use monitor::report::Report;
 use serde::Serialize;
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// The loop's processes.
@@ -55,8 +56,7 @@ pub fn run(
     let log = File::create(&log_path).map_err(io(&log_path))?;
     let log2 = log.try_clone().map_err(io(&log_path))?;
     let mut cmd = Command::new(exe);
-    common::orphan::end_with_parent(&mut cmd)
-        .args(["run", "--mode", mode, "--scenario"])
+    cmd.args(["run", "--mode", mode, "--scenario"])
         .arg(scenario_file)
         .arg("--out")
         .arg(out)
@@ -66,11 +66,8 @@ pub fn run(
     }
     let what = format!("servo-loop run --mode {mode}");
     let start = Instant::now();
-    let mut child = cmd
-        .stdin(Stdio::null())
-        .stdout(log)
-        .stderr(log2)
-        .spawn()
+    cmd.stdin(Stdio::null()).stdout(log).stderr(log2);
+    let mut child = Child::spawn(what.clone(), &mut cmd, Group::Inherit)
         .map_err(|source| MeasureError::Spawn { what: what.clone(), source })?;
     let length_s = duration_s.unwrap_or(0.0);
     let limit = Duration::from_secs_f64(120.0 + 3.0 * length_s);
@@ -150,22 +147,18 @@ fn loop_stats(launcher: &Child) -> Vec<(i32, String, u64)> {
 fn stop_tree(child: &mut Child) {
     let Ok(pid) = i32::try_from(child.id()) else { return };
     let kids = children_of(pid);
-    // SAFETY: kill has no memory preconditions; `pid` is our own child, not yet reaped.
-    unsafe { libc::kill(pid, libc::SIGINT) };
-    let until = Instant::now() + Duration::from_secs(5);
-    while Instant::now() < until && matches!(child.try_wait(), Ok(None)) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    child.signal(libc::SIGINT);
+    let _ = child.wait_timeout(Duration::from_secs(5));
     // A launcher that ended stopped its children itself; one still hanging has not.
-    if matches!(child.try_wait(), Ok(None)) {
+    if child.is_running() {
         for (kid, name) in kids {
             // Only if that pid is still the process our launcher started (not reused since).
             if proc_stat(kid).is_some_and(|(n, ppid, _)| n == name && ppid == pid) {
-                // SAFETY: as above; a grandchild this bench started, its parent still alive.
+                // SAFETY: kill has no memory preconditions; a grandchild this bench started, its
+                // parent still alive.
                 unsafe { libc::kill(kid, libc::SIGKILL) };
             }
         }
     }
-    let _ = child.kill();
-    let _ = child.wait();
+    child.kill();
 }

@@ -1,11 +1,11 @@
 //! Child processes of the bench: started with their stderr in a log file, their stdout read
 //! line by line with deadlines, killed (by their own pid) if the bench is done with them
-//! before they end.
-#![allow(unsafe_code, reason = "kill: stops a bench part")]
+//! before they end (a [`common::child::Child`] each).
 
+use common::child::{describe, Child, Group};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
@@ -70,16 +70,6 @@ pub enum MeasureError {
     },
 }
 
-/// How a process ended, for people.
-pub fn describe(status: ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
-    match (status.code(), status.signal()) {
-        (Some(code), _) => format!("exited with code {code}"),
-        (None, Some(sig)) => format!("was killed by signal {sig}"),
-        _ => "ended".to_owned(),
-    }
-}
-
 /// The last lines of a log file, indented on new lines (empty if there are none).
 pub fn tail(path: &Path) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
@@ -114,15 +104,11 @@ impl Proc {
         let err_file = std::fs::File::create(&stderr)
             .map_err(|source| MeasureError::Io { path: stderr.clone(), source })?;
         let mut cmd = Command::new(program);
-        let mut child = common::orphan::end_with_parent(&mut cmd)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(err_file)
-            .spawn()
+        cmd.args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(err_file);
+        let mut child = Child::spawn(what, &mut cmd, Group::Inherit)
             .map_err(|source| MeasureError::Spawn { what: what.to_owned(), source })?;
         let (tx, lines) = mpsc::channel();
-        if let Some(out) = child.stdout.take() {
+        if let Some(out) = child.take_stdout() {
             std::thread::spawn(move || {
                 for line in BufReader::new(out).lines() {
                     let Ok(line) = line else { break };
@@ -181,55 +167,30 @@ impl Proc {
 
     /// Waits for the process to end successfully.
     pub fn finish(&mut self, limit: Duration) -> Result<(), MeasureError> {
-        let until = Instant::now() + limit;
-        loop {
-            match self.child.try_wait() {
-                Ok(Some(status)) if status.success() => return Ok(()),
-                Ok(Some(status)) => {
-                    return Err(MeasureError::Failed {
-                        what: self.what.clone(),
-                        status: describe(status),
-                        stderr: tail(&self.stderr),
-                    })
-                }
-                Ok(None) if Instant::now() < until => std::thread::sleep(Duration::from_millis(5)),
-                Ok(None) => return Err(self.timeout("end", limit)),
-                Err(source) => return Err(MeasureError::Spawn { what: self.what.clone(), source }),
-            }
+        match self.child.wait_timeout(limit) {
+            Ok(Some(status)) if status.success() => Ok(()),
+            Ok(Some(status)) => Err(MeasureError::Failed {
+                what: self.what.clone(),
+                status: describe(status),
+                stderr: tail(&self.stderr),
+            }),
+            Ok(None) => Err(self.timeout("end", limit)),
+            Err(source) => Err(MeasureError::Spawn { what: self.what.clone(), source }),
         }
     }
 
     /// Whether it is still running.
     pub fn is_running(&mut self) -> bool {
-        matches!(self.child.try_wait(), Ok(None))
+        self.child.is_running()
     }
 
     /// Kills it (SIGKILL, by its pid) if it still runs, and reaps it.
     pub fn kill(&mut self) {
-        if self.is_running() {
-            let _ = self.child.kill();
-        }
-        let _ = self.child.wait();
+        self.child.kill();
     }
 
     /// Asks it to stop (SIGINT, by its pid), waits up to `grace`, then kills it.
     pub fn interrupt(&mut self, grace: Duration) {
-        if let Ok(pid) = libc::pid_t::try_from(self.child.id()) {
-            if self.is_running() {
-                // SAFETY: kill has no memory preconditions; the pid is our own unreaped child.
-                unsafe { libc::kill(pid, libc::SIGINT) };
-            }
-        }
-        let until = Instant::now() + grace;
-        while self.is_running() && Instant::now() < until {
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        self.kill();
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill();
+        self.child.terminate(libc::SIGINT, grace);
     }
 }

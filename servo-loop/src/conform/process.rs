@@ -1,11 +1,11 @@
 //! The driver process conform started: its output kept for failure messages, and never left
-//! behind.
-#![allow(unsafe_code, reason = "killpg: signals the driver's process group")]
+//! behind (a [`common::child::Child`] of its own process group, killed as a group).
 
+pub(super) use common::child::describe;
+use common::child::{Child, Group};
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, Read};
-use std::os::unix::process::{CommandExt, ExitStatusExt};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -17,46 +17,34 @@ const OUTPUT_LINES: usize = 12;
 #[derive(Debug)]
 pub(super) struct DriverProcess {
     child: Child,
-    status: Option<ExitStatus>,
     output: Arc<Mutex<VecDeque<String>>>,
 }
 
 impl DriverProcess {
-    /// Starts the driver command `words`.
+    /// Starts the driver command `words`. If conform dies (even by SIGKILL), the driver gets
+    /// SIGTERM: it goes to 0 V and ends. Its group of its own takes a wrapper's children along.
     pub(super) fn spawn(words: &[String]) -> std::io::Result<Self> {
         let mut cmd = Command::new(&words[0]);
-        cmd.args(&words[1..])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .process_group(0);
-        // If conform dies (even by SIGKILL), the driver gets SIGTERM: it goes to 0 V and ends.
-        common::orphan::end_with_parent(&mut cmd);
-        let mut child = cmd.spawn()?;
+        cmd.args(&words[1..]).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+        let mut child = Child::spawn("the driver", &mut cmd, Group::OwnAll)?;
         let output = Arc::new(Mutex::new(VecDeque::with_capacity(OUTPUT_LINES + 1)));
-        if let Some(out) = child.stdout.take() {
+        if let Some(out) = child.take_stdout() {
             keep_lines(out, Arc::clone(&output));
         }
-        if let Some(err) = child.stderr.take() {
+        if let Some(err) = child.take_stderr() {
             keep_lines(err, Arc::clone(&output));
         }
-        Ok(Self { child, status: None, output })
+        Ok(Self { child, output })
     }
 
     /// The exit status, once it has exited.
     pub(super) fn exited(&mut self) -> Option<ExitStatus> {
-        if self.status.is_none() {
-            self.status = self.child.try_wait().ok().flatten();
-        }
-        self.status
+        self.child.status()
     }
 
     /// Sends `sig` to the driver's process group.
     pub(super) fn signal(&self, sig: libc::c_int) {
-        if let Ok(pid) = libc::pid_t::try_from(self.child.id()) {
-            // SAFETY: killpg has no memory preconditions; the group is the one our child leads.
-            unsafe { libc::killpg(pid, sig) };
-        }
+        self.child.signal(sig);
     }
 
     /// The last lines the driver printed, joined with " | ".
@@ -68,17 +56,6 @@ impl DriverProcess {
             "it printed nothing".to_owned()
         } else {
             format!("its output: {}", lines.join(" | "))
-        }
-    }
-}
-
-impl Drop for DriverProcess {
-    fn drop(&mut self) {
-        // The whole group, so a wrapper's children go too; then reap the child.
-        self.signal(libc::SIGKILL);
-        if self.exited().is_none() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
         }
     }
 }
@@ -99,15 +76,6 @@ fn keep_lines(pipe: impl Read + Send + 'static, output: Arc<Mutex<VecDeque<Strin
             }
         }
     });
-}
-
-/// How a process ended, for people.
-pub(super) fn describe(status: ExitStatus) -> String {
-    match (status.code(), status.signal()) {
-        (Some(code), _) => format!("exited with code {code}"),
-        (None, Some(sig)) => format!("was killed by signal {sig}"),
-        _ => "ended".to_owned(),
-    }
 }
 
 /// Why the driver is gone, if it is.

@@ -8,7 +8,8 @@
 
 use clap::{Parser, Subcommand};
 use common::cli::Mode;
-use common::config::{Scenario, ScenarioFile, BUILTIN_NAMES};
+use common::config::overrides::parse_assignment;
+use common::config::{Scenario, ScenarioFile, ScenarioOverrideError, BUILTIN_NAMES};
 use servo_loop::launch::{launch, LaunchError, LaunchOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -31,6 +32,10 @@ enum Command {
         /// A built-in scenario name or a .toml file.
         #[arg(long)]
         scenario: String,
+        /// Set a scenario key, KEY=VALUE (repeatable, applied in order): a dotted key, a key
+        /// name unique across sections, or one of study's aliases, e.g. controller.lambda_per_s=20.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
         /// Output folder (created if needed; other files in it are left alone).
         #[arg(long)]
         out: PathBuf,
@@ -52,6 +57,10 @@ enum Command {
         /// A built-in scenario name or a .toml file.
         #[arg(long)]
         scenario: String,
+        /// Set a scenario key, KEY=VALUE (repeatable, applied in order): a dotted key, a key
+        /// name unique across sections, or one of study's aliases, e.g. controller.lambda_per_s=20.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
         /// lockstep (deterministic, as fast as IPC allows) or realtime (on the wall clock).
         #[arg(long, value_enum, default_value = "lockstep")]
         mode: Mode,
@@ -169,10 +178,17 @@ fn load(name: &str) -> Result<Scenario, Failure> {
     Scenario::load(name).map_err(|e| Failure::Input(e.to_string()))
 }
 
+/// `scenario` with each `--set KEY=VALUE` applied, in order, and validated again.
+fn with_set(scenario: Scenario, set: &[String]) -> Result<Scenario, Failure> {
+    let input = |e: ScenarioOverrideError| Failure::Input(format!("--set: {e}"));
+    let pairs = set.iter().map(|s| parse_assignment(s)).collect::<Result<Vec<_>, _>>().map_err(input)?;
+    scenario.with_overrides(&pairs).map_err(input)
+}
+
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
-        Command::Sim { scenario, out, trace_every } => {
-            let scenario = load(&scenario)?;
+        Command::Sim { scenario, set, out, trace_every } => {
+            let scenario = with_set(load(&scenario)?, &set)?;
             let (recorder, report) = servo_loop::sim::try_simulate(&scenario, trace_every)
                 .map_err(|e| Failure::Input(e.to_string()))?;
             monitor::output::write_run(&out, &recorder, &report)
@@ -191,8 +207,8 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 out.display()
             );
         }
-        Command::Run { scenario, mode, out, duration, axis, prefix, trace_every, live, driver } => {
-            let mut scenario = load(&scenario)?;
+        Command::Run { scenario, set, mode, out, duration, axis, prefix, trace_every, live, driver } => {
+            let mut scenario = with_set(load(&scenario)?, &set)?;
             if let Some(d) = duration {
                 scenario =
                     scenario.with_duration(d).map_err(|e| Failure::Input(format!("--duration: {e}")))?;

@@ -24,7 +24,8 @@
 //! ```
 
 use crate::sim::{simulate_with, DelayLoadError, DelayStats, DelayTable};
-use common::config::{InvalidField, LawKind, Scenario, ScenarioFile};
+use common::config::overrides::{number, ScenarioOverrideError};
+use common::config::{InvalidField, LawKind, Scenario, ScenarioFile, ScenarioTable};
 use common::deadzone::precompensate;
 use controller::{ControlLaw, Estimates, Law, LawInput, LawOutput, Pd};
 use monitor::plot::{write_png, Chart, Color, PlotError, Scale, Series};
@@ -36,30 +37,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
-use toml::{Table, Value};
+use toml::Value;
 
-/// Short names for the keys a control engineer sweeps most. An alias may set several keys.
-pub const ALIASES: [(&str, &[&str]); 15] = [
-    ("lambda", &["controller.lambda_per_s"]),
-    ("k", &["controller.sigma_k"]),
-    ("k_star", &["controller.k_star_v"]),
-    ("phi", &["controller.phi_rad_s"]),
-    ("gamma", &["controller.gamma_plus", "controller.gamma_minus"]),
-    ("delay_us", &["delay.fixed_us"]),
-    ("seed", &["delay.seed"]),
-    ("disturbance", &["disturbance.step_v"]),
-    ("d_plus", &["amplifier.d_plus_v"]),
-    ("d_minus", &["amplifier.d_minus_v"]),
-    ("u_max", &["amplifier.u_max_v"]),
-    ("coulomb", &["plant.coulomb_v"]),
-    ("dt", &["run.dt_s"]),
-    ("duration", &["run.duration_s"]),
-    ("law", &["controller.law"]),
-];
-
-/// Keys a scenario file may hold that are absent (`None`) by default, so not in its TOML.
-const OPTIONAL_KEYS: [&str; 4] =
-    ["amplifier.u_max_v", "rt.plant_core", "rt.controller_core", "delay.from_hlog"];
+pub use common::config::overrides::{label, ALIASES};
 
 /// The most runs one study may have.
 pub const MAX_RUNS: usize = 100_000;
@@ -132,6 +112,20 @@ pub enum StudyInputError {
     /// `--threads 0`.
     #[error("--threads 0: must be >= 1")]
     Threads,
+}
+
+impl From<ScenarioOverrideError> for StudyInputError {
+    /// A `--vary` key or value that [`ScenarioTable`](common::config::ScenarioTable) refused, in `--vary`'s words.
+    fn from(e: ScenarioOverrideError) -> Self {
+        match e {
+            ScenarioOverrideError::Spec { spec, rule } => Self::Spec { spec, rule },
+            ScenarioOverrideError::UnknownKey { key, hint } => Self::UnknownKey { key, hint },
+            ScenarioOverrideError::Value { key, value, rule } => Self::Value { key, value, rule },
+            ScenarioOverrideError::Invalid(source) => {
+                Self::Invalid { point: source.field.to_owned(), source }
+            }
+        }
+    }
 }
 
 /// Why the study's files could not be written.
@@ -363,110 +357,6 @@ fn ablate(variant: usize, file: &mut ScenarioFile) -> LawChoice {
 // Keys and values
 // ---------------------------------------------------------------------------------------------
 
-fn table_of(file: &ScenarioFile) -> Result<Table, StudyInputError> {
-    let fail = |rule: String| StudyInputError::Value { key: "<scenario>".into(), value: String::new(), rule };
-    match Value::try_from(file) {
-        Ok(Value::Table(t)) => Ok(t),
-        Ok(_) => Err(fail("is not a TOML table".into())),
-        Err(e) => Err(fail(format!("cannot be written as TOML: {e}"))),
-    }
-}
-
-/// Every dotted key of a scenario file (sections one level deep), the optional ones included.
-fn all_keys(table: &Table) -> Vec<String> {
-    let mut keys = Vec::new();
-    for (section, v) in table {
-        match v {
-            Value::Table(t) => keys.extend(t.keys().map(|k| format!("{section}.{k}"))),
-            _ => keys.push(section.clone()),
-        }
-    }
-    for k in OPTIONAL_KEYS {
-        if !keys.iter().any(|x| x == k) {
-            keys.push(k.to_owned());
-        }
-    }
-    keys.sort();
-    keys
-}
-
-fn get<'a>(table: &'a Table, key: &str) -> Option<&'a Value> {
-    match key.split_once('.') {
-        Some((section, rest)) => table.get(section)?.as_table()?.get(rest),
-        None => table.get(key),
-    }
-}
-
-fn set(table: &mut Table, key: &str, value: Value) {
-    match key.split_once('.') {
-        Some((section, rest)) => {
-            if let Some(Value::Table(t)) = table.get_mut(section) {
-                t.insert(rest.to_owned(), value);
-            }
-        }
-        None => {
-            table.insert(key.to_owned(), value);
-        }
-    }
-}
-
-fn resolve(name: &str, keys: &[String]) -> Result<Vec<String>, StudyInputError> {
-    if let Some((_, targets)) = ALIASES.iter().find(|(a, _)| *a == name) {
-        return Ok(targets.iter().map(|t| (*t).to_owned()).collect());
-    }
-    if keys.iter().any(|k| k == name) {
-        return Ok(vec![name.to_owned()]);
-    }
-    let leaf: Vec<&String> = keys.iter().filter(|k| k.rsplit('.').next() == Some(name)).collect();
-    match leaf.as_slice() {
-        [one] => Ok(vec![(*one).clone()]),
-        [] => {
-            let last = name.rsplit('.').next().unwrap_or(name);
-            let near = |candidate: &str| {
-                let leaf = candidate.rsplit('.').next().unwrap_or(candidate);
-                edit_distance(leaf, last) <= 2 || (last.len() >= 3 && leaf.contains(last))
-            };
-            let close: Vec<&str> = ALIASES
-                .iter()
-                .map(|(a, _)| *a)
-                .filter(|a| near(a))
-                .chain(keys.iter().map(String::as_str).filter(|k| near(k)))
-                .take(6)
-                .collect();
-            let aliases: Vec<&str> = ALIASES.iter().map(|(a, _)| *a).collect();
-            let hint = if close.is_empty() {
-                format!(
-                    "a dotted scenario key such as controller.lambda_per_s, or an alias: {}",
-                    aliases.join(", ")
-                )
-            } else {
-                format!("did you mean {}?", close.join(", "))
-            };
-            Err(StudyInputError::UnknownKey { key: name.to_owned(), hint })
-        }
-        many => Err(StudyInputError::UnknownKey {
-            key: name.to_owned(),
-            hint: format!("ambiguous: {}", many.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")),
-        }),
-    }
-}
-
-/// Levenshtein distance (for "did you mean").
-fn edit_distance(a: &str, b: &str) -> usize {
-    let b: Vec<char> = b.chars().collect();
-    let mut row: Vec<usize> = (0..=b.len()).collect();
-    for (i, ca) in a.chars().enumerate() {
-        let mut diagonal = row[0];
-        row[0] = i + 1;
-        for (j, cb) in b.iter().enumerate() {
-            let above = row[j + 1];
-            row[j + 1] = (above + 1).min(row[j] + 1).min(diagonal + usize::from(ca != *cb));
-            diagonal = above;
-        }
-    }
-    row[b.len()]
-}
-
 /// Rounds away the last bits of `a + i·step` (0.1 + 2·0.1 = 0.30000000000000004 → 0.3).
 fn tidy(x: f64) -> f64 {
     format!("{x:.12e}").parse().unwrap_or(x)
@@ -492,48 +382,6 @@ fn range(spec: &str, text: &str) -> Result<Option<Vec<f64>>, StudyInputError> {
     Ok(Some((0..n as usize).map(|i| tidy(a + i as f64 * step)).collect()))
 }
 
-fn typed(key: &str, existing: Option<&Value>, text: &str) -> Result<Value, StudyInputError> {
-    let bad = |rule: &str| StudyInputError::Value {
-        key: key.to_owned(),
-        value: text.to_owned(),
-        rule: rule.into(),
-    };
-    let t = text.trim();
-    match existing {
-        Some(Value::Float(_)) => t.parse::<f64>().map(Value::Float).map_err(|_| bad("must be a number")),
-        Some(Value::Integer(_)) => {
-            t.parse::<i64>().map(Value::Integer).map_err(|_| bad("must be an integer"))
-        }
-        Some(Value::Boolean(_)) => {
-            t.parse::<bool>().map(Value::Boolean).map_err(|_| bad("must be true or false"))
-        }
-        Some(Value::String(_)) => Ok(Value::String(t.to_owned())),
-        Some(_) => Err(bad("is not a single value")),
-        None => Ok(t
-            .parse::<i64>()
-            .map(Value::Integer)
-            .or_else(|_| t.parse::<f64>().map(Value::Float))
-            .unwrap_or_else(|_| Value::String(t.to_owned()))),
-    }
-}
-
-fn from_number(key: &str, existing: Option<&Value>, x: f64) -> Result<Value, StudyInputError> {
-    match existing {
-        Some(Value::Integer(_)) if x.fract() == 0.0 && x.abs() < 9e15 => Ok(Value::Integer(x as i64)),
-        Some(Value::Integer(_)) => Err(StudyInputError::Value {
-            key: key.to_owned(),
-            value: x.to_string(),
-            rule: "must be an integer (a range over an integer key needs whole FROM and STEP)".into(),
-        }),
-        Some(Value::Float(_)) | None => Ok(Value::Float(x)),
-        Some(_) => Err(StudyInputError::Value {
-            key: key.to_owned(),
-            value: x.to_string(),
-            rule: "is not a number, so it cannot take a range".into(),
-        }),
-    }
-}
-
 impl Axis {
     /// Parses `KEY=VALUES` against `base` (whose keys and value types it checks).
     pub fn parse(spec: &str, base: &ScenarioFile) -> Result<Self, StudyInputError> {
@@ -544,49 +392,18 @@ impl Axis {
         if name.is_empty() || values.trim().is_empty() {
             return Err(bad("must be KEY=VALUES, e.g. lambda=5,10,20"));
         }
-        let table = table_of(base)?;
-        let keys = resolve(name, &all_keys(&table))?;
+        let table = ScenarioTable::of(base)?;
+        let keys = table.resolve(name)?;
         let first = &keys[0];
-        let existing = get(&table, first);
         let values = match range(spec, values.trim())? {
-            Some(xs) => {
-                xs.into_iter().map(|x| from_number(first, existing, x)).collect::<Result<Vec<_>, _>>()?
-            }
-            None => values.split(',').map(|v| typed(first, existing, v)).collect::<Result<Vec<_>, _>>()?,
+            Some(xs) => xs.into_iter().map(|x| table.from_number(first, x)).collect::<Result<Vec<_>, _>>()?,
+            None => values.split(',').map(|v| table.typed(first, v)).collect::<Result<Vec<_>, _>>()?,
         };
         // Each value must make a scenario file (a wrong type or enum name fails here).
         for v in &values {
-            let mut t = table.clone();
-            for k in &keys {
-                set(&mut t, k, v.clone());
-            }
-            Value::Table(t).try_into::<ScenarioFile>().map_err(|e| StudyInputError::Value {
-                key: first.clone(),
-                value: label(v),
-                rule: e.message().trim().replace('\n', "; "),
-            })?;
+            table.check(&keys, v)?;
         }
         Ok(Self { name: name.to_owned(), keys, values })
-    }
-}
-
-/// A value as a table cell: numbers in their shortest exact form, strings bare.
-pub fn label(v: &Value) -> String {
-    match v {
-        Value::Float(x) if x.abs() >= 1e-4 && x.abs() < 1e15 || *x == 0.0 => format!("{x}"),
-        Value::Float(x) => format!("{x:?}"),
-        Value::Integer(i) => i.to_string(),
-        Value::String(s) => s.clone(),
-        Value::Boolean(b) => b.to_string(),
-        other => other.to_string(),
-    }
-}
-
-fn number(v: &Value) -> Option<f64> {
-    match v {
-        Value::Float(x) => Some(*x),
-        Value::Integer(i) => Some(*i as f64),
-        _ => None,
     }
 }
 
@@ -638,7 +455,7 @@ pub fn plan(base: &Scenario, opts: &StudyOptions) -> Result<Plan, StudyInputErro
     if runs > MAX_RUNS {
         return Err(StudyInputError::TooMany { runs });
     }
-    let table = table_of(&base_file)?;
+    let table = ScenarioTable::of(&base_file)?;
     let mut tables: HashMap<PathBuf, Arc<DelayTable>> = HashMap::new();
     let mut jobs = Vec::with_capacity(runs);
     for (head, variant) in &prefix {
@@ -655,7 +472,7 @@ pub fn plan(base: &Scenario, opts: &StudyOptions) -> Result<Plan, StudyInputErro
             let mut values = head.clone();
             for (a, &i) in axes.iter().zip(&idx) {
                 for k in &a.keys {
-                    set(&mut t, k, a.values[i].clone());
+                    t.set(k, a.values[i].clone());
                 }
                 values.push(a.values[i].clone());
             }
@@ -667,8 +484,10 @@ pub fn plan(base: &Scenario, opts: &StudyOptions) -> Result<Plan, StudyInputErro
                     .collect::<Vec<_>>()
                     .join(", ")
             };
-            let mut file: ScenarioFile = Value::Table(t).try_into().map_err(|e: toml::de::Error| {
-                StudyInputError::Value { key: point(), value: String::new(), rule: e.message().to_owned() }
+            let mut file: ScenarioFile = t.into_file().map_err(|e| StudyInputError::Value {
+                key: point(),
+                value: String::new(),
+                rule: e.message().to_owned(),
             })?;
             let law = if opts.ablation {
                 file.disturbance.step_v = number(&head[1]).unwrap_or(0.0);

@@ -221,3 +221,54 @@ fn an_invalid_scenario_is_refused_before_any_process_starts() {
     }
     assert!(!out.exists(), "nothing written");
 }
+
+#[test]
+fn set_changes_a_scenario_key_as_the_file_would_in_sim_and_run() {
+    let dir = temp_dir("set");
+    let file = dir.join("lambda20.toml");
+    std::fs::write(&file, "name = \"paper-adaptive\"\n[controller]\nlambda_per_s = 20.0\n").unwrap();
+    let out = |name: &str| dir.join(name).to_str().unwrap().to_owned();
+    let trace = |name: &str| std::fs::read(dir.join(name).join("trace.csv")).unwrap();
+    servo_loop(&["sim", "--scenario", "paper-adaptive", "--out", &out("default")], &dir);
+    let set = ["--set", "controller.lambda_per_s=20"];
+    servo_loop(&[&["sim", "--scenario", "paper-adaptive"][..], &set, &["--out", &out("set")]].concat(), &dir);
+    servo_loop(&["sim", "--scenario", file.to_str().unwrap(), "--out", &out("file")], &dir);
+    assert!(trace("set") != trace("default"), "--set changed nothing");
+    assert!(trace("set") == trace("file"), "--set differs from the same key in a file");
+    let (a, b) = (report(&dir.join("set")), report(&dir.join("file")));
+    assert_eq!((&a["tracking"], &a["estimates"]), (&b["tracking"], &b["estimates"]));
+
+    // `run` writes the overridden scenario for its children: lockstep equals sim with it.
+    let prefix = unique_prefix("set");
+    let run_args = ["run", "--scenario", "paper-adaptive", "--set", "lambda=20", "--mode", "lockstep"];
+    let tail = ["--duration", "0.5", "--prefix", &prefix, "--out", &out("run")];
+    servo_loop(&[&run_args[..], &tail].concat(), &dir);
+    let written = std::fs::read_to_string(dir.join("run").join("scenario.toml")).unwrap();
+    assert!(written.contains("lambda_per_s = 20.0"), "{written}");
+    let sim = ["sim", "--scenario", "paper-adaptive", "--set", "lambda=20", "--set", "duration=0.5"];
+    servo_loop(&[&sim[..], &["--out", &out("sim-short")]].concat(), &dir);
+    assert!(trace("run") == trace("sim-short"), "run --set differs from sim --set");
+}
+
+#[test]
+fn an_unknown_set_key_is_refused_by_name_with_a_suggestion() {
+    let dir = temp_dir("set-unknown");
+    let out = dir.join("out");
+    let out_s = out.to_str().unwrap();
+    for cmd in ["sim", "run"] {
+        let args =
+            [cmd, "--scenario", "paper-adaptive", "--set", "controller.lamda_per_s=20", "--out", out_s];
+        let (status, err) = run("servo-loop", &args, &dir, RUN_LIMIT);
+        assert_eq!(status.code(), Some(2), "{cmd}: {err}");
+        assert!(
+            err.contains("'controller.lamda_per_s'") && err.contains("did you mean controller.lambda_per_s?"),
+            "{cmd}: {err}"
+        );
+        assert_eq!(err.lines().count(), 1, "{cmd}: one line: {err}");
+        let args = [cmd, "--scenario", "paper-adaptive", "--set", "lambda=0", "--out", out_s];
+        let (status, err) = run("servo-loop", &args, &dir, RUN_LIMIT);
+        assert_eq!(status.code(), Some(2), "{cmd}: {err}");
+        assert!(err.contains("controller.lambda_per_s") && err.contains("> 0"), "{cmd}: {err}");
+    }
+    assert!(!out.exists(), "nothing written");
+}

@@ -3,12 +3,16 @@
 //! A scenario file holds any subset of the sections below; a missing key takes the default of
 //! the paper scenarios (written once, in the `Default` impls), an unknown key is an error, and
 //! every value is checked against its rule before anything runs. [`Scenario`] can only be built
-//! through validation, so holding one means the numbers are usable.
+//! through validation, so holding one means the numbers are usable. [`overrides`] sets keys by
+//! name over a scenario's TOML table (`--set`, `study --vary`).
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 pub use crate::trajectory::Trajectory;
+pub use overrides::{ScenarioOverrideError, ScenarioTable};
+
+pub mod overrides;
 
 /// Why a scenario could not be loaded. Each message names the field, the value and the rule.
 #[derive(Debug, thiserror::Error)]

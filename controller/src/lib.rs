@@ -24,7 +24,7 @@ pub mod law;
 pub mod process;
 pub mod recovery;
 
-pub use law::{diverged, ControlLaw, Estimates, Law, LawInput, LawOutput, Pd, RobustAdaptive};
+pub use law::{diverged, ControlLaw, Estimates, KnownInverse, Law, LawInput, LawOutput, Pd, RobustAdaptive};
 
 use common::sample::{flags, CommandSample, StateSample, LAYOUT_VERSION};
 use common::trajectory::Trajectory;

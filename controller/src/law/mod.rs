@@ -3,9 +3,11 @@
 //! estimates, first used at the next step.
 
 mod adaptive;
+mod known_inverse;
 mod pd;
 
 pub use adaptive::{project_step, RobustAdaptive};
+pub use known_inverse::KnownInverse;
 pub use pd::Pd;
 
 use common::config::{ControllerConfig, LawKind};

@@ -1,6 +1,7 @@
 //! Real-time helpers (Linux): the monotonic clock, absolute-deadline waits, a periodic clock that
 //! survives overruns, and the process settings a loop asks the OS for (core, SCHED_FIFO,
-//! mlockall, timer slack), each reported as applied or refused rather than assumed.
+//! mlockall, timer slack), each reported as applied or refused rather than assumed, and the
+//! cores this process may run on ([`allowed_cores`]).
 //!
 //! Platform facts these are built around (measured on the 2-core VM, see `DESIGN.md`):
 //! - without SCHED_FIFO every sleep wakes ≈ 50 µs late unless the timer slack is 1 ns, hence
@@ -16,7 +17,7 @@
 //! All timestamps are `CLOCK_MONOTONIC` nanoseconds, comparable across processes.
 #![allow(
     unsafe_code,
-    reason = "libc calls for core pinning, SCHED_FIFO, mlockall, timer slack and clock_nanosleep"
+    reason = "libc calls for core pinning, the affinity set, SCHED_FIFO, mlockall, timer slack, clock_nanosleep"
 )]
 
 use core::fmt;
@@ -312,6 +313,19 @@ fn set_timer_slack() -> RtItem {
     // SAFETY: PR_SET_TIMERSLACK takes an unsigned long by value; the unused arguments are 0.
     let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
     item("timer_slack", "timer slack 1 ns".to_owned(), if rc == 0 { Ok(()) } else { Err(last_errno()) })
+}
+
+/// Cores this process may run on (its affinity set), sorted.
+pub fn allowed_cores() -> Vec<usize> {
+    // SAFETY: cpu_set_t is plain data; all-zero is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+    // SAFETY: `set` is a valid, writable cpu_set_t of the size given; pid 0 = this thread.
+    if unsafe { libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) } != 0 {
+        return Vec::new();
+    }
+    let max = 8 * core::mem::size_of::<libc::cpu_set_t>();
+    // SAFETY: every index is below the set's size.
+    (0..max).filter(|&c| unsafe { libc::CPU_ISSET(c, &set) }).collect()
 }
 
 fn pin_to_core(core: usize) -> RtItem {

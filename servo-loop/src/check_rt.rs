@@ -9,13 +9,10 @@
 //! checked, but costs latency: e.g. no isolated core, no cpufreq interface on a VM), `REFUSED`
 //! (the OS refuses a setting the scenario asks for; the loop runs without it and each run's
 //! `report.json` says so). The preflight itself always succeeds.
-#![allow(
-    unsafe_code,
-    reason = "the real-time settings tried one by one (sched, affinity, mlockall, prctl, rlimits)"
-)]
+#![allow(unsafe_code, reason = "the real-time settings tried one by one (sched, mlockall, prctl, rlimits)")]
 
 use common::config::Scenario;
-use common::rt::{apply_rt, RtReport, RtSettings};
+use common::rt::{allowed_cores, apply_rt, RtReport, RtSettings};
 use std::fmt;
 
 /// The verdict on one item.
@@ -210,19 +207,6 @@ pub fn render(opts: &CheckOptions, items: &[CheckItem]) -> String {
         );
     }
     out
-}
-
-/// Cores this process may run on (its affinity set), sorted.
-pub fn allowed_cores() -> Vec<usize> {
-    // SAFETY: cpu_set_t is plain data; all-zero is the empty set.
-    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
-    // SAFETY: `set` is a valid, writable cpu_set_t of the size given; pid 0 = this thread.
-    if unsafe { libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) } != 0 {
-        return Vec::new();
-    }
-    let max = 8 * core::mem::size_of::<libc::cpu_set_t>();
-    // SAFETY: every index is below the set's size.
-    (0..max).filter(|&c| unsafe { libc::CPU_ISSET(c, &set) }).collect()
 }
 
 /// A kernel CPU list (`0-1,4`) as core numbers.

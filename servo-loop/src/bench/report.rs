@@ -1,0 +1,251 @@
+//! What a bench reports: the rows of its table, everything measured ([`BenchReport`], which is
+//! `bench.json`) and the table a person reads ([`table`], also `bench.txt`).
+
+use super::machine::{Machine, Noise};
+use super::plan::{Plan, Settings};
+use super::ratios::Ratio;
+use super::stats::{us, Dist};
+use super::{io_error, loop_run, stress, BenchError, LockstepSummary};
+use monitor::report::{Counters, RtItem};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One line of the table.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    /// Stable key: `calibration_hybrid`, `calibration_sleep`, `cyclictest`, `iceoryx2_busy`,
+    /// `iceoryx2_event`, `uds_busy`, `uds_blocking`, `loop_<metric>`.
+    pub id: String,
+    /// For people.
+    pub label: String,
+    /// What the values are: `wake latency` or `round trip` or the loop metric's meaning.
+    pub measures: String,
+    /// The distribution (ns), absent when the part failed or did not run.
+    pub dist_ns: Option<Dist>,
+    /// Anything worth knowing beside the numbers (lost round trips, overruns, scheduling).
+    pub note: String,
+    /// Why there are no numbers.
+    pub error: Option<String>,
+    /// What the real-time settings did in the processes measuring it.
+    pub rt: Vec<RtItem>,
+    /// Load from outside the bench meanwhile.
+    pub machine_meanwhile: Option<Noise>,
+}
+
+/// What the realtime loop run reported beside its latencies.
+#[derive(Debug, Clone, Serialize)]
+pub struct LoopSummary {
+    /// Steps recorded.
+    pub steps: u64,
+    /// Its counters (deadline misses, overruns, lost samples, …).
+    pub counters: Counters,
+    /// CPU per loop process over the middle of the run.
+    pub cpu: Vec<loop_run::CpuUse>,
+    /// The CPU window (s).
+    pub cpu_window_s: f64,
+    /// Its report folder.
+    pub out: String,
+}
+
+/// Everything one bench measured (`bench.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// When.
+    pub date_utc: String,
+    /// The command line.
+    pub command: String,
+    /// Where.
+    pub machine: Machine,
+    /// The scenario.
+    pub scenario: String,
+    /// Its settings: period, cores, priority, memory locking.
+    pub settings: Settings,
+    /// How long each part ran.
+    pub plan: Plan,
+    /// `--quick`.
+    pub quick: bool,
+    /// The `--stress` load, if any.
+    pub stress: Option<stress::StressInfo>,
+    /// The table.
+    pub rows: Vec<Row>,
+    /// The ratios and targets.
+    pub ratios: Vec<Ratio>,
+    /// The realtime loop run.
+    pub loop_run: Option<LoopSummary>,
+    /// Lockstep runs (cargo bench).
+    pub lockstep: Option<LockstepSummary>,
+    /// Parts that failed (cyclictest not being installed is not a failure).
+    pub failures: usize,
+    /// The output folder (the peers' logs are in `logs/` there).
+    pub out: String,
+}
+
+/// A row with no numbers yet.
+pub(super) fn row(id: &str, label: &str, measures: &str) -> Row {
+    Row {
+        id: id.into(),
+        label: label.into(),
+        measures: measures.into(),
+        dist_ns: None,
+        note: String::new(),
+        error: None,
+        rt: Vec::new(),
+        machine_meanwhile: None,
+    }
+}
+
+/// Writes `bench.json` (the report) and `bench.txt` (the table) into `out`.
+pub(super) fn write_files(out: &Path, report: &BenchReport) -> Result<(), BenchError> {
+    let json = out.join("bench.json");
+    let text = serde_json::to_string_pretty(report)
+        .map_err(|e| BenchError::Io { path: json.clone(), source: e.into() })?;
+    std::fs::write(&json, text + "\n").map_err(io_error(&json))?;
+    let txt = out.join("bench.txt");
+    std::fs::write(&txt, table(report)).map_err(io_error(&txt))?;
+    Ok(())
+}
+
+/// The table a person reads (also `bench.txt`).
+pub fn table(r: &BenchReport) -> String {
+    let mut out = String::new();
+    let m = &r.machine;
+    let _ = writeln!(
+        out,
+        "servo-loop bench, {}: {}, {} cores{}, Linux {}",
+        r.date_utc,
+        m.cpu,
+        m.nproc,
+        if m.virtual_machine { " (virtual machine)" } else { "" },
+        m.kernel
+    );
+    let s = &r.settings;
+    let core = |c: Option<usize>| c.map_or_else(|| "unpinned".to_owned(), |c| format!("core {c}"));
+    let _ = writeln!(
+        out,
+        "scenario {}: period {} µs; plant side {}, controller side {}; SCHED_FIFO {} where a part sleeps; mlockall {}",
+        r.scenario,
+        s.period_ns as f64 * 1e-3,
+        core(s.plant_core),
+        core(s.controller_core),
+        s.fifo_priority,
+        if s.lock_memory { "on" } else { "off" }
+    );
+    let load =
+        r.stress.as_ref().map_or_else(|| "none".to_owned(), |st| format!("{} on {}", st.tool, st.note));
+    let _ = writeln!(
+        out,
+        "command: {}; calibration {} s each, {} round trips per ping-pong, loop {} s; load: {load}\n",
+        r.command, r.plan.calibration_s, r.plan.round_trips, r.plan.loop_s
+    );
+    let _ = writeln!(
+        out,
+        "{:<37} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {:>5} {:>6}  notes",
+        "(µs)", "n", "p50", "p90", "p99", "p99.9", "p99.99", "max", "steal", "others"
+    );
+    for row in &r.rows {
+        let (steal, others) = row.machine_meanwhile.map_or_else(
+            || (String::new(), String::new()),
+            |n| (format!("{:.1}%", n.steal_pct), format!("{:.0}%", n.other_processes_pct)),
+        );
+        match (&row.dist_ns, &row.error) {
+            (Some(d), _) => {
+                let c = d.columns();
+                let _ = writeln!(
+                    out,
+                    "{:<37} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}  {steal:>5} {others:>6}  {}",
+                    row.label,
+                    d.count,
+                    us(c[0]),
+                    us(c[1]),
+                    us(c[2]),
+                    us(c[3]),
+                    us(c[4]),
+                    us(c[5]),
+                    row.note
+                );
+            }
+            (None, Some(e)) => {
+                let first = e.lines().next().unwrap_or_default();
+                let _ = writeln!(out, "{:<37} FAILED: {first}", row.label);
+            }
+            (None, None) => {
+                let _ = writeln!(out, "{:<37} {}", row.label, row.note);
+            }
+        }
+    }
+    let _ = writeln!(out, "\n{:<58} {:>7}  {:<7} ", "ratio", "value", "target");
+    let ratio_line = |out: &mut String, q: &Ratio| {
+        let v = q.value.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.2}"));
+        let _ = writeln!(out, "{:<58} {v:>7}  {} {:<4} {}", q.label, q.op, q.limit, q.verdict());
+    };
+    for q in &r.ratios {
+        ratio_line(&mut out, q);
+    }
+    if let Some(l) = &r.loop_run {
+        let c = &l.counters;
+        let _ = writeln!(
+            out,
+            "\nloop: {} steps, deadline misses {}, overruns {}, lost samples {}, watchdog trips {}, unanswered states {}",
+            l.steps, c.deadline_misses, c.overruns, c.lost_samples, c.watchdog_trips, c.unanswered_states
+        );
+        let _ = writeln!(
+            out,
+            "loop start-up: {} periods lost in the first {} (a driver that maps its peers after state 0 loses 100+)",
+            c.startup_lost_periods,
+            monitor::recorder::STARTUP_PERIODS
+        );
+        if !l.cpu.is_empty() {
+            let cpu: Vec<String> =
+                l.cpu.iter().map(|c| format!("{} {:.0} %", c.process, c.percent_of_core)).collect();
+            let _ =
+                writeln!(out, "loop CPU (% of one core, over {:.1} s): {}", l.cpu_window_s, cpu.join(", "));
+        }
+        let _ = writeln!(out, "loop report folder: {}", l.out);
+    }
+    let refused: Vec<String> = r
+        .rows
+        .iter()
+        .flat_map(|row| {
+            row.rt
+                .iter()
+                .filter(|i| !i.applied)
+                .map(move |i| format!("{} {}: {}", row.id, i.process, i.detail))
+        })
+        .collect();
+    if !refused.is_empty() {
+        let _ = writeln!(out, "real-time settings refused: {}", refused.join("; "));
+    }
+    if let Some(l) = &r.lockstep {
+        let _ = writeln!(out, "\nlockstep, {} runs of the whole scenario:", l.runs.len());
+        for (i, run) in l.runs.iter().enumerate() {
+            let _ = writeln!(
+                out,
+                "  run {}: loop {:.3} s, real-time factor {:.1}, {:.3} µs/step, io_latency p50 {}",
+                i + 1,
+                run.loop_s,
+                run.real_time_factor,
+                run.per_step_us,
+                run.io_p50_us.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.2} µs"))
+            );
+        }
+        for f in &l.failures {
+            let _ = writeln!(out, "  FAILED {f}");
+        }
+        for q in &l.targets {
+            ratio_line(&mut out, q);
+        }
+    }
+    let worst_steal =
+        r.rows.iter().filter_map(|row| row.machine_meanwhile).map(|n| n.steal_pct).fold(0.0, f64::max);
+    let _ = writeln!(
+        out,
+        "\nsteal: CPU time the hypervisor gave to someone else while a part ran (worst {worst_steal:.1} % of one core); \
+         others: CPU other processes used meanwhile (% of one core; a --stress load counts here). A miss under \
+         either is the machine's, not the loop's"
+    );
+    if r.failures > 0 {
+        let _ = writeln!(out, "{} part(s) FAILED; see the FAILED lines and {}/logs", r.failures, r.out);
+    }
+    out
+}

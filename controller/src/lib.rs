@@ -25,7 +25,7 @@ pub mod process;
 pub mod recovery;
 pub mod supervisor;
 
-pub use law::{diverged, ControlLaw, Estimates, Law, LawInput, LawOutput, Pd, RobustAdaptive};
+pub use law::{diverged, ControlLaw, Estimates, KnownInverse, Law, LawInput, LawOutput, Pd, RobustAdaptive};
 
 use common::sample::{CommandSample, Flags, StateSample, LAYOUT_VERSION};
 use common::trajectory::Trajectory;

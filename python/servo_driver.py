@@ -37,6 +37,7 @@ import time
 import tomllib
 
 PROG = "servo_driver.py"
+NODE_NAME = "servo-driver-py"  # the iceoryx2 node, and the process name in the run's report
 
 # ---------------------------------------------------------------------------------------------
 # The contract: sample layouts, flags, service names, QoS. Mirrors common/src/sample.rs and
@@ -59,10 +60,12 @@ LAW_RESET = 1 << 8  # controller: the law diverged; zero volts, estimates start 
 
 MAX_PUBLISHERS = 1  # state and command: one driver, one controller per axis
 MAX_PROGRESS_PUBLISHERS = 2
+MAX_STATUS_PUBLISHERS = 4  # status: a driver and a controller, and their successors
 MAX_SUBSCRIBERS = 8
 SUBSCRIBER_MAX_BUFFER_SIZE = 8192
 SUBSCRIBER_MAX_BORROWED_SAMPLES = 2
 HISTORY_SIZE = 0
+STATUS_HISTORY_SIZE = 2  # the status service keeps the start-up and end-of-run reports
 ENABLE_SAFE_OVERFLOW = True
 MAX_NODES = 20
 PUBLISHER_MAX_LOANED_SAMPLES = 2
@@ -70,6 +73,7 @@ MAX_NOTIFIERS = 2
 MAX_LISTENERS = 8
 CONTROLLER_BUFFER_SIZE = 16
 PROGRESS_BUFFER_SIZE = 4
+STATUS_TEXT_BYTES = 1016
 
 u64, f64, u32 = ctypes.c_uint64, ctypes.c_double, ctypes.c_uint32
 
@@ -140,9 +144,21 @@ class MonitorProgress(ctypes.Structure):
         return "servo.MonitorProgress.v1"
 
 
+class StatusSample(ctypes.Structure):
+    """`servo.Status.v1`, 1024 bytes: what a process reports of itself, UTF-8 JSON lines."""
+
+    _fields_ = [("layout_version", u32), ("len", u32), ("text", ctypes.c_uint8 * STATUS_TEXT_BYTES)]
+
+    @staticmethod
+    def type_name() -> str:
+        """The iceoryx2 type name; must equal the Rust `#[type_name]`."""
+        return "servo.Status.v1"
+
+
 assert ctypes.sizeof(StateSample) == 96 and ctypes.alignment(StateSample) == 8
 assert ctypes.sizeof(CommandSample) == 136 and ctypes.alignment(CommandSample) == 8
 assert ctypes.sizeof(MonitorProgress) == 16
+assert ctypes.sizeof(StatusSample) == 1024
 
 
 def layout_text() -> str:
@@ -384,19 +400,19 @@ def apply_rt(s: dict, realtime: bool) -> list[tuple[str, str, str | None]]:
     return items
 
 
-def write_rt_report(path: str, items: list[tuple[str, str, str | None]]) -> None:
-    """What the real-time settings did, as JSON lines for the run's report.json (the file
-    `servo-loop run --driver` names in SERVO_RT_REPORT; common/src/rt_report.rs)."""
+def rt_lines(items: list[tuple[str, str, str | None]]) -> str:
+    """What the real-time settings did, as the status report's JSON lines (common/src/status.rs)."""
     lines = []
     for setting, requested, reason in items:
         detail = requested if reason is None else f"{requested} (refused: {reason})"
-        item = {"process": "servo-driver-py", "setting": setting, "applied": reason is None, "detail": detail}
+        item = {"process": NODE_NAME, "setting": setting, "applied": reason is None, "detail": detail}
         lines.append(json.dumps(item) + "\n")
-    try:
-        with open(path, "w", encoding="utf-8") as f:
-            f.writelines(lines)
-    except OSError as e:
-        print(f"{PROG}: cannot write the real-time report {path}: {e}", file=sys.stderr)
+    return "".join(lines)
+
+
+def counters_line(counters: dict[str, int]) -> str:
+    """The run's counters, as the status report's JSON line (common/src/status.rs)."""
+    return json.dumps({"process": NODE_NAME, "counters": counters}, separators=(",", ":")) + "\n"
 
 
 STOP = [False]
@@ -418,7 +434,7 @@ class RunError(Exception):
     """A failure at run time: exit code 1."""
 
 
-def _pub_sub(iox2, node, name: str, payload, max_publishers: int = MAX_PUBLISHERS):
+def _pub_sub(iox2, node, name: str, payload, max_publishers: int = MAX_PUBLISHERS, history_size: int = HISTORY_SIZE):
     verifier = iox2.AttributeVerifier.new().require(
         iox2.AttributeKey.new(LAYOUT_VERSION_KEY), iox2.AttributeValue.new(str(LAYOUT_VERSION))
     )
@@ -429,7 +445,7 @@ def _pub_sub(iox2, node, name: str, payload, max_publishers: int = MAX_PUBLISHER
         .max_subscribers(MAX_SUBSCRIBERS)
         .subscriber_max_buffer_size(SUBSCRIBER_MAX_BUFFER_SIZE)
         .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED_SAMPLES)
-        .history_size(HISTORY_SIZE)
+        .history_size(history_size)
         .enable_safe_overflow(ENABLE_SAFE_OVERFLOW)
         .max_nodes(MAX_NODES)
     )
@@ -500,6 +516,9 @@ class Ports:
         self.progress_service = _pub_sub(
             iox2, node, f"{base}/monitor_progress", MonitorProgress, MAX_PROGRESS_PUBLISHERS
         )
+        self.status_service = _pub_sub(
+            iox2, node, f"{base}/status", StatusSample, MAX_STATUS_PUBLISHERS, STATUS_HISTORY_SIZE
+        )
         self.state_event = _event(iox2, node, f"{base}/state_event")
         _event(iox2, node, f"{base}/command_event")
         # Before any port: a refused driver must leave a running loop untouched.
@@ -510,6 +529,7 @@ class Ports:
         self.progress = self.progress_service.subscriber_builder().buffer_size(PROGRESS_BUFFER_SIZE).create()
         self.states = None
         self.notifier = None
+        self.status = None
 
     def connect(self, with_monitor: bool, timeout_s: float) -> None:
         """Waits for the controller (and monitor), *then* creates the state publisher."""
@@ -552,6 +572,21 @@ class Ports:
                 f"({_live_nodes(self.iox2, self.node)}): one driver per axis"
             ) from e
         self.notifier = self.state_event.notifier_builder().create()
+        # After the handshake: no peer waits for it.
+        self.status = self.status_service.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()
+
+    def report(self, text: str) -> None:
+        """Publishes a status report for the monitor's report.json; never fails the run."""
+        data = text.encode("utf-8")
+        if self.status is None or len(data) > STATUS_TEXT_BYTES:
+            print(f"{PROG}: cannot publish a status report of {len(data)} bytes", file=sys.stderr)
+            return
+        sample = StatusSample(layout_version=LAYOUT_VERSION, len=len(data))
+        ctypes.memmove(sample.text, data, len(data))
+        try:
+            self.status.loan_uninit().write_payload(sample).send()
+        except Exception as e:  # noqa: BLE001 - reporting never fails the run
+            print(f"{PROG}: cannot publish a status report: {e}", file=sys.stderr)
 
     def connect_before_first_state(self) -> int:
         """Connects every port to the peers the handshake counted, *before* state 0, and drains
@@ -589,6 +624,16 @@ class Summary:
         self.watchdog_trips = 0
         self.overrun_periods = 0
         self.next_seq = 0
+
+    def counters(self) -> dict[str, int]:
+        """The counters of the run's status report (the kit's names where they mean the same)."""
+        return {
+            "periods": self.periods + 1,  # the END_OF_RUN state included, as the kit counts
+            "commands_applied": self.applied,
+            "commands_rejected": self.rejected,
+            "watchdog_trips": self.watchdog_trips,
+            "overrun_periods": self.overrun_periods,
+        }
 
 
 def make_state(seq: int, t_sim_s: float, m) -> StateSample:
@@ -848,15 +893,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = (
             iox2.NodeBuilder.new()
-            .name(iox2.NodeName.new("servo-driver-py"))
+            .name(iox2.NodeName.new(NODE_NAME))
             .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
             .create(iox2.ServiceType.Ipc)
         )
         ports = Ports(iox2, node, args.prefix, args.axis)
         ports.connect(not args.no_monitor, args.start_timeout)
         rt_items = apply_rt(s, realtime_mode)
-        if os.environ.get("SERVO_RT_REPORT"):
-            write_rt_report(os.environ["SERVO_RT_REPORT"], rt_items)
+        ports.report(rt_lines(rt_items))
         refused = [f"{asked} ({why})" for _, asked, why in rt_items if why is not None]
         if refused:
             print(f"{PROG}: real-time settings refused: {', '.join(refused)}", file=sys.stderr)
@@ -883,6 +927,8 @@ def main(argv: list[str] | None = None) -> int:
         end = make_state(last, t, plant.read(last, t))
         end.flags |= END_OF_RUN | SAFE_OUTPUT
         end.t_wake_ns = monotonic_ns()
+        # Before the END_OF_RUN state, on which the monitor finishes.
+        ports.report(counters_line(sm.counters()))
         try:
             ports.publish(end)
         except Exception:  # noqa: BLE001 - best effort: the peers may be gone

@@ -18,6 +18,7 @@ use crate::service::{
     CommandSubscriber, EventNotifier, NodeCreateError, PeerCounts, PortCreateError, ProgressSubscriber,
     PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode, StatePublisher, CONTROLLER_BUFFER_SIZE,
 };
+use crate::status::StatusReporter;
 use iceoryx2::port::notifier::NotifierNotifyError;
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
@@ -199,6 +200,21 @@ pub struct DriverSummary {
     pub injected: u64,
 }
 
+impl DriverSummary {
+    /// The counters for the run's status report.
+    pub fn counters(&self) -> [(&'static str, u64); 7] {
+        [
+            ("periods", self.periods),
+            ("commands_applied", self.commands_applied),
+            ("commands_rejected", self.commands_rejected),
+            ("watchdog_trips", self.watchdog_trips),
+            ("overrun_periods", self.overrun_periods),
+            ("injected", self.injected),
+            ("stopped_early", u64::from(self.stopped_early)),
+        ]
+    }
+}
+
 /// Why a driver run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum DriverRunError {
@@ -322,10 +338,12 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     // Created after the handshake: a notifier made earlier could miss a listener (service.rs).
     let state_event = services.state_notifier()?;
     let ports = Ports { states, state_event, commands, progress };
+    let status = StatusReporter::new(&services, &opts.node_name);
     let mut summary = DriverSummary { rt: apply_rt(&opts.rt), ..DriverSummary::default() };
     if let Some(line) = summary.rt.warning_line(&opts.node_name) {
         eprintln!("{line}");
     }
+    status.rt(&summary.rt);
     // After mlockall, so that every page the mappings bring is locked now, not in period 0.
     // A failure here still ends with the END_OF_RUN state below, or the peers would wait.
     let result = ports.connect_before_first_state().and_then(|early| {
@@ -340,6 +358,8 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     let last = summary.next_seq;
     let t = last as f64 * opts.dt_s;
     let m = driver.read(last, t);
+    // Before the END_OF_RUN state, on which the monitor finishes.
+    status.counters(&summary.counters());
     let mut end = m.state(last, t);
     end.flags |= Flags::END_OF_RUN | Flags::SAFE_OUTPUT;
     end.t_wake_ns = monotonic_ns();

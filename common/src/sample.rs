@@ -290,6 +290,64 @@ pub struct MonitorProgress {
 
 const _: () = assert!(core::mem::size_of::<MonitorProgress>() == 16);
 
+/// Bytes of text a [`StatusSample`] carries.
+pub const STATUS_TEXT_BYTES: usize = 1016;
+
+/// A loop process's report of itself, for the run's `report.json`: what its real-time settings
+/// did (published once, after it applied them) and its counters at the end of the run. Rare,
+/// never in a period's path. The text is UTF-8 JSON lines (docs/driver-contract.md, "Status"),
+/// so a driver in any language can write it and a newer field needs no layout change.
+#[derive(Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servo.Status.v1")]
+pub struct StatusSample {
+    /// [`LAYOUT_VERSION`] of the publisher.
+    pub layout_version: u32,
+    /// Bytes of `text` used.
+    pub len: u32,
+    /// JSON lines, `len` bytes of them; the rest is zero.
+    pub text: [u8; STATUS_TEXT_BYTES],
+}
+
+const _: () = assert!(core::mem::size_of::<StatusSample>() == 1024);
+
+/// The text is longer than a [`StatusSample`] carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("a status text of {len} bytes does not fit in {STATUS_TEXT_BYTES}")]
+pub struct StatusTooLong {
+    /// Its length (bytes).
+    pub len: usize,
+}
+
+impl StatusSample {
+    /// A sample carrying `text`.
+    pub fn new(text: &str) -> Result<Self, StatusTooLong> {
+        let bytes = text.as_bytes();
+        if bytes.len() > STATUS_TEXT_BYTES {
+            return Err(StatusTooLong { len: bytes.len() });
+        }
+        let mut sample =
+            Self { layout_version: LAYOUT_VERSION, len: bytes.len() as u32, text: [0; STATUS_TEXT_BYTES] };
+        sample.text[..bytes.len()].copy_from_slice(bytes);
+        Ok(sample)
+    }
+
+    /// The text, or `None` if `len` is out of range or the bytes are not UTF-8.
+    pub fn text(&self) -> Option<&str> {
+        let bytes = self.text.get(..self.len as usize)?;
+        core::str::from_utf8(bytes).ok()
+    }
+}
+
+impl core::fmt::Debug for StatusSample {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("StatusSample")
+            .field("layout_version", &self.layout_version)
+            .field("text", &self.text())
+            .finish()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::Flags;
@@ -306,5 +364,20 @@ mod tests {
         assert_eq!(format!("{:?}", Flags::EMPTY), "Flags()");
         let bits: Vec<u32> = Flags::NAMED.iter().map(|(_, b)| b.bits()).collect();
         assert!(bits.iter().enumerate().all(|(i, &b)| b == 1 << i), "NAMED is in bit order: {bits:?}");
+    }
+
+    #[test]
+    fn a_status_carries_its_text_up_to_the_limit() {
+        use super::{StatusSample, STATUS_TEXT_BYTES};
+        let s = StatusSample::new("{\"a\":1}\n").expect("fits");
+        assert_eq!(s.text(), Some("{\"a\":1}\n"));
+        assert!(StatusSample::new(&"x".repeat(STATUS_TEXT_BYTES)).is_ok());
+        assert_eq!(
+            StatusSample::new(&"x".repeat(STATUS_TEXT_BYTES + 1)).unwrap_err().len,
+            STATUS_TEXT_BYTES + 1
+        );
+        let mut bad = s;
+        bad.len = STATUS_TEXT_BYTES as u32 + 1;
+        assert_eq!(bad.text(), None);
     }
 }

@@ -6,7 +6,9 @@
 //! and not here is a compile error, and the doc table must then list it too.
 #![allow(unsafe_code, reason = "ZeroCopySend::type_name is unsafe")]
 
-use common::sample::{CommandSample, Flags, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
+use common::sample::{
+    CommandSample, Flags, MonitorProgress, StateSample, StatusSample, LAYOUT_VERSION, NONE,
+};
 use common::service::{self, ServiceNames};
 use core::any::type_name_of_val;
 use core::mem::{offset_of, size_of, size_of_val};
@@ -144,13 +146,17 @@ fn assert_tiles(fields: &[Field], size: usize, what: &str) {
 }
 
 fn check_sample(doc: &str, heading: &str, rust: Vec<Field>, size: usize, align: usize, type_name: &str) {
+    check_sample_aligned(doc, heading, rust, size, type_name);
+    assert_eq!(align, 8, "{heading}: the doc promises alignment 8");
+}
+
+fn check_sample_aligned(doc: &str, heading: &str, rust: Vec<Field>, size: usize, type_name: &str) {
     let documented = documented_fields(doc, heading);
     assert_eq!(documented, rust, "{heading}: the doc table differs from the Rust type");
     assert_tiles(&rust, size, heading);
     let line = heading_line(doc, heading);
     assert!(line.contains(&format!("{size} bytes")), "{heading}: heading must say {size} bytes: {line}");
     assert!(line.contains(&format!("`{type_name}`")), "{heading}: heading must name {type_name}: {line}");
-    assert_eq!(align, 8, "{heading}: the doc promises alignment 8");
 }
 
 #[test]
@@ -183,7 +189,17 @@ fn sample_tables_match_the_rust_types() {
         align_of::<MonitorProgress>(),
         progress_name,
     );
+    // SAFETY: as above.
+    let status_name = unsafe { StatusSample::type_name() };
+    check_sample_aligned(&doc, "### `StatusSample`", status_fields(), size_of::<StatusSample>(), status_name);
+    assert!(heading_line(&doc, "### `StatusSample`")
+        .contains(&format!("alignment {}", align_of::<StatusSample>())));
     assert_eq!((state_name, command_name), ("servo.State.v1", "servo.Command.v1"));
+}
+
+fn status_fields() -> Vec<Field> {
+    let zero = StatusSample::new("").expect("empty fits");
+    fields_of!(StatusSample, zero, [layout_version, len, text])
 }
 
 /// Every flag the code names, as raw bits: the doc table and the Python copy must match.
@@ -209,13 +225,15 @@ fn flag_table_matches_the_bits() {
     assert_eq!(documented, rust);
 }
 
-const QOS: [(&str, usize); 14] = [
+const QOS: [(&str, usize); 17] = [
     ("MAX_PUBLISHERS", service::MAX_PUBLISHERS),
     ("MAX_PROGRESS_PUBLISHERS", service::MAX_PROGRESS_PUBLISHERS),
+    ("MAX_STATUS_PUBLISHERS", service::MAX_STATUS_PUBLISHERS),
     ("MAX_SUBSCRIBERS", service::MAX_SUBSCRIBERS),
     ("SUBSCRIBER_MAX_BUFFER_SIZE", service::SUBSCRIBER_MAX_BUFFER_SIZE),
     ("SUBSCRIBER_MAX_BORROWED_SAMPLES", service::SUBSCRIBER_MAX_BORROWED_SAMPLES),
     ("HISTORY_SIZE", service::HISTORY_SIZE),
+    ("STATUS_HISTORY_SIZE", service::STATUS_HISTORY_SIZE),
     ("ENABLE_SAFE_OVERFLOW", service::ENABLE_SAFE_OVERFLOW as usize),
     ("MAX_NODES", service::MAX_NODES),
     ("PUBLISHER_MAX_LOANED_SAMPLES", service::PUBLISHER_MAX_LOANED_SAMPLES),
@@ -224,6 +242,7 @@ const QOS: [(&str, usize); 14] = [
     ("CONTROLLER_BUFFER_SIZE", service::CONTROLLER_BUFFER_SIZE),
     ("MONITOR_BUFFER_SIZE", service::MONITOR_BUFFER_SIZE),
     ("PROGRESS_BUFFER_SIZE", service::PROGRESS_BUFFER_SIZE),
+    ("STATUS_BUFFER_SIZE", service::STATUS_BUFFER_SIZE),
 ];
 
 #[test]
@@ -246,7 +265,14 @@ fn service_table_matches_the_names() {
     let doc = read("docs/driver-contract.md");
     let rows = table_after(&doc, "All services live under");
     let names = ServiceNames::new("PREFIX", "AXIS").unwrap();
-    let rust = [names.state(), names.command(), names.state_event(), names.command_event(), names.progress()];
+    let rust = [
+        names.state(),
+        names.command(),
+        names.state_event(),
+        names.command_event(),
+        names.progress(),
+        names.status(),
+    ];
     let rust: Vec<String> = rust.iter().map(|n| n.as_str().to_owned()).collect();
     let documented: Vec<String> =
         rows.iter().map(|r| r[0].replace("{prefix}", "PREFIX").replace("{axis}", "AXIS")).collect();
@@ -306,13 +332,16 @@ fn python_driver_constants_match() {
         ("MONITOR_STALL_LIMIT_S", t::MONITOR_STALL_LIMIT.as_secs()),
         ("LOCKSTEP_ANSWER_TIMEOUT_S", t::LOCKSTEP_ANSWER_TIMEOUT.as_secs()),
         ("DEFAULT_START_TIMEOUT_S", t::DEFAULT_START_TIMEOUT_S as u64),
+        ("STATUS_TEXT_BYTES", common::sample::STATUS_TEXT_BYTES as u64),
     ] {
         assert_eq!(python_constant(&py, name), value, "timeout or limit {name}");
     }
     for (name, value) in flags() {
         assert_eq!(python_constant(&py, name), u64::from(value), "flag {name}");
     }
-    for (name, value) in QOS.iter().filter(|(n, _)| *n != "MONITOR_BUFFER_SIZE") {
+    for (name, value) in
+        QOS.iter().filter(|(n, _)| !["MONITOR_BUFFER_SIZE", "STATUS_BUFFER_SIZE"].contains(n))
+    {
         assert_eq!(python_constant(&py, name), *value as u64, "QoS {name}");
     }
     // SAFETY: as above.

@@ -20,9 +20,6 @@ static ALLOC: common::alloc_count::CountingAllocator = common::alloc_count::Coun
 struct Args {
     #[command(flatten)]
     common: LoopArgs,
-    /// Write what the real-time settings did here (JSON lines), for the run's report.
-    #[arg(long)]
-    rt_report: Option<std::path::PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -54,7 +51,6 @@ fn main() -> ExitCode {
     };
     let code = match run(&scenario, &opts) {
         Ok(summary) => {
-            common::rt_report::write_if_asked(args.rt_report.as_deref(), "controller", &summary.rt);
             if summary.counters.law_resets > 0 {
                 eprintln!("controller: law resets: {} (the law diverged)", summary.counters.law_resets);
             }

@@ -13,6 +13,7 @@ use common::service::{
     CommandPublisher, EventListener, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
     ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
 };
+use common::status::StatusReporter;
 use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::time::{Duration, Instant};
@@ -43,6 +44,22 @@ pub struct ControllerSummary {
     pub stopped_early: bool,
     /// What the real-time settings did.
     pub rt: RtReport,
+}
+
+impl ControllerSummary {
+    /// The counters for the run's status report.
+    pub fn report_counters(&self) -> [(&'static str, u64); 7] {
+        let c = &self.counters;
+        [
+            ("answered", c.answered),
+            ("skipped", c.skipped),
+            ("rejected", c.rejected),
+            ("stale_trips", c.stale_trips),
+            ("driver_restarts", c.driver_restarts),
+            ("law_resets", c.law_resets),
+            ("stopped_early", u64::from(self.stopped_early)),
+        ]
+    }
 }
 
 /// Why a controller run failed.
@@ -122,10 +139,12 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
         Instant::now() + opts.start_timeout,
     )?;
+    let status = StatusReporter::new(&services, "controller");
     let mut summary = ControllerSummary { rt: apply_rt(&opts.rt), ..Default::default() };
     if let Some(line) = summary.rt.warning_line("controller") {
         eprintln!("{line}");
     }
+    status.rt(&summary.rt);
     let mut supervisor = Supervisor::new(scenario);
     let period_ns = scenario.period_ns();
     let hybrid = opts.wait == WaitKind::Hybrid && opts.mode == Mode::Realtime;
@@ -181,6 +200,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     }
     summary.counters = *supervisor.counters();
     common::alloc_count::loop_finished();
+    status.counters(&summary.report_counters());
     Ok(summary)
 }
 

@@ -13,6 +13,7 @@ pub mod plot;
 pub mod process;
 pub mod recorder;
 pub mod report;
+pub mod status;
 pub mod table;
 pub mod trace;
 

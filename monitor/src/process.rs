@@ -5,6 +5,7 @@
 
 use crate::live::{LiveFrame, LiveStartError, LiveView, Phase, LIVE_INTERVAL};
 use crate::output::{write_report_files, OutputWriteError};
+use crate::status::StatusBook;
 use crate::trace::TraceWriter;
 use crate::{Recorder, Report};
 use common::cli::Mode;
@@ -13,7 +14,7 @@ use common::rt::{monotonic_ns, sleep_until_ns};
 use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
 use common::service::{
     CommandSubscriber, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, ProgressPublisher,
-    ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, MONITOR_BUFFER_SIZE,
+    ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, StatusSubscriber, MONITOR_BUFFER_SIZE,
 };
 use common::timeouts::MONITOR_STOP_GRACE;
 use common::validate::check_state;
@@ -85,6 +86,7 @@ struct Ports {
     /// Lockstep only: a realtime driver never reads it, and the progress service has room for
     /// only `MAX_PROGRESS_PUBLISHERS` publishers, which would cap the number of realtime monitors.
     progress: Option<ProgressPublisher>,
+    status: StatusSubscriber,
 }
 
 /// Samples taken out of iceoryx2, waiting to be fed in stream order.
@@ -179,7 +181,9 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
             Mode::Lockstep => Some(services.progress_publisher()?),
             Mode::Realtime => None,
         },
+        status: services.status_subscriber()?,
     };
+    let mut status = StatusBook::default();
     std::fs::create_dir_all(&opts.out)
         .map_err(|source| OutputWriteError::Io { path: opts.out.clone(), source })?;
     let trace_path = opts.out.join("trace.csv");
@@ -217,6 +221,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     let mut stop_asked: Option<Instant> = None;
     loop {
         queues.drain(&ports, &mut recorder)?;
+        status.drain(&ports.status)?;
         if stop_asked.is_none() && common::stop::requested() {
             stop_asked = Some(Instant::now());
         }
@@ -271,7 +276,14 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     if let Some(view) = &live {
         view.show(LiveFrame::of(&recorder, mode, loop_s, Phase::Ended));
     }
-    let report = recorder.report(mode, loop_s);
+    // The controller sends its counters after the END_OF_RUN state: wait a little for them.
+    let since = Instant::now();
+    while !status.counters_complete() && since.elapsed() < MONITOR_STOP_GRACE {
+        std::thread::sleep(Duration::from_millis(2));
+        status.drain(&ports.status)?;
+    }
+    let mut report = recorder.report(mode, loop_s);
+    status.fill(&mut report);
     write_report_files(&opts.out, &recorder, &report)?;
     Ok((recorder, report))
 }

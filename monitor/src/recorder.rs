@@ -12,6 +12,7 @@ use crate::trace::TraceRow;
 use common::config::Scenario;
 use common::sample::{CommandSample, Flags, StateSample, NONE};
 use common::trajectory::Trajectory;
+use std::collections::BTreeMap;
 
 /// The periods from a driver's state 0 over which [`Counters::startup_lost_periods`] counts.
 pub const STARTUP_PERIODS: u64 = 100;
@@ -399,6 +400,7 @@ impl Recorder {
             counters: self.counters,
             wall: Wall { loop_s, real_time_factor: if loop_s > 0.0 { sim_s / loop_s } else { 0.0 } },
             rt: Vec::new(),
+            processes: BTreeMap::new(),
         }
     }
 }

@@ -100,6 +100,10 @@ pub struct Counters {
     pub unanswered_states: u64,
     /// Commands that answered no state the recorder saw.
     pub unmatched_commands: u64,
+    /// Status reports (`common::status`) not used: beyond the monitor's room, of another
+    /// layout, or a line it does not understand.
+    #[serde(default)]
+    pub status_reports_dropped: u64,
 }
 
 /// Wall time of the loop alone.
@@ -147,8 +151,12 @@ pub struct Report {
     pub counters: Counters,
     /// Wall time.
     pub wall: Wall,
-    /// Real-time settings per process (empty for `sim`).
+    /// Real-time settings per process, from their status reports (empty for `sim`).
     pub rt: Vec<RtItem>,
+    /// The end-of-run counters each loop process reported, by process name (empty for `sim`,
+    /// and for a driver that sends no status).
+    #[serde(default)]
+    pub processes: BTreeMap<String, BTreeMap<String, u64>>,
 }
 
 impl Report {

@@ -23,10 +23,6 @@ struct Args {
     /// Start without waiting for a monitor (nothing will be recorded unless one is running).
     #[arg(long)]
     no_monitor: bool,
-    /// Write what the real-time settings did here (JSON lines), for the run's report
-    /// (`servo-loop run --driver` names the file in SERVO_RT_REPORT).
-    #[arg(long, env = common::rt_report::RT_REPORT_ENV)]
-    rt_report: Option<std::path::PathBuf>,
     /// Fault injection (tests, demos): publish corrupted states — nan, inf, out-of-range or
     /// frozen-seq (realtime only). The plant itself is not affected.
     #[arg(long, value_enum)]
@@ -83,7 +79,6 @@ fn main() -> ExitCode {
     let mut driver = EmulatedDriver::new(&scenario);
     let code = match run_driver(&mut driver, &opts) {
         Ok(summary) => {
-            common::rt_report::write_if_asked(args.rt_report.as_deref(), "plant-sim", &summary.rt);
             if summary.commands_rejected > 0 || summary.watchdog_trips > 0 || summary.injected > 0 {
                 eprintln!(
                     "plant-sim: {} periods, {} commands rejected, {} watchdog trips, {} periods lost to overruns, {} states injected",

@@ -18,8 +18,6 @@ pub const PROCESSES: [&str; 3] = ["monitor", "controller", "plant-sim"];
 /// The name `run --driver` gives the user's driver in messages and `DIR/logs/`.
 pub const DRIVER: &str = "driver";
 
-pub use common::rt_report::RT_REPORT_ENV;
-
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct LaunchOptions {
@@ -155,21 +153,12 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
     std::fs::create_dir_all(&out).map_err(io(&out))?;
     // The exact scenario every process runs, kept with the results.
     std::fs::write(&scenario_file, opts.scenario.file().to_toml()).map_err(io(&scenario_file))?;
-    // A real-time report left by an earlier run that failed must not be merged into this one.
-    for name in crate::rt_report::PROCESSES {
-        let stale = crate::rt_report::path(&out, name);
-        if let Err(e) = std::fs::remove_file(&stale) {
-            if e.kind() != std::io::ErrorKind::NotFound {
-                return Err(LaunchError::Io { path: stale, source: e });
-            }
-        }
-    }
     let mut children = Children::new();
     for name in process_names(opts) {
         let mut cmd = match (name, &driver) {
             (DRIVER, Some(words)) => {
                 let mut cmd = Command::new(&words[0]);
-                cmd.args(&words[1..]).env(RT_REPORT_ENV, crate::rt_report::path(&out, DRIVER));
+                cmd.args(&words[1..]);
                 cmd
             }
             _ => {
@@ -198,10 +187,6 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
             }
             let file = std::fs::File::create(&log).map_err(io(&log))?;
             cmd.stdout(file.try_clone().map_err(io(&log))?).stderr(file);
-        }
-        if name != DRIVER && crate::rt_report::PROCESSES.contains(&name) {
-            // What its real-time settings did, merged into report.json after the run.
-            cmd.arg("--rt-report").arg(crate::rt_report::path(&out, name));
         }
         // Whatever kills this launcher, even SIGKILL, stops the loop: SIGTERM to each child.
         let child = Child::spawn(name, &mut cmd, group).map_err(|source| LaunchError::Spawn {

@@ -8,6 +8,5 @@ pub mod driver_command;
 pub mod faults;
 pub mod launch;
 pub mod paper;
-pub mod rt_report;
 pub mod sim;
 pub mod study;

@@ -235,8 +235,6 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 LaunchError::NotATerminal | LaunchError::DriverCommand(_) => Failure::Input(e.to_string()),
                 e => Failure::Runtime(e.to_string()),
             })?;
-            // What the real-time settings did in plant-sim and controller, into report.json.
-            servo_loop::rt_report::merge_into_report(&out).map_err(|e| Failure::Runtime(e.to_string()))?;
             println!("  wrote {}", out.display());
         }
         Command::Study { scenario, vary, ablation, out, plot, plot_x, delay_from, threads } => {

@@ -124,7 +124,11 @@ fn each_run_records_what_took_effect_per_process() {
         assert!(item["applied"].is_boolean() && item["detail"].is_string(), "{item}");
     }
     assert!(controller.iter().any(|i| i["setting"] == "timer_slack"), "{controller:?}");
-    // The per-process files are merged and gone.
+    // Each process's counters, from its status report.
+    let processes = &r["processes"];
+    assert!(processes["plant-sim"]["periods"].as_u64().unwrap_or(0) > 0, "{processes}");
+    assert!(processes["controller"]["answered"].as_u64().unwrap_or(0) > 0, "{processes}");
+    // No side files: the monitor writes the whole report.
     let hidden: Vec<_> = std::fs::read_dir(&out)
         .unwrap()
         .filter_map(|e| e.ok()?.file_name().into_string().ok())

@@ -317,7 +317,7 @@ fn python_loop(python: &str, mode: &str, scenario: &Path, dir: &Path) -> serde_j
     assert!(status.success(), "{mode}: servo-loop run --driver {status}\n{err}");
     let r = report(&out);
     // Whole: tracking, estimates against the truth, latency, counters, and what the real-time
-    // settings did in the driver (from SERVO_RT_REPORT) and in the controller.
+    // settings did in the driver and in the controller (their status reports).
     assert!(r["tracking"]["max_abs_e"].as_f64().is_some(), "{}", r["tracking"]);
     assert!(
         r["estimates"]["j_hat"].as_f64().is_some() && r["estimates"]["truth"].is_object(),
@@ -333,6 +333,7 @@ fn python_loop(python: &str, mode: &str, scenario: &Path, dir: &Path) -> serde_j
             "{process}: {rt:?}"
         );
     }
+    assert!(r["processes"]["servo-driver-py"]["periods"].as_u64().unwrap_or(0) > 0, "{}", r["processes"]);
     r
 }
 

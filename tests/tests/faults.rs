@@ -154,6 +154,14 @@ fn killing_the_plant_makes_the_controller_publish_only_safe_commands_and_a_new_p
     let c = &r["counters"];
     assert!(c["stale_state_commands"].as_u64().unwrap() >= 1, "the controller went safe: {c}");
     assert_eq!(c["driver_restarts"], 1, "{c}");
+    // Three processes started by hand, no launcher: each one's own report still reaches
+    // report.json through the status service.
+    assert_eq!(r["processes"]["controller"]["driver_restarts"], 1, "{}", r["processes"]);
+    assert!(r["processes"]["plant-sim"]["periods"].as_u64().unwrap_or(0) > 0, "{}", r["processes"]);
+    let rt = r["rt"].as_array().expect("an rt section");
+    for process in ["plant-sim", "controller"] {
+        assert!(rt.iter().any(|i| i["process"] == process), "{process}: {rt:?}");
+    }
     // The restarted plant's second is recorded and driven to its end.
     let u = applied_u(&lp.out);
     assert!(

@@ -68,12 +68,13 @@ pub use node::{quiet_iceoryx2_logging, NodeCreateError, ServiceOpenError, ServoN
 pub use ports::{
     CommandPublisher, CommandService, CommandSubscriber, EventListener, EventNotifier, EventService,
     PortCreateError, ProgressPublisher, ProgressService, ProgressSubscriber, Services, StatePublisher,
-    StateService, StateSubscriber,
+    StateService, StateSubscriber, StatusPublisher, StatusService, StatusSubscriber,
 };
 pub use qos::{
     CONTROLLER_BUFFER_SIZE, ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS,
-    MAX_PROGRESS_PUBLISHERS, MAX_PUBLISHERS, MAX_SUBSCRIBERS, MONITOR_BUFFER_SIZE, PROGRESS_BUFFER_SIZE,
-    PUBLISHER_MAX_LOANED_SAMPLES, SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
+    MAX_PROGRESS_PUBLISHERS, MAX_PUBLISHERS, MAX_STATUS_PUBLISHERS, MAX_SUBSCRIBERS, MONITOR_BUFFER_SIZE,
+    PROGRESS_BUFFER_SIZE, PUBLISHER_MAX_LOANED_SAMPLES, STATUS_BUFFER_SIZE, STATUS_HISTORY_SIZE,
+    SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
 };
 
 /// A service prefix no other test, run or user on this machine uses (`servo-test/{test}-…`), for

@@ -59,6 +59,7 @@ pub struct ServiceNames {
     state_event: ServiceName,
     command_event: ServiceName,
     progress: ServiceName,
+    status: ServiceName,
 }
 
 impl ServiceNames {
@@ -87,6 +88,7 @@ impl ServiceNames {
             state_event: name("state_event")?,
             command_event: name("command_event")?,
             progress: name("monitor_progress")?,
+            status: name("status")?,
         })
     }
 
@@ -137,6 +139,14 @@ impl ServiceNames {
     /// [`MonitorProgress`]: crate::sample::MonitorProgress
     pub fn progress(&self) -> &ServiceName {
         &self.progress
+    }
+
+    /// `{prefix}/{axis}/status`: [`StatusSample`]s, driver and controller → monitor: their
+    /// real-time settings at start-up and their counters at the end, for `report.json`.
+    ///
+    /// [`StatusSample`]: crate::sample::StatusSample
+    pub fn status(&self) -> &ServiceName {
+        &self.status
     }
 }
 

@@ -17,10 +17,11 @@ use iceoryx2::service::port_factory::publish_subscribe;
 use super::layout::{layout_error, layout_verifier};
 use super::qos::{
     ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS, MAX_PROGRESS_PUBLISHERS,
-    MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
+    MAX_PUBLISHERS, MAX_STATUS_PUBLISHERS, MAX_SUBSCRIBERS, STATUS_HISTORY_SIZE,
+    SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
 };
 use super::{EventService, ServiceNames, Services};
-use crate::sample::{CommandSample, MonitorProgress, StateSample};
+use crate::sample::{CommandSample, MonitorProgress, StateSample, StatusSample};
 
 /// Failure to create the process's iceoryx2 node.
 #[derive(Debug, thiserror::Error)]
@@ -216,11 +217,20 @@ impl ServoNode {
     pub fn open_services(&self, names: &ServiceNames) -> Result<Services, ServiceOpenError> {
         Ok(Services {
             names: names.clone(),
-            state: self.open_pub_sub::<StateSample>(names.state(), MAX_PUBLISHERS)?,
-            command: self.open_pub_sub::<CommandSample>(names.command(), MAX_PUBLISHERS)?,
+            state: self.open_pub_sub::<StateSample>(names.state(), MAX_PUBLISHERS, HISTORY_SIZE)?,
+            command: self.open_pub_sub::<CommandSample>(names.command(), MAX_PUBLISHERS, HISTORY_SIZE)?,
             state_event: self.open_event(names.state_event())?,
             command_event: self.open_event(names.command_event())?,
-            progress: self.open_pub_sub::<MonitorProgress>(names.progress(), MAX_PROGRESS_PUBLISHERS)?,
+            progress: self.open_pub_sub::<MonitorProgress>(
+                names.progress(),
+                MAX_PROGRESS_PUBLISHERS,
+                HISTORY_SIZE,
+            )?,
+            status: self.open_pub_sub::<StatusSample>(
+                names.status(),
+                MAX_STATUS_PUBLISHERS,
+                STATUS_HISTORY_SIZE,
+            )?,
         })
     }
 
@@ -230,6 +240,7 @@ impl ServoNode {
         &self,
         name: &ServiceName,
         max_publishers: usize,
+        history_size: usize,
     ) -> Result<publish_subscribe::PortFactory<ipc::Service, T, ()>, ServiceOpenError>
     where
         T: core::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static,
@@ -242,7 +253,7 @@ impl ServoNode {
             .max_subscribers(MAX_SUBSCRIBERS)
             .subscriber_max_buffer_size(SUBSCRIBER_MAX_BUFFER_SIZE)
             .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED_SAMPLES)
-            .history_size(HISTORY_SIZE)
+            .history_size(history_size)
             .enable_safe_overflow(ENABLE_SAFE_OVERFLOW)
             .max_nodes(MAX_NODES)
             .open_or_create_with_attributes(&layout_verifier());

@@ -7,9 +7,11 @@ use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::ipc;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use super::qos::{PROGRESS_BUFFER_SIZE, PUBLISHER_MAX_LOANED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE};
+use super::qos::{
+    PROGRESS_BUFFER_SIZE, PUBLISHER_MAX_LOANED_SAMPLES, STATUS_BUFFER_SIZE, SUBSCRIBER_MAX_BUFFER_SIZE,
+};
 use super::ServiceNames;
-use crate::sample::{CommandSample, MonitorProgress, StateSample};
+use crate::sample::{CommandSample, MonitorProgress, StateSample, StatusSample};
 
 /// The state publisher (the plant or a real driver).
 pub type StatePublisher = Publisher<ipc::Service, StateSample, ()>;
@@ -72,7 +74,15 @@ pub struct Services {
     pub(super) state_event: EventService,
     pub(super) command_event: EventService,
     pub(super) progress: ProgressService,
+    pub(super) status: StatusService,
 }
+
+/// The status pub/sub service.
+pub type StatusService = publish_subscribe::PortFactory<ipc::Service, StatusSample, ()>;
+/// A loop process's status publisher.
+pub type StatusPublisher = Publisher<ipc::Service, StatusSample, ()>;
+/// The monitor's status subscriber.
+pub type StatusSubscriber = Subscriber<ipc::Service, StatusSample, ()>;
 
 /// The monitor-progress pub/sub service.
 pub type ProgressService = publish_subscribe::PortFactory<ipc::Service, MonitorProgress, ()>;
@@ -82,6 +92,16 @@ pub type ProgressPublisher = Publisher<ipc::Service, MonitorProgress, ()>;
 pub type ProgressSubscriber = Subscriber<ipc::Service, MonitorProgress, ()>;
 
 impl Services {
+    /// A loop process's status publisher. Create it after the handshake: no peer waits for it.
+    pub fn status_publisher(&self) -> Result<StatusPublisher, PortCreateError> {
+        Ok(self.status.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()?)
+    }
+
+    /// The monitor's status subscriber; it gets the reports published before it joined.
+    pub fn status_subscriber(&self) -> Result<StatusSubscriber, PortCreateError> {
+        Ok(self.status.subscriber_builder().buffer_size(STATUS_BUFFER_SIZE).create()?)
+    }
+
     /// The monitor's progress publisher.
     pub fn progress_publisher(&self) -> Result<ProgressPublisher, PortCreateError> {
         Ok(self.progress.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()?)

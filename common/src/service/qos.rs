@@ -9,6 +9,9 @@
 pub const MAX_PUBLISHERS: usize = 1;
 /// Most publishers on the monitor-progress service: the monitors of a lockstep run.
 pub const MAX_PROGRESS_PUBLISHERS: usize = 2;
+/// Most publishers on the status service: a driver and a controller, and their successors
+/// while a dead one's port is cleaned up.
+pub const MAX_STATUS_PUBLISHERS: usize = 4;
 /// Most subscribers per pub/sub service: controller, monitor, plant, and room for tools.
 pub const MAX_SUBSCRIBERS: usize = 8;
 /// Largest buffer a subscriber may ask for: the monitor drains every millisecond or so and must
@@ -18,6 +21,9 @@ pub const SUBSCRIBER_MAX_BUFFER_SIZE: usize = 8192;
 pub const SUBSCRIBER_MAX_BORROWED_SAMPLES: usize = 2;
 /// No history: a late joiner must never act on an old state or command.
 pub const HISTORY_SIZE: usize = 0;
+/// The status service keeps each publisher's last reports for a monitor that joins later: the
+/// start-up report and the end-of-run one.
+pub const STATUS_HISTORY_SIZE: usize = 2;
 /// A full subscriber buffer drops its oldest sample, so a slow monitor never blocks the loop.
 pub const ENABLE_SAFE_OVERFLOW: bool = true;
 /// Most nodes per service (iceoryx2's default, made explicit).
@@ -35,3 +41,5 @@ pub const CONTROLLER_BUFFER_SIZE: usize = 16;
 pub const MONITOR_BUFFER_SIZE: usize = SUBSCRIBER_MAX_BUFFER_SIZE;
 /// Subscriber buffer for monitor progress reports: only the newest matters.
 pub const PROGRESS_BUFFER_SIZE: usize = 4;
+/// Subscriber buffer for status reports: two per loop process.
+pub const STATUS_BUFFER_SIZE: usize = 8;

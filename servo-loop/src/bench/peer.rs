@@ -207,7 +207,7 @@ pub fn rt_items(process: &str, report: &RtReport) -> Vec<RtItem> {
             process: process.to_owned(),
             setting: i.name.to_owned(),
             applied: i.applied,
-            detail: common::rt_report::detail(i),
+            detail: common::status::detail(i),
         })
         .collect()
 }

@@ -374,9 +374,9 @@ fn invalid_check(
     // Invalid commands are no commands: the watchdog zeroes the output at the latest.
     zero_after_last_command(plan, states, sent, base, phase)
         .map_err(|e| format!("after invalid commands only: {e}"))?;
-    let flagged = states
-        .iter()
-        .any(|s| s.state.seq > from && s.state.seq <= to + 1 && s.state.flags.contains(Flags::INVALID_COMMAND));
+    let flagged = states.iter().any(|s| {
+        s.state.seq > from && s.state.seq <= to + 1 && s.state.flags.contains(Flags::INVALID_COMMAND)
+    });
     let first_zero = states
         .iter()
         .find(|s| s.state.seq > from && close(s.state.u_applied_v, 0.0, tol))

@@ -82,3 +82,10 @@ impl LoopArgs {
         std::time::Duration::from_secs_f64(self.start_timeout)
     }
 }
+
+impl crate::exit::Fault for LoopArgsError {
+    /// Every argument or scenario error is the user's to fix.
+    fn is_input(&self) -> bool {
+        true
+    }
+}

@@ -258,16 +258,10 @@ pub enum DriverRunError {
     },
 }
 
-impl DriverRunError {
-    /// The process exit code for this error (the contract's): 2 for what the user must change
-    /// before trying again (a peer of another layout version, a role already held), 1 for a
-    /// failure at run time.
-    pub fn exit_code(&self) -> u8 {
-        match self {
-            Self::Open(e) if e.is_layout() => 2,
-            Self::RoleHeld(_) => 2,
-            _ => 1,
-        }
+impl crate::exit::Fault for DriverRunError {
+    /// A peer of another layout version, or the role already held: the user must act first.
+    fn is_input(&self) -> bool {
+        matches!(self, Self::Open(e) if e.is_layout()) || matches!(self, Self::RoleHeld(_))
     }
 }
 

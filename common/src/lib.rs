@@ -10,6 +10,7 @@ pub mod cli;
 pub mod config;
 pub mod deadzone;
 pub mod driver;
+pub mod exit;
 pub mod gate;
 pub mod orphan;
 pub mod role;

@@ -3,6 +3,7 @@
 
 use clap::Parser;
 use common::cli::{LoopArgs, Mode};
+use common::exit::fail;
 use common::rt::RtSettings;
 use controller::process::{run, ControllerOptions};
 use std::process::ExitCode;
@@ -22,14 +23,14 @@ struct Args {
     common: LoopArgs,
 }
 
+/// The name in every message of this process.
+const PROCESS: &str = "controller";
+
 fn main() -> ExitCode {
     let args = Args::parse();
     let (scenario, names) = match args.common.resolve() {
         Ok(v) => v,
-        Err(e) => {
-            eprintln!("controller: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return fail(PROCESS, &e),
     };
     common::stop::install();
     let rt = scenario.rt();
@@ -56,11 +57,8 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Err(e) => {
-            eprintln!("controller: {e}");
-            ExitCode::from(e.exit_code())
-        }
+        Err(e) => fail(PROCESS, &e),
     };
-    common::alloc_count::report_if_requested("controller");
+    common::alloc_count::report_if_requested(PROCESS);
     code
 }

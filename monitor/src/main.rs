@@ -4,9 +4,8 @@
 
 use clap::Parser;
 use common::cli::LoopArgs;
-use common::service::ServiceOpenError;
-use monitor::live::LiveStartError;
-use monitor::process::{run, MonitorOptions, MonitorRunError};
+use common::exit::fail;
+use monitor::process::{run, MonitorOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -35,14 +34,14 @@ struct Args {
     live: bool,
 }
 
+/// The name in every message of this process.
+const PROCESS: &str = "monitor";
+
 fn main() -> ExitCode {
     let args = Args::parse();
     let (scenario, names) = match args.common.resolve() {
         Ok(v) => v,
-        Err(e) => {
-            eprintln!("monitor: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return fail(PROCESS, &e),
     };
     common::stop::install();
     let opts = MonitorOptions {
@@ -60,21 +59,8 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Err(
-            e @ (MonitorRunError::Open(
-                ServiceOpenError::LayoutVersionMismatch { .. }
-                | ServiceOpenError::LayoutVersionMissing { .. },
-            )
-            | MonitorRunError::Live(LiveStartError::NotATerminal)),
-        ) => {
-            eprintln!("monitor: {e}");
-            ExitCode::from(2)
-        }
-        Err(e) => {
-            eprintln!("monitor: {e}");
-            ExitCode::from(1)
-        }
+        Err(e) => fail(PROCESS, &e),
     };
-    common::alloc_count::report_if_requested("monitor");
+    common::alloc_count::report_if_requested(PROCESS);
     code
 }

@@ -72,6 +72,15 @@ pub enum MonitorRunError {
     Live(#[from] LiveStartError),
 }
 
+impl common::exit::Fault for MonitorRunError {
+    /// A peer of another layout version, or `--live` without a terminal: the user must act
+    /// first.
+    fn is_input(&self) -> bool {
+        matches!(self, Self::Open(e) if e.is_layout())
+            || matches!(self, Self::Live(LiveStartError::NotATerminal))
+    }
+}
+
 /// How often the monitor drains its buffers.
 const DRAIN_INTERVAL_NS: u64 = 1_000_000;
 /// How often the trace reaches the file.

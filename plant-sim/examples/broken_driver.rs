@@ -1,6 +1,7 @@
 //! A deliberately broken driver: the test fixture of `servo-loop conform` (tests/tests/conform.rs).
 //! **Never use it against hardware.** It runs the `plant-sim` emulator in realtime with its own
-//! loop (not `run_driver`, which cannot be broken) and breaks one rule of
+//! loop (not `run_driver`, which cannot be broken; every rule it keeps comes from the same
+//! `common::gate::CommandGate` as the kit's) and breaks one rule of
 //! docs/driver-contract.md, chosen with `--fault`:
 //!
 //! | `--fault` | what it breaks | the `conform` check that must fail |
@@ -19,6 +20,7 @@
 use clap::Parser;
 use common::cli::{LoopArgs, Mode};
 use common::driver::Driver;
+use common::gate::{CommandGate, CommandVerdict, GateMode};
 use common::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtSettings, WaitStrategy};
 use common::sample::{CommandSample, Flags, StateSample};
 use common::service::{
@@ -26,7 +28,7 @@ use common::service::{
     StatePublisher, CONTROLLER_BUFFER_SIZE, ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, LAYOUT_VERSION_KEY,
     MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
 };
-use common::validate::is_valid_command;
+use common::timeouts::{LAST_LOOK_DIVISOR, REALTIME_START_PERIODS};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::AttributeSpecifier;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
@@ -159,16 +161,16 @@ fn run(
     });
     let mut plant = EmulatedDriver::new(scenario);
     let dt_s = scenario.dt_s();
-    let watchdog = u64::from(scenario.loop_config().watchdog_periods);
-    let u_limit_v = scenario.limits().u_max_cmd_v;
+    // Every rule it does not break on purpose is the kit's, from the same gate.
+    let watchdog_periods = scenario.loop_config().watchdog_periods;
+    let mut gate = CommandGate::new(GateMode::Realtime { watchdog_periods }, scenario.limits().u_max_cmd_v);
     let period_ns = match args.fault {
         Fault::SlowClock => scenario.period_ns() * 105 / 100,
         _ => scenario.period_ns(),
     };
-    let mut clock = PeriodicClock::new(monotonic_ns() + 10 * period_ns, period_ns);
+    let mut clock = PeriodicClock::new(monotonic_ns() + REALTIME_START_PERIODS * period_ns, period_ns);
     let strategy = WaitStrategy::Hybrid { spin_margin_ns: period_ns / 5 };
-    let (mut k, mut last_cmd_period, mut last_cmd_seq) = (0u64, None::<u64>, None::<u64>);
-    let mut safe = true;
+    let mut k = 0u64;
     while k < scenario.steps() {
         if common::stop::requested() && args.fault != Fault::IgnoreSigterm {
             break;
@@ -180,42 +182,35 @@ fn run(
         }
         let t = k as f64 * dt_s;
         let mut m = plant.read(k, t);
-        let stale = last_cmd_period.map_or(k >= watchdog, |p| k - p > watchdog);
-        if stale && !safe && args.fault != Fault::NoWatchdog {
+        let start = gate.start_period(k);
+        let watchdog_on = args.fault != Fault::NoWatchdog;
+        if start.trip && watchdog_on {
             plant.go_safe(0.0);
-            safe = true;
             m = plant.read(k, t);
         }
-        let mut state = StateSample {
-            seq: k,
-            t_sim_s: t,
-            theta_rad: m.theta_rad,
-            omega_rad_s: m.omega_rad_s,
-            u_applied_v: m.u_applied_v,
-            torque_v: m.torque_v,
-            cmd_seq_applied: m.cmd_seq_applied,
-            t_deadline_ns: tick.deadline_ns,
-            t_wake_ns: tick.wake_ns,
-            ..StateSample::zeroed()
-        };
-        if stale && args.fault != Fault::NoWatchdog {
-            state.flags |= Flags::STALE_COMMAND | Flags::SAFE_OUTPUT;
-        }
+        let mut state = m.state(k, t);
+        state.t_deadline_ns = tick.deadline_ns;
+        state.t_wake_ns = tick.wake_ns;
+        let flags = gate.state_flags(start);
+        state.flags |=
+            if watchdog_on { flags } else { flags.without(Flags::STALE_COMMAND | Flags::SAFE_OUTPUT) };
         if tick.overrun_periods > 0 {
             state.flags |= Flags::OVERRUN;
         }
         publish(&states, state)?;
         // Apply whatever arrives until shortly before the next deadline.
-        let until = clock.next_deadline_ns().saturating_sub(period_ns / 10);
+        let until = clock.next_deadline_ns().saturating_sub(period_ns / LAST_LOOK_DIVISOR);
         loop {
             while let Some(sample) = commands.receive()? {
                 let c: CommandSample = *sample;
-                let fresh = last_cmd_seq.is_none_or(|s| c.seq > s) && c.seq <= k;
-                let valid = is_valid_command(&c, u_limit_v);
-                if fresh && (valid || args.fault == Fault::NanPassthrough) {
-                    let since_s = (monotonic_ns().saturating_sub(tick.wake_ns) as f64 * 1e-9).min(dt_s);
-                    plant.apply(c.u_v, c.seq, since_s);
-                    (last_cmd_seq, last_cmd_period, safe) = (Some(c.seq), Some(k), false);
+                let since_s = (monotonic_ns().saturating_sub(tick.wake_ns) as f64 * 1e-9).min(dt_s);
+                match gate.on_command(&c, k) {
+                    CommandVerdict::Apply { .. } => plant.apply(c.u_v, c.seq, since_s),
+                    CommandVerdict::Invalid { .. } if args.fault == Fault::NanPassthrough => {
+                        plant.apply(c.u_v, c.seq, since_s)
+                    }
+                    CommandVerdict::Invalid { .. } => plant.go_safe(since_s),
+                    CommandVerdict::Stale => {}
                 }
             }
             if monotonic_ns() >= until {

@@ -76,10 +76,7 @@ fn main() -> ExitCode {
     let args = Args::parse();
     let (scenario, names) = match args.common.resolve() {
         Ok(v) => v,
-        Err(e) => {
-            eprintln!("minimal_driver: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return common::exit::fail("minimal_driver", &e),
     };
     common::stop::install();
     let mut motor = FirstOrderMotor {
@@ -98,10 +95,7 @@ fn main() -> ExitCode {
     };
     match run_driver(&mut motor, &opts) {
         Ok(_) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("minimal_driver: {e}");
-            // A peer with another sample layout is invalid input (2); the rest is run time (1).
-            ExitCode::from(e.exit_code())
-        }
+        // A peer with another sample layout is invalid input (2); the rest is run time (1).
+        Err(e) => common::exit::fail("minimal_driver", &e),
     }
 }

@@ -4,6 +4,7 @@
 use clap::Parser;
 use common::cli::LoopArgs;
 use common::driver::{run_driver, DriverOptions, FaultKind, Injection};
+use common::exit::{fail, InputError};
 use plant_sim::EmulatedDriver;
 use std::process::ExitCode;
 
@@ -51,24 +52,23 @@ impl From<InjectArg> for FaultKind {
     }
 }
 
+/// The name in every message of this process.
+const PROCESS: &str = "plant-sim";
+
 fn main() -> ExitCode {
     let args = Args::parse();
     let (scenario, names) = match args.common.resolve() {
         Ok(v) => v,
-        Err(e) => {
-            eprintln!("plant-sim: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return fail(PROCESS, &e),
     };
     let inject = args.inject.map(|kind| Injection { kind: kind.into(), every: args.inject_every });
     if let Some(i) = inject {
         if i.every < 2 {
-            eprintln!("plant-sim: --inject-every = {} (must be >= 2)", i.every);
-            return ExitCode::from(2);
+            return fail(PROCESS, &InputError(format!("--inject-every = {} (must be >= 2)", i.every)));
         }
         if i.kind == FaultKind::FrozenSeq && args.common.mode != common::cli::Mode::Realtime {
-            eprintln!("plant-sim: --inject frozen-seq needs --mode realtime (lockstep waits for an answer to every seq)");
-            return ExitCode::from(2);
+            let why = "--inject frozen-seq needs --mode realtime (lockstep waits for an answer to every seq)";
+            return fail(PROCESS, &InputError(why.into()));
         }
     }
     common::stop::install();
@@ -91,11 +91,8 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Err(e) => {
-            eprintln!("plant-sim: {e}");
-            ExitCode::from(e.exit_code())
-        }
+        Err(e) => fail(PROCESS, &e),
     };
-    common::alloc_count::report_if_requested("plant-sim");
+    common::alloc_count::report_if_requested(PROCESS);
     code
 }

@@ -155,6 +155,20 @@ enum Failure {
     Runtime(String),
 }
 
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Input(msg) | Self::Runtime(msg) => f.write_str(msg),
+        }
+    }
+}
+
+impl common::exit::Fault for Failure {
+    fn is_input(&self) -> bool {
+        matches!(self, Self::Input(_))
+    }
+}
+
 fn main() -> ExitCode {
     // As other Unix tools: `servo-loop paper --out DIR | head` ends quietly when the pipe
     // closes (Rust ignores SIGPIPE, and println! would then panic on the write).
@@ -163,14 +177,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(Failure::Input(msg)) => {
-            eprintln!("servo-loop: {msg}");
-            ExitCode::from(2)
-        }
-        Err(Failure::Runtime(msg)) => {
-            eprintln!("servo-loop: {msg}");
-            ExitCode::from(1)
-        }
+        Err(e) => common::exit::fail("servo-loop", &e),
     }
 }
 

@@ -15,13 +15,12 @@ use crate::role::{self, Role, RoleHeld};
 use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
 use crate::sample::{CommandSample, Flags, StateSample, NONE};
 use crate::service::{
-    CommandSubscriber, EventNotifier, NodeCreateError, PeerCounts, PortCreateError, ProgressSubscriber,
-    PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode, StatePublisher, CONTROLLER_BUFFER_SIZE,
+    CommandSubscriber, EventNotifier, NodeCreateError, PeerCounts, PortCreateError, PortIoError,
+    ProgressSubscriber, PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode, StatePublisher,
+    CONTROLLER_BUFFER_SIZE,
 };
 use crate::status::StatusReporter;
-use iceoryx2::port::notifier::NotifierNotifyError;
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
-use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::time::{Duration, Instant};
 
 /// What a driver reads at the start of a period.
@@ -230,18 +229,9 @@ pub enum DriverRunError {
     /// The peers did not connect in time.
     #[error(transparent)]
     Connect(#[from] PublisherConnectError),
-    /// Sending a state failed.
-    #[error("cannot send a state: {0}")]
-    Send(#[from] SendError),
-    /// Loaning a sample failed.
-    #[error("cannot loan a state sample: {0}")]
-    Loan(#[from] LoanError),
-    /// Notifying the state event failed.
-    #[error("cannot notify the state event: {0}")]
-    Notify(#[from] NotifierNotifyError),
-    /// Receiving a command failed.
-    #[error("cannot receive commands: {0}")]
-    Receive(#[from] ReceiveError),
+    /// An iceoryx2 call of the loop failed.
+    #[error("{0}")]
+    Io(PortIoError),
     /// The driver role on this axis is held by another live process.
     #[error(transparent)]
     RoleHeld(#[from] RoleHeld),
@@ -257,6 +247,8 @@ pub enum DriverRunError {
         waited: Duration,
     },
 }
+
+crate::port_io_errors_into!(DriverRunError);
 
 impl crate::exit::Fault for DriverRunError {
     /// A peer of another layout version, or the role already held: the user must act first.

@@ -11,11 +11,9 @@ use common::rt::{apply_rt, monotonic_ns, sleep_until_ns, RtReport, RtSettings};
 use common::sample::{CommandSample, StateSample};
 use common::service::{
     CommandPublisher, EventListener, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
-    ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
+    PortIoError, ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
 };
 use common::status::StatusReporter;
-use iceoryx2::port::listener::ListenerWaitError;
-use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::time::{Duration, Instant};
 
 /// How the controller runs.
@@ -77,22 +75,15 @@ pub enum ControllerRunError {
     /// No driver appeared in time.
     #[error(transparent)]
     Wait(#[from] PeersWaitError),
-    /// Receiving states failed.
-    #[error("cannot receive states: {0}")]
-    Receive(#[from] ReceiveError),
-    /// Loaning a command sample failed.
-    #[error("cannot loan a command sample: {0}")]
-    Loan(#[from] LoanError),
-    /// Sending a command failed.
-    #[error("cannot send a command: {0}")]
-    Send(#[from] SendError),
-    /// Waiting on the state event failed.
-    #[error("cannot wait on the state event: {0}")]
-    Listen(#[from] ListenerWaitError),
+    /// An iceoryx2 call of the loop failed.
+    #[error("{0}")]
+    Io(PortIoError),
     /// The controller role on this axis is held by another live process.
     #[error(transparent)]
     RoleHeld(#[from] RoleHeld),
 }
+
+common::port_io_errors_into!(ControllerRunError);
 
 impl common::exit::Fault for ControllerRunError {
     /// A peer of another layout version, or the role already held: the user must act first.

@@ -13,12 +13,12 @@ use common::config::{LimitsConfig, Scenario};
 use common::rt::{monotonic_ns, sleep_until_ns};
 use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
 use common::service::{
-    CommandSubscriber, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, ProgressPublisher,
-    ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, StatusSubscriber, MONITOR_BUFFER_SIZE,
+    CommandSubscriber, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, PortIoError,
+    ProgressPublisher, ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, StatusSubscriber,
+    MONITOR_BUFFER_SIZE,
 };
 use common::timeouts::MONITOR_STOP_GRACE;
 use common::validate::check_state;
-use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -55,15 +55,9 @@ pub enum MonitorRunError {
     /// No driver appeared in time.
     #[error(transparent)]
     Wait(#[from] PeersWaitError),
-    /// Receiving samples failed.
-    #[error("cannot receive samples: {0}")]
-    Receive(#[from] ReceiveError),
-    /// Publishing progress failed.
-    #[error("cannot publish progress: {0}")]
-    Send(#[from] SendError),
-    /// Loaning a progress sample failed.
-    #[error("cannot loan a progress sample: {0}")]
-    Loan(#[from] LoanError),
+    /// An iceoryx2 call of the loop failed.
+    #[error("{0}")]
+    Io(PortIoError),
     /// The output could not be written.
     #[error(transparent)]
     Output(#[from] OutputWriteError),
@@ -71,6 +65,8 @@ pub enum MonitorRunError {
     #[error(transparent)]
     Live(#[from] LiveStartError),
 }
+
+common::port_io_errors_into!(MonitorRunError);
 
 impl common::exit::Fault for MonitorRunError {
     /// A peer of another layout version, or `--live` without a terminal: the user must act

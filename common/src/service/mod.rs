@@ -53,6 +53,7 @@
 //! in `handshake.rs`; all of it is used from here, `common::service::…`.
 
 mod handshake;
+mod io;
 mod layout;
 mod names;
 mod node;
@@ -62,6 +63,7 @@ mod qos;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 pub use handshake::{PeerCounts, PeersWaitError, PublisherConnectError};
+pub use io::PortIoError;
 pub use layout::LAYOUT_VERSION_KEY;
 pub use names::{ServiceNames, ServiceNamesCreateError, DEFAULT_AXIS, DEFAULT_PREFIX};
 pub use node::{quiet_iceoryx2_logging, NodeCreateError, ServiceOpenError, ServoNode};

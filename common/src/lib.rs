@@ -13,6 +13,7 @@ pub mod driver;
 pub mod exit;
 pub mod gate;
 pub mod orphan;
+pub mod preflight;
 pub mod role;
 pub mod rt;
 pub mod sample;

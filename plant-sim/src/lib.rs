@@ -2,7 +2,8 @@
 //! `J·θ̈ + B·θ̇ + T_d = T`, driven through the amplifier's optional saturation and deadzone,
 //! integrated by classic RK4 over each interval a command is held.
 //!
-//! Pure maths: no IPC, no clock. The `plant-sim` binary wraps it in a driver loop.
+//! Pure maths: no IPC, no clock. The `plant-sim` binary wraps it in a driver loop; [`delay`]
+//! emulates the transport before the amplifier (the delay each command takes to reach it).
 //!
 //! ```
 //! use common::config::Scenario;
@@ -18,6 +19,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod delay;
 mod servo;
 
 pub use servo::DcServo;

@@ -5,9 +5,9 @@
 //! Without a `[delay]` the loop is [`OfflineLoop`]: each command acts from the instant its state
 //! was sampled (INTERPRETATION #5). With one it is [`DelayedLoop`]: each command reaches the
 //! amplifier a sensor-to-actuator delay after its state was sampled — fixed, or drawn from the
-//! `io_latency` histograms of a recorded `latency.hlog` ([`DelayTable`]) — and the plant is
-//! integrated exactly over every piece of a period the voltage is held, by the very
-//! [`EmulatedDriver`] the `plant-sim` process runs.
+//! `io_latency` histograms of a recorded `latency.hlog` ([`read_delay_table`]; the draw is
+//! `plant_sim::delay`'s) — and the plant is integrated exactly over every piece of a period the
+//! voltage is held, by the very [`EmulatedDriver`] the `plant-sim` process runs.
 //!
 //! ```
 //! use common::config::{Scenario, ScenarioFile};
@@ -30,6 +30,7 @@ use hdrhistogram::Histogram;
 use monitor::hlog::{self, HlogReadError};
 use monitor::latency::Metric;
 use monitor::{Recorder, Report};
+use plant_sim::delay::{DelaySource, DelayTable};
 use plant_sim::{EmulatedDriver, Emulator};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -144,150 +145,44 @@ pub enum DelayLoadError {
 /// metrics"): state published → its command received by the plant.
 pub const IO_LATENCY_TAG: &str = Metric::IoLatency.name();
 
-/// A recorded delay distribution to draw from: the buckets of an HdrHistogram (3 significant
-/// digits), each drawn with its recorded frequency and uniformly within its value range.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DelayTable {
-    /// (cumulative count up to and including the bucket, lowest value, highest value), in ns.
-    buckets: Vec<(u64, u64, u64)>,
-    total: u64,
-    max_ns: u64,
-}
-
-impl DelayTable {
-    /// The non-empty buckets of `histogram` (ns); `None` if it recorded nothing.
-    pub fn from_histogram(histogram: &Histogram<u64>) -> Option<Self> {
-        let mut buckets = Vec::new();
-        let mut total = 0u64;
-        for v in histogram.iter_recorded() {
-            let value = v.value_iterated_to();
-            total += v.count_at_value();
-            let lo = histogram.lowest_equivalent(value);
-            buckets.push((total, lo, histogram.highest_equivalent(value).max(lo)));
-        }
-        (total > 0).then(|| Self { buckets, total, max_ns: histogram.max() })
-    }
-
-    /// Reads every interval tagged `io_latency` of an HdrHistogram interval log (as written by
-    /// the monitor, or by HdrHistogram's own tools) and merges them.
-    pub fn read_hlog(path: &Path) -> Result<Self, DelayLoadError> {
-        let log = hlog::read(path).map_err(|e| match e {
-            HlogReadError::Io { path, source } => DelayLoadError::Read { path, source },
-            HlogReadError::Parse { path, offset } => DelayLoadError::Parse { path, offset },
-        })?;
-        let mut merged = Histogram::<u64>::new(3).map_err(|e| DelayLoadError::Decode {
-            path: path.to_owned(),
-            tag: IO_LATENCY_TAG,
-            interval: 0,
-            reason: e.to_string(),
-        })?;
-        let mut found: Vec<&str> = Vec::new();
-        let mut interval = 0usize;
-        for h in &log.intervals {
-            let tag = h.tag.as_deref().unwrap_or("");
-            if tag != IO_LATENCY_TAG {
-                if !found.contains(&tag) {
-                    found.push(tag);
-                }
-                continue;
+/// Reads every interval tagged `io_latency` of an HdrHistogram interval log (as written by the
+/// monitor, or by HdrHistogram's own tools) and merges them into one [`DelayTable`].
+pub fn read_delay_table(path: &Path) -> Result<DelayTable, DelayLoadError> {
+    let log = hlog::read(path).map_err(|e| match e {
+        HlogReadError::Io { path, source } => DelayLoadError::Read { path, source },
+        HlogReadError::Parse { path, offset } => DelayLoadError::Parse { path, offset },
+    })?;
+    let mut merged = Histogram::<u64>::new(3).map_err(|e| DelayLoadError::Decode {
+        path: path.to_owned(),
+        tag: IO_LATENCY_TAG,
+        interval: 0,
+        reason: e.to_string(),
+    })?;
+    let mut found: Vec<&str> = Vec::new();
+    let mut interval = 0usize;
+    for h in &log.intervals {
+        let tag = h.tag.as_deref().unwrap_or("");
+        if tag != IO_LATENCY_TAG {
+            if !found.contains(&tag) {
+                found.push(tag);
             }
-            let decode_error = |reason: String| DelayLoadError::Decode {
-                path: path.to_owned(),
-                tag: IO_LATENCY_TAG,
-                interval,
-                reason,
-            };
-            let histogram = h.histogram().map_err(|e| decode_error(e.to_string()))?;
-            merged.add(&histogram).map_err(|e| decode_error(format!("{e:?}")))?;
-            interval += 1;
+            continue;
         }
-        Self::from_histogram(&merged).ok_or_else(|| DelayLoadError::NoSamples {
+        let decode_error = |reason: String| DelayLoadError::Decode {
             path: path.to_owned(),
             tag: IO_LATENCY_TAG,
-            found: if found.is_empty() { "none".to_owned() } else { found.join(", ") },
-        })
+            interval,
+            reason,
+        };
+        let histogram = h.histogram().map_err(|e| decode_error(e.to_string()))?;
+        merged.add(&histogram).map_err(|e| decode_error(format!("{e:?}")))?;
+        interval += 1;
     }
-
-    /// Values recorded.
-    pub fn count(&self) -> u64 {
-        self.total
-    }
-
-    /// The largest value recorded (ns).
-    pub fn max_ns(&self) -> u64 {
-        self.max_ns
-    }
-
-    /// One draw (ns).
-    #[inline]
-    pub fn draw(&self, rng: &mut SplitMix64) -> u64 {
-        let r = rng.below(self.total);
-        let i = self.buckets.partition_point(|&(cum, _, _)| cum <= r).min(self.buckets.len() - 1);
-        let (_, lo, hi) = self.buckets[i];
-        lo + rng.below(hi - lo + 1)
-    }
-}
-
-/// SplitMix64 (Steele, Lea, Flood 2014): a tiny, fast, well-mixed generator; any seed, 0
-/// included, gives a full-period stream. Seeded, so a drawn delay is reproducible.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    /// A generator seeded with `seed`.
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    /// The next 64 random bits.
-    #[inline]
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `0..n` (`n ≥ 1`), by Lemire's multiply-shift (bias below 2⁻⁶⁴·n, negligible).
-    #[inline]
-    pub fn below(&mut self, n: u64) -> u64 {
-        ((u128::from(self.next_u64()) * u128::from(n)) >> 64) as u64
-    }
-}
-
-/// Where each command's delay comes from.
-#[derive(Debug, Clone)]
-pub enum DelaySource {
-    /// The same delay for every command (ns).
-    Fixed(u64),
-    /// A draw per command from a recorded distribution (shared between runs of a study).
-    Drawn {
-        /// The distribution.
-        table: Arc<DelayTable>,
-        /// The seeded generator.
-        rng: SplitMix64,
-    },
-}
-
-impl DelaySource {
-    /// The scenario's `[delay]`; `table` must be the distribution of its `from_hlog` if it has
-    /// one (read once with [`DelayTable::read_hlog`], shared by every run that uses it).
-    pub fn for_scenario(scenario: &Scenario, table: Option<Arc<DelayTable>>) -> Self {
-        let d = scenario.delay();
-        match (&d.from_hlog, table) {
-            (Some(_), Some(table)) => Self::Drawn { table, rng: SplitMix64::new(d.seed) },
-            _ => Self::Fixed((d.fixed_us * 1e3).round() as u64),
-        }
-    }
-
-    #[inline]
-    fn next_ns(&mut self) -> u64 {
-        match self {
-            Self::Fixed(ns) => *ns,
-            Self::Drawn { table, rng } => table.draw(rng),
-        }
-    }
+    DelayTable::from_histogram(&merged).ok_or_else(|| DelayLoadError::NoSamples {
+        path: path.to_owned(),
+        tag: IO_LATENCY_TAG,
+        found: if found.is_empty() { "none".to_owned() } else { found.join(", ") },
+    })
 }
 
 /// What the delay did over a run.
@@ -487,7 +382,7 @@ pub fn simulate_with<L: ControlLaw>(
 
 /// The distribution a scenario's `delay.from_hlog` names, read; `None` without one.
 pub fn delay_table(scenario: &Scenario) -> Result<Option<Arc<DelayTable>>, DelayLoadError> {
-    scenario.delay().from_hlog.as_deref().map(|p| DelayTable::read_hlog(p).map(Arc::new)).transpose()
+    scenario.delay().from_hlog.as_deref().map(|p| read_delay_table(p).map(Arc::new)).transpose()
 }
 
 /// Runs `scenario` offline, its `[delay]` included; fails only if its `delay.from_hlog` cannot
@@ -515,6 +410,7 @@ pub fn simulate(scenario: &Scenario, trace_every: u64) -> (Recorder, Report) {
 mod tests {
     use super::*;
     use common::config::ScenarioFile;
+    use plant_sim::delay::SplitMix64;
 
     fn short(name: &str, duration_s: f64) -> ScenarioFile {
         let mut f = ScenarioFile::builtin(name).unwrap();
@@ -565,21 +461,5 @@ mod tests {
         assert!(st.superseded > 1000, "{st:?}");
         assert!(st.watchdog_trips > 0, "four long draws in a row happen in 10 000 steps: {st:?}");
         assert_eq!(run.recorder().rows().len(), 1000);
-    }
-
-    #[test]
-    fn draws_follow_the_recorded_frequencies_and_stay_in_their_buckets() {
-        let mut h = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).unwrap();
-        h.record_n(20_000, 900).unwrap();
-        h.record_n(400_000, 100).unwrap();
-        let table = DelayTable::from_histogram(&h).unwrap();
-        let mut rng = SplitMix64::new(42);
-        let draws: Vec<u64> = (0..100_000).map(|_| table.draw(&mut rng)).collect();
-        let long = draws.iter().filter(|&&d| d > 100_000).count();
-        assert!((9_000..11_000).contains(&long), "{long}");
-        for d in draws {
-            let near = |v: u64| h.equivalent(d, v);
-            assert!(near(20_000) || near(400_000), "{d}");
-        }
     }
 }

@@ -7,8 +7,9 @@ use common::sample::{Flags, NONE};
 use controller::{respond, Law};
 use monitor::latency::{LatencySet, Metric};
 use monitor::Recorder;
+use plant_sim::delay::{DelaySource, SplitMix64};
 use plant_sim::Emulator;
-use servo_loop::sim::{simulate, try_simulate, DelaySource, DelayTable, DelayedLoop};
+use servo_loop::sim::{read_delay_table, simulate, try_simulate, DelayedLoop};
 use servo_loop::study::{csv, plan, run_plan, write, Status, StudyOptions, StudyOutcome};
 use std::path::PathBuf;
 
@@ -217,7 +218,7 @@ fn monitor_hlog(dir: &std::path::Path) -> PathBuf {
 fn the_monitors_latency_log_is_read_back_as_its_io_latency() {
     let dir = temp_dir("hlog-read");
     let path = monitor_hlog(&dir);
-    let table = DelayTable::read_hlog(&path).unwrap();
+    let table = read_delay_table(&path).unwrap();
     assert_eq!(table.count(), 30_000, "every interval of the io_latency tag, and only those");
     assert!((349_000..=351_000).contains(&table.max_ns()), "{}", table.max_ns());
     // A log with no io_latency says which tags it has.
@@ -225,9 +226,9 @@ fn the_monitors_latency_log_is_read_back_as_its_io_latency() {
     set.record(Metric::Compute, 1_000, 1);
     let other = dir.join("other.hlog");
     set.write_hlog(&other, "s", "realtime").unwrap();
-    let e = DelayTable::read_hlog(&other).unwrap_err().to_string();
+    let e = read_delay_table(&other).unwrap_err().to_string();
     assert!(e.contains("io_latency") && e.contains("compute"), "{e}");
-    let e = DelayTable::read_hlog(&dir.join("missing.hlog")).unwrap_err().to_string();
+    let e = read_delay_table(&dir.join("missing.hlog")).unwrap_err().to_string();
     assert!(e.contains("missing.hlog"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -255,7 +256,7 @@ fn a_standard_interval_log_written_by_hdrhistogram_itself_is_read_too() {
     let dir = temp_dir("hlog-std");
     let path = dir.join("std.hlog");
     std::fs::write(&path, text).unwrap();
-    let table = DelayTable::read_hlog(&path).unwrap();
+    let table = read_delay_table(&path).unwrap();
     assert_eq!(table.count(), 1000);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -296,7 +297,7 @@ fn a_seeded_delay_from_a_recorded_log_gives_the_same_run_twice() {
 #[test]
 fn the_delayed_loop_does_not_allocate_per_step() {
     let dir = temp_dir("hlog-alloc");
-    let table = std::sync::Arc::new(DelayTable::read_hlog(&monitor_hlog(&dir)).unwrap());
+    let table = std::sync::Arc::new(read_delay_table(&monitor_hlog(&dir)).unwrap());
     let s = Scenario::builtin("paper-adaptive").unwrap();
     let before = allocations();
     drop(std::hint::black_box(vec![1u8; 64]));
@@ -305,7 +306,7 @@ fn the_delayed_loop_does_not_allocate_per_step() {
         DelaySource::Fixed(30_000),
         DelaySource::Fixed(250_000),
         DelaySource::Fixed(100_000_000), // the longest delay: 1000 periods in flight
-        DelaySource::Drawn { table, rng: servo_loop::sim::SplitMix64::new(1) },
+        DelaySource::Drawn { table, rng: SplitMix64::new(1) },
     ];
     for source in sources {
         let what = format!("{source:?}").chars().take(40).collect::<String>();

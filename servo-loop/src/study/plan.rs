@@ -3,9 +3,10 @@
 //! and validated before anything runs.
 
 use super::{StudyInputError, StudyOptions, FIGURES, MAX_RUNS};
-use crate::sim::DelayTable;
+use crate::sim::read_delay_table;
 use common::config::overrides::{label, number};
 use common::config::{LawKind, Scenario, ScenarioFile, ScenarioTable};
+use plant_sim::delay::DelayTable;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -235,7 +236,7 @@ pub fn plan(base: &Scenario, opts: &StudyOptions) -> Result<Plan, StudyInputErro
                 Some(path) => Some(match tables.get(path) {
                     Some(t) => t.clone(),
                     None => {
-                        let t = Arc::new(DelayTable::read_hlog(path)?);
+                        let t = Arc::new(read_delay_table(path)?);
                         tables.insert(path.clone(), t.clone());
                         t
                     }

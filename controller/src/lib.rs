@@ -10,12 +10,13 @@
 //! use common::sample::StateSample;
 //! use controller::{respond, Law};
 //!
-//! let scenario = Scenario::builtin("paper-adaptive").unwrap();
+//! let scenario = Scenario::builtin("paper-adaptive")?;
 //! let mut law = Law::new(scenario.controller(), scenario.dt_s());
 //! let state = StateSample::zeroed(); // θ = 0 at t = 0, θd = 2
 //! let cmd = respond(&mut law, scenario.reference(), &state, true);
 //! assert_eq!(cmd.e_rad, 2.0);
 //! assert!(cmd.u_v > 0.0);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 #![forbid(unsafe_code)]

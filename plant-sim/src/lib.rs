@@ -8,12 +8,13 @@
 //! use common::config::Scenario;
 //! use plant_sim::Emulator;
 //!
-//! let scenario = Scenario::builtin("paper-adaptive").unwrap();
+//! let scenario = Scenario::builtin("paper-adaptive")?;
 //! let mut plant = Emulator::new(&scenario);
 //! plant.hold(1.0, 0, 0.0, scenario.dt_s()); // 1 V for one period
 //! let state = plant.state(1, scenario.t_of_step(1));
 //! assert!(state.omega_rad_s > 0.0);
 //! assert_eq!(state.torque_v, 1.0 - 0.08); // through the deadzone
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 #![forbid(unsafe_code)]

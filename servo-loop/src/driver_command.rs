@@ -24,7 +24,8 @@ pub enum SplitError {
 ///
 /// ```
 /// use servo_loop::driver_command::split_command;
-/// assert_eq!(split_command(r#"py "my dir/d.py" --x 'a b' c\ d"#).unwrap(), ["py", "my dir/d.py", "--x", "a b", "c d"]);
+/// assert_eq!(split_command(r#"py "my dir/d.py" --x 'a b' c\ d"#)?, ["py", "my dir/d.py", "--x", "a b", "c d"]);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
 /// ```
 pub fn split_command(line: &str) -> Result<Vec<String>, SplitError> {
     let mut words = Vec::new();

@@ -13,11 +13,11 @@
 //! use common::config::{Scenario, ScenarioFile};
 //! use servo_loop::sim::simulate;
 //!
-//! let mut file = ScenarioFile::builtin("paper-adaptive").unwrap();
+//! let mut file = ScenarioFile::builtin("paper-adaptive").expect("a built-in scenario parses");
 //! file.run.duration_s = 1.0;
-//! let (_, prompt) = simulate(&Scenario::validate(file.clone()).unwrap(), 100);
+//! let (_, prompt) = simulate(&Scenario::validate(file.clone()).expect("the built-in scenario is valid"), 100);
 //! file.delay.fixed_us = 250.0; // 2.5 periods
-//! let (_, late) = simulate(&Scenario::validate(file).unwrap(), 100);
+//! let (_, late) = simulate(&Scenario::validate(file).expect("2.5 periods of delay is within MAX_DELAY_PERIODS"), 100);
 //! assert!(late.tracking.rms_e != prompt.tracking.rms_e);
 //! ```
 

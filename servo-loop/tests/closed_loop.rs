@@ -1,4 +1,5 @@
 //! The closed loop in process, asserting in simulated time (never wall-clock).
+#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
 
 use common::config::{Scenario, ScenarioFile};
 use servo_loop::sim::simulate;

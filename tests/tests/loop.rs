@@ -1,5 +1,6 @@
 //! The loop across real processes: lockstep equivalence with the offline run, realtime, start
 //! orders, axes side by side, Ctrl-C, and bad input.
+#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
 
 use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
 use std::path::Path;

@@ -12,11 +12,12 @@
 //! ```
 //! use common::config::Scenario;
 //!
-//! let base = Scenario::builtin("paper-adaptive").unwrap();
-//! let s = base.with_overrides(&[("lambda", "20"), ("disturbance.step_v", "0.4")]).unwrap();
+//! let base = Scenario::builtin("paper-adaptive")?;
+//! let s = base.with_overrides(&[("lambda", "20"), ("disturbance.step_v", "0.4")])?;
 //! assert_eq!((s.controller().lambda_per_s, s.disturbance().step_v), (20.0, 0.4));
 //! let e = base.with_overrides(&[("lambdaa", "20")]).unwrap_err().to_string();
 //! assert!(e.contains("'lambdaa'") && e.contains("did you mean lambda?"), "{e}");
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 use super::{InvalidField, Scenario, ScenarioFile};

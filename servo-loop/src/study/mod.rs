@@ -19,12 +19,13 @@
 //! use common::config::Scenario;
 //! use servo_loop::study::{plan, run_plan, StudyOptions};
 //!
-//! let base = Scenario::builtin("paper-adaptive").unwrap().with_duration(0.2).unwrap();
+//! let base = Scenario::builtin("paper-adaptive")?.with_duration(0.2)?;
 //! let opts = StudyOptions { vary: vec!["lambda=5,10".into(), "k=5..50:45".into()], ..Default::default() };
-//! let plan = plan(&base, &opts).unwrap();
+//! let plan = plan(&base, &opts)?;
 //! assert_eq!(plan.jobs.len(), 4);
 //! let results = run_plan(&plan, 2, &|_| {});
 //! assert!(results.iter().all(|r| r.status.is_ok()));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 mod files;

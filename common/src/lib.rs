@@ -3,21 +3,36 @@
 //! real-time helpers.
 //!
 //! Nothing here knows a control law or plant physics; those live in `controller` and `plant-sim`.
+//!
+//! The runtime (services, driver kit, RT helpers, CLI, roles, child processes, signals) is the
+//! default feature `runtime`; without it the model and the plain-data contract build alone,
+//! with no iceoryx2, clap or libc.
 
+#[cfg(feature = "runtime")]
 pub mod alloc_count;
+#[cfg(feature = "runtime")]
 pub mod child;
+#[cfg(feature = "runtime")]
 pub mod cli;
 pub mod config;
 pub mod deadzone;
+#[cfg(feature = "runtime")]
 pub mod driver;
 pub mod exit;
+#[cfg(feature = "runtime")]
 pub mod gate;
+#[cfg(feature = "runtime")]
 pub mod orphan;
+#[cfg(feature = "runtime")]
 pub mod role;
+#[cfg(feature = "runtime")]
 pub mod rt;
 pub mod sample;
+#[cfg(feature = "runtime")]
 pub mod service;
+#[cfg(feature = "runtime")]
 pub mod status;
+#[cfg(feature = "runtime")]
 pub mod stop;
 pub mod timeouts;
 pub mod trajectory;

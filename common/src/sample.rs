@@ -4,6 +4,7 @@
 //! assert beside each type. [`LAYOUT_VERSION`] is bumped with any change to either layout and is
 //! checked at connect time (iceoryx2 itself compares only type name, size and alignment).
 
+#[cfg(feature = "runtime")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the [`StateSample`] / [`CommandSample`] layouts. Bump with any change.
@@ -12,7 +13,8 @@ pub const LAYOUT_VERSION: u32 = 1;
 /// The `flags` field of both samples: a set of bits, one per condition. Same layout as a
 /// `u32` (the contract's table of bits is in docs/driver-contract.md); test with
 /// [`Flags::contains`], build with `|`.
-#[derive(Clone, Copy, PartialEq, Eq, Default, Hash, ZeroCopySend)]
+#[derive(Clone, Copy, PartialEq, Eq, Default, Hash)]
+#[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct Flags {
     bits: u32,
@@ -139,9 +141,10 @@ impl core::fmt::Debug for Flags {
 pub const NONE: u64 = u64::MAX;
 
 /// The driver's sample of the plant at step `seq`, published once per period.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
-#[type_name("servo.State.v1")]
+#[cfg_attr(feature = "runtime", type_name("servo.State.v1"))]
 pub struct StateSample {
     /// Step number k, from 0, increasing by one per period.
     pub seq: u64,
@@ -176,9 +179,10 @@ pub struct StateSample {
 const _: () = assert!(core::mem::size_of::<StateSample>() == 96);
 
 /// The controller's answer to the state with the same `seq`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
-#[type_name("servo.Command.v1")]
+#[cfg_attr(feature = "runtime", type_name("servo.Command.v1"))]
 pub struct CommandSample {
     /// The `seq` of the state this command answers.
     pub seq: u64,
@@ -276,9 +280,10 @@ impl CommandSample {
 /// buffers. Only a lockstep driver reads it: lockstep runs as fast as IPC allows and must not
 /// outrun the monitor's subscriber buffer, or the record would lose samples. In realtime the
 /// driver never waits for the monitor.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
-#[type_name("servo.MonitorProgress.v1")]
+#[cfg_attr(feature = "runtime", type_name("servo.MonitorProgress.v1"))]
 pub struct MonitorProgress {
     /// The highest state `seq` the monitor has taken out of its buffer.
     pub state_seq: u64,
@@ -297,9 +302,10 @@ pub const STATUS_TEXT_BYTES: usize = 1016;
 /// did (published once, after it applied them) and its counters at the end of the run. Rare,
 /// never in a period's path. The text is UTF-8 JSON lines (docs/driver-contract.md, "Status"),
 /// so a driver in any language can write it and a newer field needs no layout change.
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Clone, Copy)]
+#[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
-#[type_name("servo.Status.v1")]
+#[cfg_attr(feature = "runtime", type_name("servo.Status.v1"))]
 pub struct StatusSample {
     /// [`LAYOUT_VERSION`] of the publisher.
     pub layout_version: u32,

@@ -8,6 +8,7 @@ pub mod alloc_count;
 pub mod child;
 pub mod cli;
 pub mod config;
+pub mod conform;
 pub mod deadzone;
 pub mod driver;
 pub mod exit;

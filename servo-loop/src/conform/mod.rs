@@ -25,33 +25,30 @@
 //! volts) if conform dies (`common::orphan`), and its whole group is killed when conform is done
 //! with it: conform never leaves a process behind.
 //!
-//! The parts: `plan.rs` (arguments, profile), `process.rs` (the driver process), `run.rs`
-//! (conform's ports, the realtime drive, the shutdown), `judge.rs` (the realtime verdicts),
-//! `lockstep.rs` (the lockstep drive and verdicts), `report.rs` (the lines). This file is the
-//! start-up and the order of it all ([`conform`]).
+//! The parts: `plan.rs` (arguments), `process.rs` (the driver process), `run.rs` (conform's
+//! ports, the realtime drive, the shutdown), `lockstep.rs` (the lockstep drive). The judge (the
+//! profile, the record, the verdicts of both modes, the report's lines) is contract logic and
+//! lives in `common::conform`. This file is the start-up and the order of it all ([`conform`]).
 
-mod judge;
 mod lockstep;
 mod plan;
 mod process;
-mod report;
 mod run;
 
-pub use judge::analyse;
-pub use plan::{
-    ConformArgs, ConformArgsError, ConformPlan, Phase, PhaseKind, Profile, DEFAULT_SCENARIO, FOLLOW_V,
-    RESUME_V,
-};
-pub use report::{CheckResult, ConformReport, Verdict, CHECKS};
-pub use run::{Record, Seen, Sent};
+pub use common::conform::judge::analyse;
+pub use common::conform::profile::{Phase, PhaseKind, Profile, FOLLOW_V, RESUME_V};
+pub use common::conform::record::{Record, Seen, Sent};
+pub use common::conform::report::{CheckResult, ConformReport, Verdict, CHECKS};
+pub use plan::{ConformArgs, ConformArgsError, ConformPlan, DEFAULT_SCENARIO};
 
 use common::cli::Mode;
+use common::conform::judge;
+use common::conform::report::fmt_ns;
 use common::rt::monotonic_ns;
 use common::service::{NodeCreateError, PortCreateError, ServiceOpenError, Services, ServoNode};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::{ipc, MessagingPattern, Service, ServiceName};
 use process::DriverProcess;
-use report::fmt_ns;
 use run::Ports;
 use std::io::Write;
 use std::path::Path;
@@ -162,14 +159,18 @@ fn check(plan: &ConformPlan, report: &mut ConformReport) -> Result<(), Halt> {
         Mode::Lockstep => {
             let lockstep = lockstep::drive(plan, &ports, first, &mut session.driver, &mut record)?;
             judge::layout_and_handshake(&record.states, session.driver.is_some(), report);
-            lockstep::analyse(plan, &record, &lockstep, report);
-            report.set("shutdown", Verdict::Skip, lockstep::shutdown_detail(&record, &lockstep));
+            common::conform::lockstep::analyse(&plan.judge(), &record, &lockstep, report);
+            report.set(
+                "shutdown",
+                Verdict::Skip,
+                common::conform::lockstep::shutdown_detail(&record, &lockstep),
+            );
             report.skip_rest("not reached");
         }
         Mode::Realtime => {
             run::drive(plan, &ports, first, &mut session.driver, &mut record)?;
             let (verdict, detail) = run::shutdown(plan, &ports, session.driver.as_mut(), &mut record)?;
-            analyse(plan, &record, session.driver.is_some(), report);
+            analyse(&plan.judge(), &record, session.driver.is_some(), report);
             report.set("shutdown", verdict, detail);
         }
     }

@@ -1,10 +1,13 @@
 //! Driving the driver: conform's ports, the realtime profile (answer each newest state as the
-//! profile says), and the shutdown. What was seen and sent goes into a [`Record`] for the judge.
+//! profile says), and the shutdown. What was seen and sent goes into a [`Record`] for the judge
+//! (`common::conform::judge`).
 
-use super::judge::close;
-use super::plan::{ConformPlan, Profile};
+use super::plan::ConformPlan;
 use super::process::{self, describe, DriverProcess};
-use super::{ConformRunError, Verdict};
+use super::ConformRunError;
+use common::conform::judge::close;
+use common::conform::record::{Record, Seen, Sent};
+use common::conform::report::Verdict;
 use common::rt::{monotonic_ns, sleep_until_ns};
 use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION};
 use common::service::{
@@ -14,50 +17,6 @@ use common::service::{
 use common::validate::is_valid_command;
 use iceoryx2::port::ReceiveError;
 use std::time::{Duration, Instant};
-
-/// A state as conform saw it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Seen {
-    /// The state.
-    pub state: StateSample,
-    /// When conform took it out of its buffer (CLOCK_MONOTONIC ns).
-    pub rx_ns: u64,
-}
-
-/// A command conform sent.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Sent {
-    /// The `seq` it answers.
-    pub seq: u64,
-    /// Its `u_v`.
-    pub u_v: f64,
-    /// Whether the contract calls it valid.
-    pub valid: bool,
-}
-
-/// What a run recorded, for the analysis.
-#[derive(Debug, Clone, Default)]
-pub struct Record {
-    /// Every state, in arrival order (END_OF_RUN excluded).
-    pub states: Vec<Seen>,
-    /// Every command sent, in order.
-    pub sent: Vec<Sent>,
-    /// The END_OF_RUN state, if one came.
-    pub end_of_run: Option<Seen>,
-    /// Why the run ended before the profile did, if it did.
-    pub cut_short: Option<String>,
-}
-
-impl Record {
-    /// An empty record with room for a run of `profile`.
-    pub(super) fn for_profile(profile: &Profile) -> Self {
-        Self {
-            states: Vec::with_capacity(profile.total_periods() as usize * 2 + 64),
-            sent: Vec::with_capacity(profile.total_periods() as usize + 64),
-            ..Self::default()
-        }
-    }
-}
 
 /// conform's ports: the controller's and a monitor's (passive, but for its progress, which a
 /// lockstep driver reads).

@@ -1,5 +1,6 @@
 //! The report: one `PASS`/`FAIL`/`SKIP` line per check, in [`CHECKS`] order, and the number
-//! formats its details use.
+//! formats its details use. The judge ([`super::judge`], [`super::lockstep`]) fills it; the
+//! launcher fills the checks it judges while driving (`start`, `shutdown`) and prints it.
 
 use std::fmt;
 
@@ -64,7 +65,7 @@ pub struct ConformReport {
 
 impl ConformReport {
     /// Sets `name`'s line (replacing an earlier one).
-    pub(super) fn set(&mut self, name: &'static str, verdict: Verdict, detail: impl Into<String>) {
+    pub fn set(&mut self, name: &'static str, verdict: Verdict, detail: impl Into<String>) {
         let detail = detail.into();
         match self.checks.iter_mut().find(|c| c.name == name) {
             Some(c) => *c = CheckResult { name, verdict, detail },
@@ -73,23 +74,23 @@ impl ConformReport {
     }
 
     /// `name` passed.
-    pub(super) fn pass(&mut self, name: &'static str, detail: impl Into<String>) {
+    pub fn pass(&mut self, name: &'static str, detail: impl Into<String>) {
         self.set(name, Verdict::Pass, detail);
     }
 
     /// `name` failed.
-    pub(super) fn fail(&mut self, name: &'static str, detail: impl Into<String>) {
+    pub fn fail(&mut self, name: &'static str, detail: impl Into<String>) {
         self.set(name, Verdict::Fail, detail);
     }
 
     /// Fails `name`, and every check not judged yet is not reached: the run stopped there.
-    pub(super) fn fail_rest(&mut self, name: &'static str, detail: impl Into<String>) {
+    pub fn fail_rest(&mut self, name: &'static str, detail: impl Into<String>) {
         self.fail(name, detail);
         self.skip_rest("not reached");
     }
 
     /// Every check not judged yet is skipped, for `detail`.
-    pub(super) fn skip_rest(&mut self, detail: &str) {
+    pub fn skip_rest(&mut self, detail: &str) {
         for name in CHECKS {
             if !self.checks.iter().any(|c| c.name == name) {
                 self.set(name, Verdict::Skip, detail);
@@ -98,7 +99,7 @@ impl ConformReport {
     }
 
     /// Puts the lines in [`CHECKS`] order.
-    pub(super) fn sort(&mut self) {
+    pub fn sort(&mut self) {
         self.checks.sort_by_key(|c| CHECKS.iter().position(|n| *n == c.name));
     }
 
@@ -128,7 +129,7 @@ impl fmt::Display for ConformReport {
 }
 
 /// `1st`, `2nd`, `3rd`, `4th`, … `11th`, … `21st`.
-pub(super) fn ordinal(n: u64) -> String {
+pub fn ordinal(n: u64) -> String {
     let suffix = match (n % 10, n % 100) {
         (1, 11) | (2, 12) | (3, 13) => "th",
         (1, _) => "st",
@@ -140,7 +141,7 @@ pub(super) fn ordinal(n: u64) -> String {
 }
 
 /// A duration in ns, in ms or µs.
-pub(super) fn fmt_ns(ns: f64) -> String {
+pub fn fmt_ns(ns: f64) -> String {
     if ns >= 1e6 {
         format!("{:.2} ms", ns / 1e6)
     } else {

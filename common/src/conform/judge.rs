@@ -1,24 +1,40 @@
-//! The judge of the realtime run: pure functions of the [`Record`], one per check, each
-//! resting on what the states report (`cmd_seq_applied`, `u_applied_v`, `flags`).
+//! The judge of the realtime run (**contract**): pure functions of the [`Record`], one per
+//! check, each resting on what the states report (`cmd_seq_applied`, `u_applied_v`, `flags`).
+//! Where a check rests on a contract rule it asks the rule's one definition: the watchdog
+//! deadline is the [`CommandGate`]'s, command validity was decided by
+//! [`crate::validate::is_valid_command`] when the command was sent ([`Sent::valid`]).
 
-use super::plan::{ConformPlan, Phase, PhaseKind, FOLLOW_V, RESUME_V};
+use super::profile::{Phase, PhaseKind, Profile, FOLLOW_V, RESUME_V};
+use super::record::{Record, Seen, Sent};
 use super::report::{fmt_ns, ordinal, ConformReport, Verdict};
-use super::run::{Record, Seen, Sent};
-use common::config::Scenario;
-use common::sample::{Flags, LAYOUT_VERSION, NONE};
+use crate::config::Scenario;
+use crate::gate::{CommandGate, GateMode};
+use crate::sample::{CommandSample, Flags, LAYOUT_VERSION, NONE};
+
+/// What the judge knows of a run besides its [`Record`]: the scenario the driver ran, the
+/// profile it was driven through and how close a reported voltage must be.
+#[derive(Debug, Clone, Copy)]
+pub struct Judge<'a> {
+    /// The scenario the driver runs.
+    pub scenario: &'a Scenario,
+    /// The profile conform drove.
+    pub profile: &'a Profile,
+    /// The tolerance on `u_applied_v` (V; at least 2 % of the expected voltage is allowed too).
+    pub tolerance_v: f64,
+}
 
 /// The voltage an amplifier reports for a command of `u_v`: the scenario's saturation.
-pub(super) fn expected_v(scenario: &Scenario, u_v: f64) -> f64 {
-    common::deadzone::saturate(u_v, scenario.amplifier().u_max_v)
+pub fn expected_v(scenario: &Scenario, u_v: f64) -> f64 {
+    crate::deadzone::saturate(u_v, scenario.amplifier().u_max_v)
 }
 
 /// Whether a reported voltage is the expected one: within the tolerance, or 2 % of it.
-pub(super) fn close(reported: f64, expected: f64, tolerance_v: f64) -> bool {
+pub fn close(reported: f64, expected: f64, tolerance_v: f64) -> bool {
     (reported - expected).abs() <= tolerance_v.max(0.02 * expected.abs())
 }
 
 /// Judges the record; sets every check but `start` and `shutdown`.
-pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report: &mut ConformReport) {
+pub fn analyse(judge: &Judge<'_>, record: &Record, started_by_us: bool, report: &mut ConformReport) {
     let states = &record.states;
     let Some(first) = states.first() else {
         report.fail_rest("layout", "no state to check");
@@ -26,8 +42,8 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
     };
     let base = first.state.seq;
     let reached = states.last().map_or(0, |s| s.state.seq - base.min(s.state.seq));
-    let dt = plan.scenario.dt_s();
-    let tol = plan.tolerance_v;
+    let dt = judge.scenario.dt_s();
+    let tol = judge.tolerance_v;
     let cut = record.cut_short.clone().unwrap_or_else(|| "the run ended".to_owned());
 
     layout_and_handshake(states, started_by_us, report);
@@ -76,11 +92,11 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
     }
 
     // period
-    period_check(plan, states, report);
+    period_check(judge, states, report);
 
     // follows commands
     let sent_at = |seq: u64| record.sent.binary_search_by_key(&seq, |c| c.seq).ok().map(|i| record.sent[i]);
-    let profile = &plan.profile;
+    let profile = judge.profile;
     let need = |kind| profile.phase(kind).end() + 1;
     if reached < need(PhaseKind::Follow(FOLLOW_V.len() - 1)) {
         report.fail("follows commands", format!("not reached: {cut} at seq {}", base + reached));
@@ -89,7 +105,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
         let mut failure: Option<String> = None;
         for (i, &u) in FOLLOW_V.iter().enumerate() {
             let phase = profile.phase(PhaseKind::Follow(i));
-            let r = follow_segment(states, &sent_at, base, phase, expected_v(&plan.scenario, u), tol);
+            let r = follow_segment(states, &sent_at, base, phase, expected_v(judge.scenario, u), tol);
             detail.push(format!("{u:+} V: {:.0} %", 100.0 * r.coverage));
             if failure.is_none() {
                 failure = r.failure;
@@ -112,7 +128,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
     if reached < pause.end() + 1 {
         report.fail("watchdog", format!("not reached: {cut} at seq {}", base + reached));
     } else {
-        match zero_after_last_command(plan, states, &record.sent, base, pause) {
+        match zero_after_last_command(judge, states, &record.sent, base, pause) {
             Ok(detail) => report.pass("watchdog", detail),
             Err(detail) => report.fail("watchdog", detail),
         }
@@ -123,7 +139,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
     if reached < resume.end() + 1 {
         report.fail("resumes", format!("not reached: {cut} at seq {}", base + reached));
     } else {
-        let r = follow_segment(states, &sent_at, base, resume, expected_v(&plan.scenario, RESUME_V), tol);
+        let r = follow_segment(states, &sent_at, base, resume, expected_v(judge.scenario, RESUME_V), tol);
         let first = states.iter().find(|s| {
             s.state.seq > base + resume.start
                 && sent_at(s.state.cmd_seq_applied).is_some_and(|c| c.u_v == RESUME_V)
@@ -147,7 +163,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
     if reached < invalid.end() + 1 {
         report.fail("invalid commands", format!("not reached: {cut} at seq {}", base + reached));
     } else {
-        match invalid_check(plan, states, &record.sent, base, invalid) {
+        match invalid_check(judge, states, &record.sent, base, invalid) {
             Ok(detail) => report.pass("invalid commands", detail),
             Err(detail) => report.fail("invalid commands", detail),
         }
@@ -155,7 +171,7 @@ pub fn analyse(plan: &ConformPlan, record: &Record, started_by_us: bool, report:
 }
 
 /// The checks both modes share: the layout version in every state, and the first state's seq.
-pub(super) fn layout_and_handshake(states: &[Seen], started_by_us: bool, report: &mut ConformReport) {
+pub fn layout_and_handshake(states: &[Seen], started_by_us: bool, report: &mut ConformReport) {
     let Some(first) = states.first() else { return };
     let base = first.state.seq;
     // layout
@@ -185,8 +201,8 @@ pub(super) fn layout_and_handshake(states: &[Seen], started_by_us: bool, report:
     }
 }
 
-fn period_check(plan: &ConformPlan, states: &[Seen], report: &mut ConformReport) {
-    let period_ns = plan.scenario.dt_s() * 1e9;
+fn period_check(judge: &Judge<'_>, states: &[Seen], report: &mut ConformReport) {
+    let period_ns = judge.scenario.dt_s() * 1e9;
     let (Some(a), Some(b)) = (states.first(), states.last()) else { return };
     let span_seq = b.state.seq.saturating_sub(a.state.seq);
     if span_seq < 10 {
@@ -288,15 +304,26 @@ fn follow_segment(
     Segment { coverage, failure }
 }
 
+/// The first period whose state must report 0 V when the last valid command took effect in
+/// period `f`: the contract's watchdog, asked of the [`CommandGate`] itself. The judge cannot
+/// see when the driver received the command, so it grants the latest: fed in period `f`.
+pub fn watchdog_zero_from(judge: &Judge<'_>, f: u64) -> u64 {
+    let watchdog_periods =
+        u32::try_from(judge.profile.watchdog_periods).expect("the profile's watchdog limit comes from a u32");
+    let mut gate =
+        CommandGate::new(GateMode::Realtime { watchdog_periods }, judge.scenario.limits().u_max_cmd_v);
+    gate.on_command(&CommandSample { seq: f, ..CommandSample::zeroed() }, f);
+    (f + 1..).find(|&k| gate.start_period(k).stale).expect("a realtime gate fed once goes stale")
+}
+
 /// The watchdog rule after the last valid command before `phase` (which sends none).
 fn zero_after_last_command(
-    plan: &ConformPlan,
+    judge: &Judge<'_>,
     states: &[Seen],
     sent: &[Sent],
     base: u64,
     phase: Phase,
 ) -> Result<String, String> {
-    let w = plan.profile.watchdog_periods;
     let (from, to) = (base + phase.start, base + phase.end());
     let last = sent
         .iter()
@@ -305,13 +332,14 @@ fn zero_after_last_command(
         .ok_or("no valid command was sent before the pause")?;
     // F: the first state that reports the last command; without one, the period after it.
     let f = states.iter().find(|s| s.state.cmd_seq_applied == last.seq).map_or(last.seq + 1, |s| s.state.seq);
-    let zero_from = f + w + 1;
+    let zero_from = watchdog_zero_from(judge, f);
+    let allowed = zero_from - f;
     let window: Vec<&Seen> =
         states.iter().filter(|s| s.state.seq >= zero_from && s.state.seq <= to).collect();
     if window.is_empty() {
         return Err(format!("no state between seq {zero_from} and {to} to check"));
     }
-    if let Some(s) = window.iter().find(|s| !close(s.state.u_applied_v, 0.0, plan.tolerance_v)) {
+    if let Some(s) = window.iter().find(|s| !close(s.state.u_applied_v, 0.0, judge.tolerance_v)) {
         return Err(format!(
             "state {} reports u_applied_v = {} V {} periods after the last command ({} V, seq {}) took effect: the output must be 0 V after {} periods at most",
             s.state.seq,
@@ -319,7 +347,7 @@ fn zero_after_last_command(
             s.state.seq - f,
             last.u_v,
             last.seq,
-            w + 1
+            allowed
         ));
     }
     let stale = states
@@ -330,24 +358,23 @@ fn zero_after_last_command(
     }
     let first_zero = states
         .iter()
-        .find(|s| s.state.seq >= f && close(s.state.u_applied_v, 0.0, plan.tolerance_v))
+        .find(|s| s.state.seq >= f && close(s.state.u_applied_v, 0.0, judge.tolerance_v))
         .map_or(0, |s| s.state.seq - f);
     Ok(format!(
-        "0 V {first_zero} periods after the last command took effect (at most {} allowed), held for {} states, STALE_COMMAND set",
-        w + 1,
+        "0 V {first_zero} periods after the last command took effect (at most {allowed} allowed), held for {} states, STALE_COMMAND set",
         window.len()
     ))
 }
 
 fn invalid_check(
-    plan: &ConformPlan,
+    judge: &Judge<'_>,
     states: &[Seen],
     sent: &[Sent],
     base: u64,
     phase: Phase,
 ) -> Result<String, String> {
     let (from, to) = (base + phase.start, base + phase.end());
-    let tol = plan.tolerance_v;
+    let tol = judge.tolerance_v;
     let invalid_seq =
         |seq: u64| sent.binary_search_by_key(&seq, |c| c.seq).ok().is_some_and(|i| !sent[i].valid);
     if let Some(s) = states.iter().find(|s| invalid_seq(s.state.cmd_seq_applied)) {
@@ -360,7 +387,7 @@ fn invalid_check(
     if let Some(s) = states.iter().find(|s| !s.state.u_applied_v.is_finite()) {
         return Err(format!("state {} reports u_applied_v = {} V", s.state.seq, s.state.u_applied_v));
     }
-    let held = expected_v(&plan.scenario, RESUME_V);
+    let held = expected_v(judge.scenario, RESUME_V);
     if let Some(s) = states
         .iter()
         .filter(|s| s.state.seq > from && s.state.seq <= to)
@@ -372,7 +399,7 @@ fn invalid_check(
         ));
     }
     // Invalid commands are no commands: the watchdog zeroes the output at the latest.
-    zero_after_last_command(plan, states, sent, base, phase)
+    zero_after_last_command(judge, states, sent, base, phase)
         .map_err(|e| format!("after invalid commands only: {e}"))?;
     let flagged = states.iter().any(|s| {
         s.state.seq > from && s.state.seq <= to + 1 && s.state.flags.contains(Flags::INVALID_COMMAND)
@@ -390,16 +417,41 @@ fn invalid_check(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::super::plan::tests::args;
+pub(super) mod tests {
     use super::*;
-    use common::sample::StateSample;
-    use std::path::Path;
+    use crate::cli::Mode;
+    use crate::sample::StateSample;
+    use crate::validate::is_valid_command;
+
+    /// A run as `servo-loop conform --driver drv` plans it: the default scenario
+    /// (paper-adaptive), its watchdog limit, the default tolerance (0.01 V).
+    pub(in crate::conform) struct Fixture {
+        pub(in crate::conform) scenario: Scenario,
+        pub(in crate::conform) profile: Profile,
+    }
+
+    impl Fixture {
+        pub(in crate::conform) fn new(mode: Mode) -> Self {
+            let scenario = Scenario::builtin("paper-adaptive").expect("a built-in");
+            let profile = Profile::new(mode, scenario.dt_s(), scenario.loop_config().watchdog_periods);
+            Self { scenario, profile }
+        }
+
+        pub(in crate::conform) fn judge(&self) -> Judge<'_> {
+            Judge { scenario: &self.scenario, profile: &self.profile, tolerance_v: 0.01 }
+        }
+
+        /// Whether the contract calls the command (u_v, layout_version) valid in this scenario.
+        pub(in crate::conform) fn valid(&self, u_v: f64, layout_version: u32) -> bool {
+            let cmd = CommandSample { u_v, layout_version, ..CommandSample::zeroed() };
+            is_valid_command(&cmd, self.scenario.limits().u_max_cmd_v)
+        }
+    }
 
     /// A synthetic driver: applies a command one period after it is sent, with a watchdog
     /// (or without), and invalid commands zero the output.
-    fn simulate(watchdog: bool, apply_invalid: bool) -> (ConformPlan, Record) {
-        let plan = args(Some("drv")).resolve(Path::new("/")).unwrap();
+    fn simulate(watchdog: bool, apply_invalid: bool) -> (Fixture, Record) {
+        let plan = Fixture::new(Mode::Realtime);
         let w = plan.profile.watchdog_periods;
         let mut record = Record::default();
         let (mut u, mut cmd_seq, mut last_cmd_period) = (0.0, NONE, None::<u64>);
@@ -421,7 +473,7 @@ mod tests {
             }
             record.states.push(Seen { state, rx_ns: state.t_publish_ns + 1000 });
             if let Some((v, layout)) = plan.profile.command_at(k) {
-                let valid = layout == LAYOUT_VERSION && v.is_finite() && v.abs() <= 10.0;
+                let valid = plan.valid(v, layout);
                 record.sent.push(Sent { seq: k, u_v: v, valid });
                 if valid || apply_invalid {
                     (u, cmd_seq, last_cmd_period) = (v, k, Some(k));
@@ -433,9 +485,9 @@ mod tests {
         (plan, record)
     }
 
-    fn verdicts(plan: &ConformPlan, record: &Record) -> ConformReport {
+    fn verdicts(plan: &Fixture, record: &Record) -> ConformReport {
         let mut report = ConformReport::default();
-        analyse(plan, record, true, &mut report);
+        analyse(&plan.judge(), record, true, &mut report);
         report
     }
 
@@ -487,5 +539,14 @@ mod tests {
         assert_eq!(w.verdict, Verdict::Fail);
         assert!(w.detail.contains("not reached: the driver exited with code 1"), "{}", w.detail);
         assert_eq!(report.get("follows commands").unwrap().verdict, Verdict::Pass, "{report}");
+    }
+
+    #[test]
+    fn the_watchdog_deadline_is_the_gates_one_period_after_its_limit() {
+        let plan = Fixture::new(Mode::Realtime);
+        let w = plan.profile.watchdog_periods;
+        for f in [0, 1, 500, 10_000] {
+            assert_eq!(watchdog_zero_from(&plan.judge(), f), f + w + 1, "fed at {f}");
+        }
     }
 }

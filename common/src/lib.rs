@@ -15,6 +15,7 @@ pub mod child;
 #[cfg(feature = "runtime")]
 pub mod cli;
 pub mod config;
+#[cfg(feature = "runtime")]
 pub mod conform;
 pub mod deadzone;
 #[cfg(feature = "runtime")]

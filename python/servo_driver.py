@@ -74,6 +74,7 @@ MAX_LISTENERS = 8
 CONTROLLER_BUFFER_SIZE = 16
 PROGRESS_BUFFER_SIZE = 4
 STATUS_TEXT_BYTES = 1016
+STATUS_BUFFER_SIZE = 8  # the status service's largest subscriber buffer (a 1 KiB sample)
 
 u64, f64, u32 = ctypes.c_uint64, ctypes.c_double, ctypes.c_uint32
 
@@ -187,7 +188,7 @@ DEFAULTS = {
     "rt": {"plant_core": 1, "fifo_priority": 80, "lock_memory": True},
 }
 
-# What the five built-in scenarios change in the plant's part (common/src/config.rs).
+# What the five built-in scenarios change in the plant's part (common/src/config/mod.rs).
 BUILTIN = {
     "paper-pd": {},
     "paper-adaptive": {},
@@ -434,7 +435,15 @@ class RunError(Exception):
     """A failure at run time: exit code 1."""
 
 
-def _pub_sub(iox2, node, name: str, payload, max_publishers: int = MAX_PUBLISHERS, history_size: int = HISTORY_SIZE):
+def _pub_sub(
+    iox2,
+    node,
+    name: str,
+    payload,
+    max_publishers: int = MAX_PUBLISHERS,
+    history_size: int = HISTORY_SIZE,
+    max_buffer_size: int = SUBSCRIBER_MAX_BUFFER_SIZE,
+):
     verifier = iox2.AttributeVerifier.new().require(
         iox2.AttributeKey.new(LAYOUT_VERSION_KEY), iox2.AttributeValue.new(str(LAYOUT_VERSION))
     )
@@ -443,7 +452,7 @@ def _pub_sub(iox2, node, name: str, payload, max_publishers: int = MAX_PUBLISHER
         .publish_subscribe(payload)
         .max_publishers(max_publishers)
         .max_subscribers(MAX_SUBSCRIBERS)
-        .subscriber_max_buffer_size(SUBSCRIBER_MAX_BUFFER_SIZE)
+        .subscriber_max_buffer_size(max_buffer_size)
         .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED_SAMPLES)
         .history_size(history_size)
         .enable_safe_overflow(ENABLE_SAFE_OVERFLOW)
@@ -505,7 +514,7 @@ def _live_nodes(iox2, node) -> str:
 
 
 class Ports:
-    """The driver's ports, built in the order the handshake needs (service.rs module doc)."""
+    """The driver's ports, built in the order the handshake needs (common/src/service/mod.rs module doc)."""
 
     def __init__(self, iox2, node, prefix: str, axis: str) -> None:
         base = f"{prefix}/{axis}"
@@ -517,7 +526,7 @@ class Ports:
             iox2, node, f"{base}/monitor_progress", MonitorProgress, MAX_PROGRESS_PUBLISHERS
         )
         self.status_service = _pub_sub(
-            iox2, node, f"{base}/status", StatusSample, MAX_STATUS_PUBLISHERS, STATUS_HISTORY_SIZE
+            iox2, node, f"{base}/status", StatusSample, MAX_STATUS_PUBLISHERS, STATUS_HISTORY_SIZE, STATUS_BUFFER_SIZE
         )
         self.state_event = _event(iox2, node, f"{base}/state_event")
         _event(iox2, node, f"{base}/command_event")
@@ -573,7 +582,12 @@ class Ports:
             ) from e
         self.notifier = self.state_event.notifier_builder().create()
         # After the handshake: no peer waits for it.
-        self.status = self.status_service.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()
+        try:
+            self.status = (
+                self.status_service.publisher_builder().max_loaned_samples(PUBLISHER_MAX_LOANED_SAMPLES).create()
+            )
+        except Exception as e:  # noqa: BLE001 - reporting never fails the run
+            print(f"{PROG}: no status reports for this run: {e}", file=sys.stderr)
 
     def report(self, text: str) -> None:
         """Publishes a status report for the monitor's report.json; never fails the run."""

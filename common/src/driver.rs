@@ -321,7 +321,7 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
                 e.into()
             }
         })?;
-    // Created after the handshake: a notifier made earlier could miss a listener (service.rs).
+    // Created after the handshake: a notifier made earlier could miss a listener (service/mod.rs).
     let state_event = services.state_notifier()?;
     let ports = Ports { states, state_event, commands, progress };
     let status = StatusReporter::new(&services, &opts.node_name);
@@ -344,14 +344,15 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     let last = summary.next_seq;
     let t = last as f64 * opts.dt_s;
     let m = driver.read(last, t);
-    // Before the END_OF_RUN state, on which the monitor finishes.
+    // The END_OF_RUN state is a period too; its counters go before it, on which the monitor
+    // finishes.
+    summary.periods += 1;
     status.counters(&summary.counters());
     let mut end = m.state(last, t);
     end.flags |= Flags::END_OF_RUN | Flags::SAFE_OUTPUT;
     end.t_wake_ns = monotonic_ns();
     // Best effort: the peers may be gone already.
     let _ = ports.publish(end);
-    summary.periods += 1;
     result.map(|()| summary)
 }
 

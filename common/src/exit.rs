@@ -1,8 +1,9 @@
 //! One mapping from an error to a process's exit code (**contract**, docs/driver-contract.md
 //! "Command line and exit codes"): 0 the run went as asked, 1 it failed at run time (a peer
 //! gone, an OS call refused), 2 the user must change something before trying again (bad input,
-//! a peer of another layout version, a role already held). Every `main` of the workspace goes
-//! through [`Fault`] and [`fail`].
+//! a peer of another layout version, a role already held). Every process `main` of the
+//! workspace goes through [`Fault`] and [`fail`] (the broken-driver fixture and the `ipc` bench
+//! keep their own codes).
 
 use std::process::ExitCode;
 

@@ -90,8 +90,8 @@ impl CommandGate {
     }
 
     /// The watchdog at the read of period `k`: call once per period, before publishing state k.
-    /// A state 0 is never stale in lockstep; in realtime it is stale once `k` exceeds the limit
-    /// with no command yet.
+    /// Lockstep has no watchdog. In realtime, with no valid command yet, period `k` is stale
+    /// from `k = watchdog_periods` on; after one fed in period `p`, once `k − p > watchdog_periods`.
     #[inline]
     pub fn start_period(&mut self, k: u64) -> PeriodStart {
         let GateMode::Realtime { watchdog_periods } = self.mode else {
@@ -302,10 +302,11 @@ mod tests {
         assert!(!g.is_safe());
         assert_eq!(g.on_command(&cmd(1, f64::NAN), 1), CommandVerdict::Invalid { answers: true });
         assert!(g.is_safe());
-        let mut wrong_layout = cmd(2, 1.0);
-        wrong_layout.layout_version += 1;
         assert_eq!(g.on_command(&cmd(2, 11.0), 3), CommandVerdict::Invalid { answers: false });
-        assert_eq!(g.on_command(&wrong_layout, 3), CommandVerdict::Stale, "seq 2 was taken");
+        let mut wrong_layout = cmd(3, 1.0);
+        wrong_layout.layout_version += 1;
+        assert_eq!(g.on_command(&wrong_layout, 3), CommandVerdict::Invalid { answers: true });
+        assert_eq!(g.on_command(&cmd(3, 1.0), 3), CommandVerdict::Stale, "seq 3 was taken");
         let s = g.start_period(4);
         assert!(!s.stale && !s.trip, "an invalid command does not trip the watchdog: already safe");
         assert_eq!(g.state_flags(s), Flags::INVALID_COMMAND | Flags::SAFE_OUTPUT);

@@ -340,9 +340,7 @@ fn python_driver_constants_match() {
     for (name, value) in flags() {
         assert_eq!(python_constant(&py, name), u64::from(value), "flag {name}");
     }
-    for (name, value) in
-        QOS.iter().filter(|(n, _)| !["MONITOR_BUFFER_SIZE", "STATUS_BUFFER_SIZE"].contains(n))
-    {
+    for (name, value) in QOS.iter().filter(|(n, _)| *n != "MONITOR_BUFFER_SIZE") {
         assert_eq!(python_constant(&py, name), *value as u64, "QoS {name}");
     }
     // SAFETY: as above.

@@ -103,7 +103,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     let services = node.open_services(&opts.names)?;
     // Before any port: a refused controller must leave a running loop untouched.
     role::check_free(&services, Role::Controller, &node)?;
-    // Order matters (service.rs): state subscriber, then listener, then the command publisher
+    // Order matters (service/mod.rs): state subscriber, then listener, then the command publisher
     // the driver's handshake waits for, which proves the ports before it are registered. A
     // monitor that joins later is connected by the publisher's next send.
     let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE)?;
@@ -181,7 +181,9 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         // was published: a late wake-up of the driver must not make the controller late too.
         let base_ns = if state.t_deadline_ns != 0 { state.t_deadline_ns } else { state.t_publish_ns };
         next_due_ns = Some(base_ns + period_ns);
-        report_events(&before, supervisor.counters(), &state);
+        if supervisor.counters() != &before {
+            report_events(&before, supervisor.counters(), &state);
+        }
     }
     summary.counters = *supervisor.counters();
     common::alloc_count::loop_finished();

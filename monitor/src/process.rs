@@ -179,6 +179,9 @@ impl Queues {
 pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Report), MonitorRunError> {
     let node = ServoNode::create("monitor")?;
     let services = node.open_services(&opts.names)?;
+    // The status subscriber first: it exists before the handshake lets the driver and the
+    // controller start, so their start-up reports reach it directly.
+    let status_subscriber = services.status_subscriber()?;
     let ports = Ports {
         states: services.state_subscriber(MONITOR_BUFFER_SIZE)?,
         commands: services.command_subscriber(MONITOR_BUFFER_SIZE)?,
@@ -186,7 +189,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
             Mode::Lockstep => Some(services.progress_publisher()?),
             Mode::Realtime => None,
         },
-        status: services.status_subscriber()?,
+        status: status_subscriber,
     };
     let mut status = StatusBook::default();
     std::fs::create_dir_all(&opts.out)
@@ -226,7 +229,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     let mut stop_asked: Option<Instant> = None;
     loop {
         queues.drain(&ports, &mut recorder)?;
-        status.drain(&ports.status)?;
+        status.drain(&ports.status);
         if stop_asked.is_none() && common::stop::requested() {
             stop_asked = Some(Instant::now());
         }
@@ -281,11 +284,12 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     if let Some(view) = &live {
         view.show(LiveFrame::of(&recorder, mode, loop_s, Phase::Ended));
     }
-    // The controller sends its counters after the END_OF_RUN state: wait a little for them.
-    let since = Instant::now();
-    while !status.counters_complete() && since.elapsed() < MONITOR_STOP_GRACE {
+    // The controller sends its counters after the END_OF_RUN state: wait a little for them,
+    // within the same grace as a stop (the whole exit stays within ORPHAN_EXIT_LIMIT).
+    let until = stop_asked.unwrap_or_else(Instant::now) + MONITOR_STOP_GRACE;
+    while !status.counters_complete() && Instant::now() < until {
         std::thread::sleep(Duration::from_millis(2));
-        status.drain(&ports.status)?;
+        status.drain(&ports.status);
     }
     let mut report = recorder.report(mode, loop_s);
     status.fill(&mut report);

@@ -8,7 +8,6 @@
 use crate::report::{Report, RtItem};
 use common::sample::{StatusSample, LAYOUT_VERSION};
 use common::service::StatusSubscriber;
-use iceoryx2::port::ReceiveError;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 
@@ -46,24 +45,34 @@ impl Default for StatusBook {
 }
 
 impl StatusBook {
-    /// Takes every report waiting. No allocation: the buffer was sized at start-up.
-    pub fn drain(&mut self, subscriber: &StatusSubscriber) -> Result<(), ReceiveError> {
-        while let Some(sample) = subscriber.receive()? {
-            if sample.layout_version != LAYOUT_VERSION || self.samples.len() == MAX_REPORTS {
-                self.dropped += 1;
-                continue;
+    /// Takes every report waiting. No allocation: the buffer was sized at start-up. A receive
+    /// error is counted, never fatal: the report matters more than a process's note on it.
+    pub fn drain(&mut self, subscriber: &StatusSubscriber) {
+        loop {
+            match subscriber.receive() {
+                Ok(Some(sample)) => {
+                    if sample.layout_version != LAYOUT_VERSION || self.samples.len() == MAX_REPORTS {
+                        self.dropped += 1;
+                        continue;
+                    }
+                    self.samples.push(*sample);
+                }
+                Ok(None) => return,
+                Err(_) => {
+                    self.dropped += 1;
+                    return;
+                }
             }
-            self.samples.push(*sample);
         }
-        Ok(())
     }
 
-    /// Every line received, parsed; a line that is neither a setting nor counters is counted
-    /// as dropped and named once on stderr.
-    fn lines(&self) -> (Vec<Line>, u64) {
+    /// Every line received, parsed, grouped by report; a line that is neither a setting nor
+    /// counters is counted (returned) and named once on stderr.
+    fn reports(&self) -> (Vec<Vec<Line>>, u64) {
         let mut bad = 0;
-        let mut lines = Vec::new();
+        let mut reports = Vec::new();
         for sample in &self.samples {
+            let mut lines = Vec::new();
             for text in sample.text().into_iter().flat_map(str::lines).filter(|l| !l.trim().is_empty()) {
                 match serde_json::from_str::<Line>(text) {
                     Ok(line) => lines.push(line),
@@ -75,8 +84,14 @@ impl StatusBook {
                     }
                 }
             }
+            reports.push(lines);
         }
-        (lines, bad)
+        (reports, bad)
+    }
+
+    fn lines(&self) -> (Vec<Line>, u64) {
+        let (reports, bad) = self.reports();
+        (reports.into_iter().flatten().collect(), bad)
     }
 
     /// Whether every process that reported its settings has also sent its counters: the
@@ -99,14 +114,25 @@ impl StatusBook {
     }
 
     /// Puts the reports into `report`: `rt` (in the order received: the driver's come first,
-    /// it applies its settings first) and `processes` (the last counters of each process).
+    /// it applies its settings first; a process that reports its settings again, a restarted
+    /// driver, replaces its earlier ones) and `processes` (the last counters of each process).
     pub fn fill(&self, report: &mut Report) {
-        let (lines, bad) = self.lines();
-        for line in lines {
-            match line {
-                Line::Rt(item) => report.rt.push(item),
-                Line::Counters { process, counters } => {
-                    report.processes.insert(process, counters);
+        let (reports, bad) = self.reports();
+        for lines in reports {
+            // The processes whose settings this report carries: their earlier ones go.
+            let mut renewed: Vec<String> = Vec::new();
+            for line in lines {
+                match line {
+                    Line::Rt(item) => {
+                        if !renewed.contains(&item.process) {
+                            report.rt.retain(|old| old.process != item.process);
+                            renewed.push(item.process.clone());
+                        }
+                        report.rt.push(item);
+                    }
+                    Line::Counters { process, counters } => {
+                        report.processes.insert(process, counters);
+                    }
                 }
             }
         }
@@ -155,5 +181,28 @@ mod tests {
         assert_eq!(report.processes["plant-sim"]["periods"], 7);
         assert_eq!(report.processes["controller"]["answered"], 6);
         assert_eq!(report.counters.status_reports_dropped, 1);
+    }
+
+    #[test]
+    fn a_restarted_process_reports_its_settings_once() {
+        let rt = RtReport {
+            items: vec![Setting {
+                name: "mlockall",
+                requested: "mlockall".into(),
+                applied: true,
+                reason: String::new(),
+            }],
+        };
+        let b = book(&[
+            json_lines("plant-sim", &rt),
+            json_lines("plant-sim", &rt),
+            counters_line("plant-sim", &[("periods", 5)]),
+        ]);
+        let mut report =
+            crate::Recorder::new(&common::config::Scenario::builtin("paper-pd").expect("built-in"), 1)
+                .report("realtime", 0.0);
+        b.fill(&mut report);
+        assert_eq!(report.rt.len(), 1, "{:?}", report.rt);
+        assert_eq!(report.processes["plant-sim"]["periods"], 5);
     }
 }

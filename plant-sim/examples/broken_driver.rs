@@ -20,7 +20,7 @@
 use clap::Parser;
 use common::cli::{LoopArgs, Mode};
 use common::driver::Driver;
-use common::gate::{CommandGate, CommandVerdict, GateMode};
+use common::gate::{CommandGate, CommandVerdict, GateMode, PeriodStart};
 use common::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtSettings, WaitStrategy};
 use common::sample::{CommandSample, Flags, StateSample};
 use common::service::{
@@ -191,9 +191,9 @@ fn run(
         let mut state = m.state(k, t);
         state.t_deadline_ns = tick.deadline_ns;
         state.t_wake_ns = tick.wake_ns;
-        let flags = gate.state_flags(start);
-        state.flags |=
-            if watchdog_on { flags } else { flags.without(Flags::STALE_COMMAND | Flags::SAFE_OUTPUT) };
+        // Without the watchdog the state never says stale; an invalid command's flags stay.
+        let said = if watchdog_on { start } else { PeriodStart { stale: false, trip: false } };
+        state.flags |= gate.state_flags(said);
         if tick.overrun_periods > 0 {
             state.flags |= Flags::OVERRUN;
         }

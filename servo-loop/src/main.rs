@@ -86,8 +86,8 @@ enum Command {
         live: bool,
         /// Run this driver command in place of plant-sim, e.g. "python3 python/servo_driver.py"
         /// (split like a shell would; a bare name is looked up beside servo-loop first). The
-        /// launcher appends --scenario, --mode, --axis, --prefix and --duration, and names the
-        /// file for the driver's real-time report in SERVO_RT_REPORT (docs/driver-contract.md).
+        /// launcher appends --scenario, --mode, --axis, --prefix and --duration
+        /// (docs/driver-contract.md).
         #[arg(long, value_name = "COMMAND")]
         driver: Option<String>,
     },

@@ -196,6 +196,10 @@ pub struct DelayStats {
     /// Commands applied more than one period after their state, plus those never applied
     /// (DESIGN.md's deadline miss).
     pub deadline_misses: u64,
+    /// Commands the driver's gate rejected (non-finite, or beyond `limits.u_max_cmd_v`): 0 V
+    /// from their arrival, as a realtime driver does. The undelayed `OfflineLoop` applies every
+    /// command as the law computed it.
+    pub rejected: u64,
     /// Times the driver's watchdog set the output to zero (no fresh command for more than
     /// `loop.watchdog_periods` periods).
     pub watchdog_trips: u64,
@@ -317,7 +321,10 @@ impl<L: ControlLaw> DelayedLoop<L> {
                         }
                     }
                     // A diverged law's NaN: zero volts, as the driver would.
-                    CommandVerdict::Invalid { .. } => self.driver.go_safe(since_read_s),
+                    CommandVerdict::Invalid { .. } => {
+                        self.driver.go_safe(since_read_s);
+                        self.stats.rejected += 1;
+                    }
                     // Cannot happen (the queue is in seq order, each at or after its period);
                     // the driver would drop it.
                     CommandVerdict::Stale => {}

@@ -17,7 +17,7 @@ use iceoryx2::service::port_factory::publish_subscribe;
 use super::layout::{layout_error, layout_verifier};
 use super::qos::{
     ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS, MAX_PROGRESS_PUBLISHERS,
-    MAX_PUBLISHERS, MAX_STATUS_PUBLISHERS, MAX_SUBSCRIBERS, STATUS_HISTORY_SIZE,
+    MAX_PUBLISHERS, MAX_STATUS_PUBLISHERS, MAX_SUBSCRIBERS, STATUS_BUFFER_SIZE, STATUS_HISTORY_SIZE,
     SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
 };
 use super::{EventService, ServiceNames, Services};
@@ -217,18 +217,30 @@ impl ServoNode {
     pub fn open_services(&self, names: &ServiceNames) -> Result<Services, ServiceOpenError> {
         Ok(Services {
             names: names.clone(),
-            state: self.open_pub_sub::<StateSample>(names.state(), MAX_PUBLISHERS, HISTORY_SIZE)?,
-            command: self.open_pub_sub::<CommandSample>(names.command(), MAX_PUBLISHERS, HISTORY_SIZE)?,
+            state: self.open_pub_sub::<StateSample>(
+                names.state(),
+                MAX_PUBLISHERS,
+                SUBSCRIBER_MAX_BUFFER_SIZE,
+                HISTORY_SIZE,
+            )?,
+            command: self.open_pub_sub::<CommandSample>(
+                names.command(),
+                MAX_PUBLISHERS,
+                SUBSCRIBER_MAX_BUFFER_SIZE,
+                HISTORY_SIZE,
+            )?,
             state_event: self.open_event(names.state_event())?,
             command_event: self.open_event(names.command_event())?,
             progress: self.open_pub_sub::<MonitorProgress>(
                 names.progress(),
                 MAX_PROGRESS_PUBLISHERS,
+                SUBSCRIBER_MAX_BUFFER_SIZE,
                 HISTORY_SIZE,
             )?,
             status: self.open_pub_sub::<StatusSample>(
                 names.status(),
                 MAX_STATUS_PUBLISHERS,
+                STATUS_BUFFER_SIZE,
                 STATUS_HISTORY_SIZE,
             )?,
         })
@@ -240,6 +252,7 @@ impl ServoNode {
         &self,
         name: &ServiceName,
         max_publishers: usize,
+        max_buffer_size: usize,
         history_size: usize,
     ) -> Result<publish_subscribe::PortFactory<ipc::Service, T, ()>, ServiceOpenError>
     where
@@ -251,7 +264,7 @@ impl ServoNode {
             .publish_subscribe::<T>()
             .max_publishers(max_publishers)
             .max_subscribers(MAX_SUBSCRIBERS)
-            .subscriber_max_buffer_size(SUBSCRIBER_MAX_BUFFER_SIZE)
+            .subscriber_max_buffer_size(max_buffer_size)
             .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED_SAMPLES)
             .history_size(history_size)
             .enable_safe_overflow(ENABLE_SAFE_OVERFLOW)

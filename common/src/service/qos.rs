@@ -41,5 +41,7 @@ pub const CONTROLLER_BUFFER_SIZE: usize = 16;
 pub const MONITOR_BUFFER_SIZE: usize = SUBSCRIBER_MAX_BUFFER_SIZE;
 /// Subscriber buffer for monitor progress reports: only the newest matters.
 pub const PROGRESS_BUFFER_SIZE: usize = 4;
-/// Subscriber buffer for status reports: two per loop process.
+/// Subscriber buffer for status reports (two per loop process), and the status service's
+/// largest: a publisher's segment holds `MAX_SUBSCRIBERS × (buffer + borrowed)` samples, so the
+/// 1 KiB status sample must not get the 8192 of the loop's services (70 MB per publisher).
 pub const STATUS_BUFFER_SIZE: usize = 8;

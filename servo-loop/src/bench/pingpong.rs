@@ -203,7 +203,7 @@ fn iox_ping(
     let node = ServoNode::create("bench-ping")?;
     let services = node.open_services(&names)?;
     // The plant's order: command subscriber (and listener), wait for the echo, then the state
-    // publisher, then the notifier (service.rs: created after the handshake).
+    // publisher, then the notifier (service/mod.rs: created after the handshake).
     let commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE)?;
     let listener = if event { Some(services.command_listener()?) } else { None };
     announce_ready(items)?;

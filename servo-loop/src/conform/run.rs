@@ -30,7 +30,7 @@ pub(super) struct Ports {
 }
 
 impl Ports {
-    /// In the controller's order (service.rs): subscribers first, the command publisher last.
+    /// In the controller's order (service/mod.rs): subscribers first, the command publisher last.
     pub(super) fn create(services: &Services) -> Result<Self, PortCreateError> {
         let states = services.state_subscriber(MONITOR_BUFFER_SIZE)?;
         let monitor_states = services.state_subscriber(CONTROLLER_BUFFER_SIZE)?;

@@ -69,6 +69,18 @@ pub struct PeriodStart {
     pub trip: bool,
 }
 
+/// The watchdog rule: the first period whose state is stale (output 0 V, `STALE_COMMAND`) when
+/// the last valid command arrived in period `fed` (`None`: none yet). No valid command for more
+/// than `watchdog_periods` periods: from `fed + watchdog_periods + 1` on, or from
+/// `watchdog_periods` on before any.
+pub const fn first_stale_period(fed: Option<u64>, watchdog_periods: u32) -> u64 {
+    let limit = watchdog_periods as u64;
+    match fed {
+        None => limit,
+        Some(p) => p + limit + 1,
+    }
+}
+
 /// The driver side of the contract, one period at a time. See the module docs.
 #[derive(Debug, Clone)]
 pub struct CommandGate {
@@ -97,8 +109,7 @@ impl CommandGate {
         let GateMode::Realtime { watchdog_periods } = self.mode else {
             return PeriodStart { stale: false, trip: false };
         };
-        let limit = u64::from(watchdog_periods);
-        let stale = self.last_fed_period.map_or(k >= limit, |p| k - p > limit);
+        let stale = k >= first_stale_period(self.last_fed_period, watchdog_periods);
         let trip = stale && !self.safe;
         if trip {
             self.safe = true;
@@ -293,6 +304,13 @@ mod tests {
         assert!(g.on_command(&cmd(8, 1.0), 8).answers());
         assert!(!g.start_period(9).stale);
         assert!(g.start_period(12).trip);
+    }
+
+    #[test]
+    fn the_watchdog_rule_counts_from_the_last_fed_period() {
+        assert_eq!(first_stale_period(None, 3), 3);
+        assert_eq!(first_stale_period(Some(10), 3), 14);
+        assert_eq!(first_stale_period(Some(0), 0), 1);
     }
 
     #[test]

@@ -1,15 +1,17 @@
 //! The judge of the realtime run (**contract**): pure functions of the [`Record`], one per
 //! check, each resting on what the states report (`cmd_seq_applied`, `u_applied_v`, `flags`).
 //! Where a check rests on a contract rule it asks the rule's one definition: the watchdog
-//! deadline is the [`CommandGate`]'s, command validity was decided by
+//! deadline is [`first_stale_period`], the [`CommandGate`]'s rule, command validity was decided by
 //! [`crate::validate::is_valid_command`] when the command was sent ([`Sent::valid`]).
+//!
+//! [`CommandGate`]: crate::gate::CommandGate
 
 use super::profile::{Phase, PhaseKind, Profile, FOLLOW_V, RESUME_V};
 use super::record::{Record, Seen, Sent};
 use super::report::{fmt_ns, ordinal, ConformReport, Verdict};
 use crate::config::Scenario;
-use crate::gate::{CommandGate, GateMode};
-use crate::sample::{CommandSample, Flags, LAYOUT_VERSION, NONE};
+use crate::gate::first_stale_period;
+use crate::sample::{Flags, LAYOUT_VERSION, NONE};
 
 /// What the judge knows of a run besides its [`Record`]: the scenario the driver ran, the
 /// profile it was driven through and how close a reported voltage must be.
@@ -98,8 +100,9 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, started_by_us: bool, report: 
     let sent_at = |seq: u64| record.sent.binary_search_by_key(&seq, |c| c.seq).ok().map(|i| record.sent[i]);
     let profile = judge.profile;
     let need = |kind| profile.phase(kind).end() + 1;
+    let not_reached = format!("not reached: {cut} at seq {}", base + reached);
     if reached < need(PhaseKind::Follow(FOLLOW_V.len() - 1)) {
-        report.fail("follows commands", format!("not reached: {cut} at seq {}", base + reached));
+        report.fail("follows commands", not_reached.as_str());
     } else {
         let mut detail = Vec::new();
         let mut failure: Option<String> = None;
@@ -126,7 +129,7 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, started_by_us: bool, report: 
     // watchdog
     let pause = profile.phase(PhaseKind::Pause);
     if reached < pause.end() + 1 {
-        report.fail("watchdog", format!("not reached: {cut} at seq {}", base + reached));
+        report.fail("watchdog", not_reached.as_str());
     } else {
         match zero_after_last_command(judge, states, &record.sent, base, pause) {
             Ok(detail) => report.pass("watchdog", detail),
@@ -137,7 +140,7 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, started_by_us: bool, report: 
     // resumes
     let resume = profile.phase(PhaseKind::Resume);
     if reached < resume.end() + 1 {
-        report.fail("resumes", format!("not reached: {cut} at seq {}", base + reached));
+        report.fail("resumes", not_reached.as_str());
     } else {
         let r = follow_segment(states, &sent_at, base, resume, expected_v(judge.scenario, RESUME_V), tol);
         let first = states.iter().find(|s| {
@@ -161,7 +164,7 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, started_by_us: bool, report: 
     // invalid commands
     let invalid = profile.phase(PhaseKind::Invalid);
     if reached < invalid.end() + 1 {
-        report.fail("invalid commands", format!("not reached: {cut} at seq {}", base + reached));
+        report.fail("invalid commands", not_reached.as_str());
     } else {
         match invalid_check(judge, states, &record.sent, base, invalid) {
             Ok(detail) => report.pass("invalid commands", detail),
@@ -305,15 +308,11 @@ fn follow_segment(
 }
 
 /// The first period whose state must report 0 V when the last valid command took effect in
-/// period `f`: the contract's watchdog, asked of the [`CommandGate`] itself. The judge cannot
-/// see when the driver received the command, so it grants the latest: fed in period `f`.
+/// period `f`: the contract's watchdog rule, the one [`CommandGate`] applies
+/// ([`first_stale_period`]). The judge cannot see when the driver received the command, so it
+/// grants the latest: fed in period `f`.
 pub fn watchdog_zero_from(judge: &Judge<'_>, f: u64) -> u64 {
-    let watchdog_periods =
-        u32::try_from(judge.profile.watchdog_periods).expect("the profile's watchdog limit comes from a u32");
-    let mut gate =
-        CommandGate::new(GateMode::Realtime { watchdog_periods }, judge.scenario.limits().u_max_cmd_v);
-    gate.on_command(&CommandSample { seq: f, ..CommandSample::zeroed() }, f);
-    (f + 1..).find(|&k| gate.start_period(k).stale).expect("a realtime gate fed once goes stale")
+    first_stale_period(Some(f), judge.scenario.loop_config().watchdog_periods)
 }
 
 /// The watchdog rule after the last valid command before `phase` (which sends none).
@@ -420,7 +419,7 @@ fn invalid_check(
 pub(super) mod tests {
     use super::*;
     use crate::cli::Mode;
-    use crate::sample::StateSample;
+    use crate::sample::{CommandSample, StateSample};
     use crate::validate::is_valid_command;
 
     /// A run as `servo-loop conform --driver drv` plans it: the default scenario

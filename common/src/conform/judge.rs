@@ -308,7 +308,7 @@ fn follow_segment(
 }
 
 /// The first period whose state must report 0 V when the last valid command took effect in
-/// period `f`: the contract's watchdog rule, the one [`CommandGate`] applies
+/// period `f`: the contract's watchdog rule, the one [`CommandGate`](crate::gate::CommandGate) applies
 /// ([`first_stale_period`]). The judge cannot see when the driver received the command, so it
 /// grants the latest: fed in period `f`.
 pub fn watchdog_zero_from(judge: &Judge<'_>, f: u64) -> u64 {

@@ -44,7 +44,7 @@ NODE_NAME = "servo-driver-py"  # the iceoryx2 node, and the process name in the 
 # common/src/service/; docs/driver-contract.md is the reference, and a test compares all three.
 # ---------------------------------------------------------------------------------------------
 
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 LAYOUT_VERSION_KEY = "servo.layout_version"
 NONE = 2**64 - 1  # "no command applied yet" / "timestamp not taken"
 
@@ -57,6 +57,8 @@ OVERRUN = 1 << 5
 SAFE_OUTPUT = 1 << 6
 ADAPTATION_FROZEN = 1 << 7
 LAW_RESET = 1 << 8  # controller: the law diverged; zero volts, estimates start over
+VELOCITY_NOT_MEASURED = 1 << 9  # driver: position only, omega_rad_s means nothing
+TRUE_STATE = 1 << 10  # driver: an emulator's exact state is in theta_true_rad, omega_true_rad_s
 
 MAX_PUBLISHERS = 1  # state and command: one driver, one controller per axis
 MAX_PROGRESS_PUBLISHERS = 2
@@ -80,7 +82,7 @@ u64, f64, u32 = ctypes.c_uint64, ctypes.c_double, ctypes.c_uint32
 
 
 class StateSample(ctypes.Structure):
-    """`servo.State.v1`, 96 bytes: the driver's sample of the plant at step `seq`."""
+    """`servo.State.v2`, 128 bytes: the driver's sample of the plant at step `seq`."""
 
     _fields_ = [
         ("seq", u64),
@@ -94,18 +96,23 @@ class StateSample(ctypes.Structure):
         ("t_wake_ns", u64),
         ("t_publish_ns", u64),
         ("t_cmd_rx_ns", u64),
+        ("theta_true_rad", f64),
+        ("omega_true_rad_s", f64),
+        ("encoder_count", ctypes.c_int64),
+        ("counts_per_rev", u32),
         ("layout_version", u32),
         ("flags", u32),
+        ("_reserved", u32),
     ]
 
     @staticmethod
     def type_name() -> str:
         """The iceoryx2 type name; must equal the Rust `#[type_name]`."""
-        return "servo.State.v1"
+        return "servo.State.v2"
 
 
 class CommandSample(ctypes.Structure):
-    """`servo.Command.v1`, 136 bytes: the controller's answer to the state with the same seq."""
+    """`servo.Command.v2`, 160 bytes: the controller's answer to the state with the same seq."""
 
     _fields_ = [
         ("seq", u64),
@@ -122,6 +129,9 @@ class CommandSample(ctypes.Structure):
         ("model_v", f64),
         ("robust_v", f64),
         ("precomp_v", f64),
+        ("theta_hat_rad", f64),
+        ("omega_hat_rad_s", f64),
+        ("disturbance_hat_v", f64),
         ("t_state_rx_ns", u64),
         ("t_publish_ns", u64),
         ("layout_version", u32),
@@ -131,7 +141,7 @@ class CommandSample(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         """The iceoryx2 type name; must equal the Rust `#[type_name]`."""
-        return "servo.Command.v1"
+        return "servo.Command.v2"
 
 
 class MonitorProgress(ctypes.Structure):
@@ -156,8 +166,8 @@ class StatusSample(ctypes.Structure):
         return "servo.Status.v1"
 
 
-assert ctypes.sizeof(StateSample) == 96 and ctypes.alignment(StateSample) == 8
-assert ctypes.sizeof(CommandSample) == 136 and ctypes.alignment(CommandSample) == 8
+assert ctypes.sizeof(StateSample) == 128 and ctypes.alignment(StateSample) == 8
+assert ctypes.sizeof(CommandSample) == 160 and ctypes.alignment(CommandSample) == 8
 assert ctypes.sizeof(MonitorProgress) == 16
 assert ctypes.sizeof(StatusSample) == 1024
 
@@ -661,7 +671,11 @@ def make_state(seq: int, t_sim_s: float, m) -> StateSample:
         torque_v=torque,
         cmd_seq_applied=cmd_seq,
         t_cmd_rx_ns=NONE,
+        # An emulator knows the plant's exact state: the record's tracking error is of it.
+        theta_true_rad=theta,
+        omega_true_rad_s=omega,
         layout_version=LAYOUT_VERSION,
+        flags=TRUE_STATE,
     )
 
 

@@ -26,10 +26,14 @@ use std::time::{Duration, Instant};
 /// What a driver reads at the start of a period.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Measurement {
-    /// Motor angle θ (rad).
+    /// Measured motor angle θ (rad); with an encoder, `count · 2π / counts_per_rev`.
     pub theta_rad: f64,
-    /// Motor speed θ̇ (rad/s).
-    pub omega_rad_s: f64,
+    /// Measured motor speed θ̇ (rad/s), or `None` when the drive measures position only.
+    pub omega_rad_s: Option<f64>,
+    /// The encoder reading behind `theta_rad`, when θ comes from a counting encoder.
+    pub encoder: Option<EncoderReading>,
+    /// The plant's exact (θ, θ̇) now: an emulator knows them, a real driver gives `None`.
+    pub true_state: Option<(f64, f64)>,
     /// The voltage the amplifier puts out now (V).
     pub u_applied_v: f64,
     /// The torque the amplifier produces, D_d(u) (V); the emulator knows it exactly, a real
@@ -39,21 +43,44 @@ pub struct Measurement {
     pub cmd_seq_applied: u64,
 }
 
+/// An encoder's raw reading.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EncoderReading {
+    /// Counts from power-up.
+    pub count: i64,
+    /// Counts per revolution (> 0).
+    pub counts_per_rev: u32,
+}
+
 impl Measurement {
     /// The state sample of this measurement at step `seq`, sim time `t_sim_s`: timestamps and
-    /// flags left for the caller.
+    /// the timing flags left for the caller (the sensing flags, `VELOCITY_NOT_MEASURED` and
+    /// `TRUE_STATE`, are set here).
     #[inline]
     pub const fn state(&self, seq: u64, t_sim_s: f64) -> StateSample {
-        StateSample {
+        let mut s = StateSample {
             seq,
             t_sim_s,
             theta_rad: self.theta_rad,
-            omega_rad_s: self.omega_rad_s,
             u_applied_v: self.u_applied_v,
             torque_v: self.torque_v,
             cmd_seq_applied: self.cmd_seq_applied,
             ..StateSample::zeroed()
+        };
+        match self.omega_rad_s {
+            Some(omega) => s.omega_rad_s = omega,
+            None => s.flags = s.flags.union(Flags::VELOCITY_NOT_MEASURED),
         }
+        if let Some(e) = self.encoder {
+            s.encoder_count = e.count;
+            s.counts_per_rev = e.counts_per_rev;
+        }
+        if let Some((theta, omega)) = self.true_state {
+            s.theta_true_rad = theta;
+            s.omega_true_rad_s = omega;
+            s.flags = s.flags.union(Flags::TRUE_STATE);
+        }
+        s
     }
 }
 

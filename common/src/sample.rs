@@ -8,7 +8,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the [`StateSample`] / [`CommandSample`] layouts. Bump with any change.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// The `flags` field of both samples: a set of bits, one per condition. Same layout as a
 /// `u32` (the contract's table of bits is in docs/driver-contract.md); test with
@@ -42,9 +42,16 @@ impl Flags {
     /// Controller side: the law's output or estimates were not finite (the law diverged): this
     /// state is answered with zero volts and the estimates start again from their initial values.
     pub const LAW_RESET: Self = Self::from_bits(1 << 8);
+    /// Driver side: the driver measured no θ̇ (it reads position only); `omega_rad_s` is 0.0
+    /// and means nothing, the controller estimates the speed itself (`[observer]`).
+    pub const VELOCITY_NOT_MEASURED: Self = Self::from_bits(1 << 9);
+    /// Driver side: an emulator that knows the plant's exact state put it in `theta_true_rad`
+    /// and `omega_true_rad_s` (for the record only: a controller never reads them). A real
+    /// driver leaves this bit clear and those fields 0.0.
+    pub const TRUE_STATE: Self = Self::from_bits(1 << 10);
 
     /// Every named bit with its contract name, in bit order (docs, Debug, the monitor's counts).
-    pub const NAMED: [(&'static str, Self); 9] = [
+    pub const NAMED: [(&'static str, Self); 11] = [
         ("END_OF_RUN", Self::END_OF_RUN),
         ("STALE_COMMAND", Self::STALE_COMMAND),
         ("STALE_STATE", Self::STALE_STATE),
@@ -54,6 +61,8 @@ impl Flags {
         ("SAFE_OUTPUT", Self::SAFE_OUTPUT),
         ("ADAPTATION_FROZEN", Self::ADAPTATION_FROZEN),
         ("LAW_RESET", Self::LAW_RESET),
+        ("VELOCITY_NOT_MEASURED", Self::VELOCITY_NOT_MEASURED),
+        ("TRUE_STATE", Self::TRUE_STATE),
     ];
 
     /// The flags of these raw bits (unknown bits are kept: a newer peer's are not lost).
@@ -144,15 +153,17 @@ pub const NONE: u64 = u64::MAX;
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
-#[cfg_attr(feature = "runtime", type_name("servo.State.v1"))]
+#[cfg_attr(feature = "runtime", type_name("servo.State.v2"))]
 pub struct StateSample {
     /// Step number k, from 0, increasing by one per period.
     pub seq: u64,
     /// Sim time `k·dt` (s); the controller evaluates the reference here.
     pub t_sim_s: f64,
-    /// Motor angle θ (rad).
+    /// Measured motor angle θ (rad): with an encoder (`counts_per_rev > 0`) exactly
+    /// `encoder_count · 2π / counts_per_rev`.
     pub theta_rad: f64,
-    /// Motor speed θ̇ (rad/s).
+    /// Measured motor speed θ̇ (rad/s); 0.0 and meaningless with
+    /// [`Flags::VELOCITY_NOT_MEASURED`].
     pub omega_rad_s: f64,
     /// Voltage the amplifier applied at the end of the interval that ended at this sample (V),
     /// after saturation: what the record shows as `u` for step `seq − 1`.
@@ -170,19 +181,30 @@ pub struct StateSample {
     /// When the command of the previous period reached the driver (CLOCK_MONOTONIC ns), or
     /// [`NONE`]: sensor-to-actuator latency is `t_cmd_rx_ns − t_publish_ns` of the previous state.
     pub t_cmd_rx_ns: u64,
+    /// The plant's exact θ now (rad), with [`Flags::TRUE_STATE`] (an emulator); else 0.0.
+    pub theta_true_rad: f64,
+    /// The plant's exact θ̇ now (rad/s), with [`Flags::TRUE_STATE`]; else 0.0.
+    pub omega_true_rad_s: f64,
+    /// The encoder's raw count behind `theta_rad` (counts from power-up), with
+    /// `counts_per_rev > 0`; else 0.
+    pub encoder_count: i64,
+    /// Encoder counts per revolution; 0 = `theta_rad` does not come from a counting encoder.
+    pub counts_per_rev: u32,
     /// [`LAYOUT_VERSION`] of the publisher.
     pub layout_version: u32,
     /// Condition bits, [`Flags`].
     pub flags: Flags,
+    /// Reserved, zero.
+    pub _reserved: u32,
 }
 
-const _: () = assert!(core::mem::size_of::<StateSample>() == 96);
+const _: () = assert!(core::mem::size_of::<StateSample>() == 128);
 
 /// The controller's answer to the state with the same `seq`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
-#[cfg_attr(feature = "runtime", type_name("servo.Command.v1"))]
+#[cfg_attr(feature = "runtime", type_name("servo.Command.v2"))]
 pub struct CommandSample {
     /// The `seq` of the state this command answers.
     pub seq: u64,
@@ -212,6 +234,13 @@ pub struct CommandSample {
     pub robust_v: f64,
     /// The precompensation u − w (V).
     pub precomp_v: f64,
+    /// θ̂, the angle the law used (rad): the observer's estimate, or the measured θ without one.
+    pub theta_hat_rad: f64,
+    /// The speed the law used (rad/s): the observer's estimate, or the measured θ̇.
+    pub omega_hat_rad_s: f64,
+    /// The observer's lumped disturbance estimate (V, the torque its model misses); 0.0 for an
+    /// observer without one.
+    pub disturbance_hat_v: f64,
     /// When the answered state reached the controller (CLOCK_MONOTONIC ns), 0 offline.
     pub t_state_rx_ns: u64,
     /// When this command was published (CLOCK_MONOTONIC ns), 0 offline.
@@ -222,7 +251,7 @@ pub struct CommandSample {
     pub flags: Flags,
 }
 
-const _: () = assert!(core::mem::size_of::<CommandSample>() == 136);
+const _: () = assert!(core::mem::size_of::<CommandSample>() == 160);
 
 impl StateSample {
     /// A zeroed sample carrying the current layout version.
@@ -239,14 +268,37 @@ impl StateSample {
             t_wake_ns: 0,
             t_publish_ns: 0,
             t_cmd_rx_ns: NONE,
+            theta_true_rad: 0.0,
+            omega_true_rad_s: 0.0,
+            encoder_count: 0,
+            counts_per_rev: 0,
             layout_version: LAYOUT_VERSION,
             flags: Flags::EMPTY,
+            _reserved: 0,
         }
     }
 
     /// Whether this is the driver's last state of the run.
     pub const fn is_end_of_run(&self) -> bool {
         self.flags.contains(Flags::END_OF_RUN)
+    }
+
+    /// The measured θ̇, or `None` when the driver measured none.
+    pub const fn measured_omega(&self) -> Option<f64> {
+        if self.flags.contains(Flags::VELOCITY_NOT_MEASURED) {
+            None
+        } else {
+            Some(self.omega_rad_s)
+        }
+    }
+
+    /// The plant's exact (θ, θ̇), when an emulator gave them.
+    pub const fn true_state(&self) -> Option<(f64, f64)> {
+        if self.flags.contains(Flags::TRUE_STATE) {
+            Some((self.theta_true_rad, self.omega_true_rad_s))
+        } else {
+            None
+        }
     }
 }
 
@@ -268,6 +320,9 @@ impl CommandSample {
             model_v: 0.0,
             robust_v: 0.0,
             precomp_v: 0.0,
+            theta_hat_rad: 0.0,
+            omega_hat_rad_s: 0.0,
+            disturbance_hat_v: 0.0,
             t_state_rx_ns: 0,
             t_publish_ns: 0,
             layout_version: LAYOUT_VERSION,

@@ -87,8 +87,13 @@ fn state_fields() -> Vec<Field> {
             t_wake_ns,
             t_publish_ns,
             t_cmd_rx_ns,
+            theta_true_rad,
+            omega_true_rad_s,
+            encoder_count,
+            counts_per_rev,
             layout_version,
             flags,
+            _reserved,
         ]
     )
 }
@@ -112,6 +117,9 @@ fn command_fields() -> Vec<Field> {
             model_v,
             robust_v,
             precomp_v,
+            theta_hat_rad,
+            omega_hat_rad_s,
+            disturbance_hat_v,
             t_state_rx_ns,
             t_publish_ns,
             layout_version,
@@ -195,7 +203,7 @@ fn sample_tables_match_the_rust_types() {
     check_sample_aligned(&doc, "### `StatusSample`", status_fields(), size_of::<StatusSample>(), status_name);
     assert!(heading_line(&doc, "### `StatusSample`")
         .contains(&format!("alignment {}", align_of::<StatusSample>())));
-    assert_eq!((state_name, command_name), ("servo.State.v1", "servo.Command.v1"));
+    assert_eq!((state_name, command_name), ("servo.State.v2", "servo.Command.v2"));
 }
 
 fn status_fields() -> Vec<Field> {

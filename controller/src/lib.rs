@@ -8,12 +8,13 @@
 //! ```
 //! use common::config::Scenario;
 //! use common::sample::StateSample;
-//! use controller::{respond, Law};
+//! use controller::{respond, Law, Observer};
 //!
 //! let scenario = Scenario::builtin("paper-adaptive")?;
 //! let mut law = Law::new(scenario.controller(), scenario.dt_s());
+//! let mut observer = Observer::new(scenario.observer(), scenario.controller(), scenario.dt_s());
 //! let state = StateSample::zeroed(); // θ = 0 at t = 0, θd = 2
-//! let cmd = respond(&mut law, scenario.reference(), &state, true);
+//! let cmd = respond(&mut law, &mut observer, scenario.reference(), &state, true);
 //! assert_eq!(cmd.e_rad, 2.0);
 //! assert!(cmd.u_v > 0.0);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -22,31 +23,36 @@
 #![forbid(unsafe_code)]
 
 pub mod law;
+pub mod observer;
 pub mod process;
 pub mod recovery;
 pub mod supervisor;
 
 pub use law::{diverged, ControlLaw, Estimates, KnownInverse, Law, LawInput, LawOutput, Pd, RobustAdaptive};
+pub use observer::{Estimate, Observer};
 
 use common::sample::{CommandSample, Flags, StateSample, LAYOUT_VERSION};
 use common::trajectory::Trajectory;
 
-/// One control step: the reference at the state's own sim time, the law, and the command that
-/// answers it (timestamps left 0 for the caller to fill in). `adapt = false` freezes the
-/// estimates for this step (stale or doubtful data).
+/// One control step: the observer's estimate of the state, the reference at the state's own
+/// sim time, the law, and the command that answers it (timestamps left 0 for the caller to fill
+/// in). `adapt = false` freezes the estimates for this step (stale or doubtful data).
 #[inline]
 pub fn respond<L: ControlLaw>(
     law: &mut L,
+    observer: &mut Observer,
     trajectory: &Trajectory,
     state: &StateSample,
     adapt: bool,
 ) -> CommandSample {
+    let estimate = observer.update(state, &law.estimates());
     let input = LawInput {
-        theta_rad: state.theta_rad,
-        omega_rad_s: state.omega_rad_s,
+        theta_rad: estimate.theta_rad,
+        omega_rad_s: estimate.omega_rad_s,
         reference: trajectory.at(state.t_sim_s),
     };
     let out = law.step(&input, adapt);
+    observer.on_output(state.seq, out.w_v);
     CommandSample {
         seq: state.seq,
         t_sim_s: state.t_sim_s,
@@ -62,6 +68,9 @@ pub fn respond<L: ControlLaw>(
         model_v: out.model_v,
         robust_v: out.robust_v,
         precomp_v: out.u_v - out.w_v,
+        theta_hat_rad: estimate.theta_rad,
+        omega_hat_rad_s: estimate.omega_rad_s,
+        disturbance_hat_v: estimate.disturbance_v,
         t_state_rx_ns: 0,
         t_publish_ns: 0,
         layout_version: LAYOUT_VERSION,

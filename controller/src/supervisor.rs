@@ -7,7 +7,7 @@
 //! commands, bit for bit.
 
 use crate::recovery::Recovery;
-use crate::{diverged, respond, ControlLaw, Law};
+use crate::{diverged, respond, ControlLaw, Law, Observer};
 use common::config::Scenario;
 use common::gate::{StateGate, StateVerdict};
 use common::sample::{CommandSample, Flags, StateSample, NONE};
@@ -47,6 +47,7 @@ pub enum Reply {
 pub struct Supervisor<L = Law> {
     gate: StateGate,
     law: L,
+    observer: Observer,
     recovery: Recovery,
     trajectory: Trajectory,
     counters: ControllerCounters,
@@ -65,6 +66,7 @@ impl<L: ControlLaw> Supervisor<L> {
         Self {
             gate: StateGate::new(*scenario.limits()),
             law,
+            observer: Observer::new(scenario.observer(), scenario.controller(), scenario.dt_s()),
             recovery: Recovery::new(scenario.controller(), scenario.dt_s()),
             trajectory: *scenario.reference(),
             counters: ControllerCounters::default(),
@@ -84,6 +86,8 @@ impl<L: ControlLaw> Supervisor<L> {
             StateVerdict::AnswerSafe(_) => {
                 // Answered, so the driver is not left waiting, with zero volts and no learning.
                 self.counters.rejected += 1;
+                // Zero volts is zero torque: what the observer's model is driven by from here.
+                self.observer.on_output(state.seq, 0.0);
                 return Reply::Send(safe_command(state.seq, self.gate.last_t_sim_s(), Flags::INVALID_STATE));
             }
             StateVerdict::Restarted { .. } => self.counters.driver_restarts += 1,
@@ -91,7 +95,7 @@ impl<L: ControlLaw> Supervisor<L> {
         }
         self.counters.answered += 1;
         let adapt = self.recovery.adapt(&self.trajectory, state);
-        let mut cmd = respond(&mut self.law, &self.trajectory, state, adapt);
+        let mut cmd = respond(&mut self.law, &mut self.observer, &self.trajectory, state, adapt);
         if diverged(cmd.u_v, &self.law.estimates()) {
             // Neither send nor keep what a diverged law computed: zero volts for this state,
             // and the estimates start over — frozen until the error is back where the law is
@@ -99,6 +103,7 @@ impl<L: ControlLaw> Supervisor<L> {
             self.law.reset();
             self.recovery.on_reset();
             self.counters.law_resets += 1;
+            self.observer.on_output(state.seq, 0.0);
             return Reply::Send(safe_command(state.seq, state.t_sim_s, Flags::LAW_RESET));
         }
         cmd.flags.remove(Flags::SAFE_OUTPUT);
@@ -177,8 +182,9 @@ mod tests {
         let sc = scenario();
         let mut sup = Supervisor::new(&sc);
         let mut law = Law::new(sc.controller(), sc.dt_s());
+        let mut observer = Observer::new(sc.observer(), sc.controller(), sc.dt_s());
         let s = state_at(&sc, 0);
-        let want = respond(&mut law, sc.reference(), &s, true);
+        let want = respond(&mut law, &mut observer, sc.reference(), &s, true);
         assert_eq!(sent(sup.on_state(&s)), want);
         assert_eq!(sup.counters().answered, 1);
     }

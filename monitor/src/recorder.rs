@@ -7,7 +7,7 @@
 //! applied over `[t_k, t_k+1)`.
 
 use crate::latency::{LatencySet, Metric};
-use crate::report::{Counters, EstimatesReport, InputReport, Report, Tracking, Truth, Wall};
+use crate::report::{Counters, EstimatesReport, InputReport, Report, SensingReport, Tracking, Truth, Wall};
 use crate::trace::TraceRow;
 use common::config::Scenario;
 use common::sample::{CommandSample, Flags, StateSample, NONE};
@@ -30,6 +30,22 @@ struct Stats {
     last_step: u64,
     max_abs_u: f64,
     sum_u2: f64,
+    sensing: SensingStats,
+}
+
+/// Over the late rows with the plant's true state known: how far the measurement and the
+/// observer's estimate were from it.
+#[derive(Debug, Clone, Copy, Default)]
+struct SensingStats {
+    rows: u64,
+    max_abs_theta_meas_err: f64,
+    max_abs_theta_hat_err: f64,
+    sum_theta_hat_err2: f64,
+    omega_meas_rows: u64,
+    max_abs_omega_meas_err: f64,
+    sum_omega_meas_err2: f64,
+    max_abs_omega_hat_err: f64,
+    sum_omega_hat_err2: f64,
 }
 
 /// `max` that keeps a NaN: `f64::max` drops it, which would report a diverged run's max |e|
@@ -55,6 +71,9 @@ pub struct Recorder {
     settle_band_rad: f64,
     trace_every: u64,
     truth: Truth,
+    counts_per_rev: u32,
+    velocity_measured: bool,
+    true_state_seen: bool,
     current: Option<StateSample>,
     pending: Option<(StateSample, CommandSample)>,
     prev_state: Option<StateSample>,
@@ -93,6 +112,9 @@ impl Recorder {
                 d_plus: scenario.amplifier().d_plus_v,
                 d_minus: scenario.amplifier().d_minus_v,
             },
+            counts_per_rev: 0,
+            velocity_measured: true,
+            true_state_seen: false,
             current: None,
             pending: None,
             prev_state: None,
@@ -258,7 +280,13 @@ impl Recorder {
     fn record_row(&mut self, s: &StateSample, c: &CommandSample, u_v: f64, torque_v: f64) {
         let k = s.seq;
         let theta_d = self.trajectory.at(s.t_sim_s).theta_rad;
-        let e = theta_d - s.theta_rad;
+        // The tracking error is the plant's, not the sensor's: where an emulator gives the
+        // true state the figures are of it, and the measurement's own error is apart.
+        let (theta, omega) = s.true_state().unwrap_or((s.theta_rad, s.omega_rad_s));
+        let measured_omega = s.measured_omega();
+        self.counts_per_rev = s.counts_per_rev;
+        self.velocity_measured = measured_omega.is_some();
+        let e = theta_d - theta;
         let st = &mut self.stats;
         st.rows += 1;
         let abs_e = e.abs();
@@ -268,6 +296,24 @@ impl Recorder {
             st.late_rows += 1;
             st.max_abs_e_late = nan_max(st.max_abs_e_late, abs_e);
             st.sum_e2_late += e * e;
+            if s.true_state().is_some() {
+                self.true_state_seen = true;
+                let se = &mut st.sensing;
+                se.rows += 1;
+                se.max_abs_theta_meas_err = nan_max(se.max_abs_theta_meas_err, (s.theta_rad - theta).abs());
+                let theta_hat_err = c.theta_hat_rad - theta;
+                se.max_abs_theta_hat_err = nan_max(se.max_abs_theta_hat_err, theta_hat_err.abs());
+                se.sum_theta_hat_err2 += theta_hat_err * theta_hat_err;
+                let omega_hat_err = c.omega_hat_rad_s - omega;
+                se.max_abs_omega_hat_err = nan_max(se.max_abs_omega_hat_err, omega_hat_err.abs());
+                se.sum_omega_hat_err2 += omega_hat_err * omega_hat_err;
+                if let Some(measured) = measured_omega {
+                    let err = measured - omega;
+                    se.omega_meas_rows += 1;
+                    se.max_abs_omega_meas_err = nan_max(se.max_abs_omega_meas_err, err.abs());
+                    se.sum_omega_meas_err2 += err * err;
+                }
+            }
         }
         if abs_e >= self.settle_band_rad || abs_e.is_nan() {
             st.last_outside_band = Some(k);
@@ -280,7 +326,7 @@ impl Recorder {
         let row = TraceRow {
             step: k,
             t_s: s.t_sim_s,
-            theta_rad: s.theta_rad,
+            theta_rad: theta,
             theta_d_rad: theta_d,
             e_rad: e,
             s_rad_s: c.s_rad_s,
@@ -291,6 +337,12 @@ impl Recorder {
             b_hat: c.b_hat,
             d_plus_hat_v: c.d_plus_hat_v,
             d_minus_hat_v: c.d_minus_hat_v,
+            theta_meas_rad: s.theta_rad,
+            theta_hat_rad: c.theta_hat_rad,
+            omega_rad_s: omega,
+            omega_meas_rad_s: measured_omega.unwrap_or(f64::NAN),
+            omega_hat_rad_s: c.omega_hat_rad_s,
+            disturbance_hat_v: c.disturbance_hat_v,
         };
         self.last_row = Some(row);
         if k.is_multiple_of(self.trace_every) {
@@ -351,6 +403,26 @@ impl Recorder {
         self.last_cmd.as_ref()
     }
 
+    /// The sensing figures, when the true state was known over the late rows.
+    fn sensing_report(&self) -> Option<SensingReport> {
+        let se = &self.stats.sensing;
+        if !self.true_state_seen || se.rows == 0 {
+            return None;
+        }
+        let rms = |sum: f64, n: u64| (n > 0).then(|| (sum / n as f64).sqrt());
+        Some(SensingReport {
+            counts_per_rev: self.counts_per_rev,
+            velocity_measured: self.velocity_measured,
+            max_abs_theta_meas_err_late: se.max_abs_theta_meas_err,
+            max_abs_omega_meas_err_late: (se.omega_meas_rows > 0).then_some(se.max_abs_omega_meas_err),
+            rms_omega_meas_err_late: rms(se.sum_omega_meas_err2, se.omega_meas_rows),
+            max_abs_theta_hat_err_late: se.max_abs_theta_hat_err,
+            rms_theta_hat_err_late: rms(se.sum_theta_hat_err2, se.rows).unwrap_or(0.0),
+            max_abs_omega_hat_err_late: se.max_abs_omega_hat_err,
+            rms_omega_hat_err_late: rms(se.sum_omega_hat_err2, se.rows).unwrap_or(0.0),
+        })
+    }
+
     /// The report of what was recorded. `mode` is `sim`, `lockstep` or `realtime`.
     pub fn report(&self, mode: &str, loop_s: f64) -> Report {
         let st = &self.stats;
@@ -396,6 +468,7 @@ impl Recorder {
                 max_abs_u: (st.rows > 0).then_some(st.max_abs_u),
                 rms_u: rms(st.sum_u2, st.rows),
             },
+            sensing: self.sensing_report(),
             latency_ns,
             counters: self.counters,
             wall: Wall { loop_s, real_time_factor: if loop_s > 0.0 { sim_s / loop_s } else { 0.0 } },

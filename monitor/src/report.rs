@@ -25,6 +25,30 @@ pub struct Tracking {
     pub settle_time_s: Option<f64>,
 }
 
+/// How far the driver's measurement and the controller's estimate were from the plant's true
+/// state, over the second half of the run (rad, rad/s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SensingReport {
+    /// The encoder's counts per revolution (0 = no encoder).
+    pub counts_per_rev: u32,
+    /// Whether the driver measured θ̇.
+    pub velocity_measured: bool,
+    /// max |θ_measured − θ|.
+    pub max_abs_theta_meas_err_late: f64,
+    /// max |θ̇_measured − θ̇|; null when not measured.
+    pub max_abs_omega_meas_err_late: Option<f64>,
+    /// RMS (θ̇_measured − θ̇); null when not measured.
+    pub rms_omega_meas_err_late: Option<f64>,
+    /// max |θ̂ − θ| of what the law used.
+    pub max_abs_theta_hat_err_late: f64,
+    /// RMS (θ̂ − θ).
+    pub rms_theta_hat_err_late: f64,
+    /// max |θ̇̂ − θ̇| of what the law used.
+    pub max_abs_omega_hat_err_late: f64,
+    /// RMS (θ̇̂ − θ̇).
+    pub rms_omega_hat_err_late: f64,
+}
+
 /// The plant's true parameters, as the emulator knows them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Truth {
@@ -145,6 +169,10 @@ pub struct Report {
     pub estimates: Option<EstimatesReport>,
     /// Applied voltage figures.
     pub input: InputReport,
+    /// The sensor's and the observer's errors against the plant's true state (late half), when
+    /// an emulator gave it; `null` with a real driver.
+    #[serde(default)]
+    pub sensing: Option<SensingReport>,
     /// Latency percentiles per metric (empty for `sim`).
     pub latency_ns: BTreeMap<String, LatencySummary>,
     /// Counters.

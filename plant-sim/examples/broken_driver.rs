@@ -8,7 +8,7 @@
 //! |---|---|---|
 //! | `no-watchdog` | keeps the last command forever when commands stop | `watchdog` |
 //! | `nan-passthrough` | applies NaN/Inf/out-of-range commands | `invalid commands` |
-//! | `wrong-layout` | creates the state service with layout version 2 | `layout` |
+//! | `wrong-layout` | creates the state service with the next layout version | `layout` |
 //! | `exit-early` | exits with code 3 after opening its services | `start` |
 //! | `slow-clock` | runs its clock 5 % slower than `run.dt_s` | `period` |
 //! | `ignore-sigterm` | does not stop on SIGTERM | `shutdown` |
@@ -116,7 +116,9 @@ fn run(
     if args.fault == Fault::WrongLayout {
         let key = AttributeKey::try_from(LAYOUT_VERSION_KEY)
             .map_err(|e| BrokenError::Attribute(format!("{e:?}")))?;
-        let value = AttributeValue::try_from("2").map_err(|e| BrokenError::Attribute(format!("{e:?}")))?;
+        let other = (common::sample::LAYOUT_VERSION + 1).to_string();
+        let value =
+            AttributeValue::try_from(other.as_str()).map_err(|e| BrokenError::Attribute(format!("{e:?}")))?;
         let spec = AttributeSpecifier::new()
             .define(&key, &value)
             .map_err(|e| BrokenError::Attribute(format!("{e:?}")))?;
@@ -224,16 +226,8 @@ fn run(
         plant.go_safe(0.0);
         let t = k as f64 * dt_s;
         let m = plant.read(k, t);
-        let end = StateSample {
-            seq: k,
-            t_sim_s: t,
-            theta_rad: m.theta_rad,
-            omega_rad_s: m.omega_rad_s,
-            u_applied_v: m.u_applied_v,
-            cmd_seq_applied: m.cmd_seq_applied,
-            flags: Flags::END_OF_RUN | Flags::SAFE_OUTPUT,
-            ..StateSample::zeroed()
-        };
+        let mut end = m.state(k, t);
+        end.flags |= Flags::END_OF_RUN | Flags::SAFE_OUTPUT;
         publish(&states, end)?;
     }
     Ok(ExitCode::SUCCESS)

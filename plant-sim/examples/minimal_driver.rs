@@ -47,7 +47,12 @@ impl Driver for FirstOrderMotor {
         (self.last_read_seq, self.since_read_s) = (seq, 0.0);
         Measurement {
             theta_rad: self.theta_rad,
-            omega_rad_s: self.omega_rad_s,
+            // A drive that measures position only says `None` (the controller estimates θ̇).
+            omega_rad_s: Some(self.omega_rad_s),
+            // A drive with an incremental encoder gives its raw count here.
+            encoder: None,
+            // Only an emulator knows the exact state; a real drive gives `None`.
+            true_state: None,
             u_applied_v: self.u_v,
             torque_v: self.u_v,
             cmd_seq_applied: self.cmd_seq,

@@ -21,6 +21,7 @@
 #![forbid(unsafe_code)]
 
 pub mod delay;
+pub mod sensor;
 mod servo;
 
 pub use servo::DcServo;
@@ -29,6 +30,7 @@ use common::config::{AmplifierConfig, DisturbanceConfig, Scenario};
 use common::deadzone::{dead_zone, saturate};
 use common::driver::{Driver, Measurement};
 use common::sample::{StateSample, NONE};
+use sensor::Sensor;
 
 /// The amplifier: optional symmetric limit, then the deadzone of eq. (1).
 #[derive(Debug, Clone, Copy)]
@@ -88,6 +90,7 @@ pub struct Emulator {
     servo: DcServo,
     amplifier: Amplifier,
     disturbance: Disturbance,
+    sensor: Sensor,
     last: Applied,
     last_cmd_seq: u64,
 }
@@ -100,6 +103,7 @@ impl Emulator {
             servo: DcServo::new(scenario.plant(), run.theta0_rad, run.omega0_rad_s),
             amplifier: Amplifier::new(scenario.amplifier()),
             disturbance: Disturbance::new(scenario.disturbance()),
+            sensor: Sensor::new(scenario.sensor(), scenario.dt_s()),
             last: Applied { u_v: 0.0, torque_v: 0.0 },
             last_cmd_seq: NONE,
         }
@@ -116,21 +120,29 @@ impl Emulator {
         }
     }
 
-    /// The state sample of step `seq` at sim time `t_s`: the measured θ, θ̇ and what the
-    /// amplifier put out over the interval that just ended. Timestamps and flags are the
-    /// driver's to fill in.
+    /// What the drive measures at period `seq` (`[sensor]`, read once per period, in order),
+    /// with the plant's exact state beside it, and what the amplifier put out over the
+    /// interval that just ended.
     #[inline]
-    pub fn state(&self, seq: u64, t_s: f64) -> StateSample {
-        StateSample {
-            seq,
-            t_sim_s: t_s,
-            theta_rad: self.servo.theta_rad(),
-            omega_rad_s: self.servo.omega_rad_s(),
+    pub fn measure(&mut self, seq: u64) -> Measurement {
+        let (theta, omega) = (self.servo.theta_rad(), self.servo.omega_rad_s());
+        let reading = self.sensor.read(seq, theta, omega);
+        Measurement {
+            theta_rad: reading.theta_rad,
+            omega_rad_s: reading.omega_rad_s,
+            encoder: reading.encoder,
+            true_state: Some((theta, omega)),
             u_applied_v: self.last.u_v,
             torque_v: self.last.torque_v,
             cmd_seq_applied: self.last_cmd_seq,
-            ..StateSample::zeroed()
         }
+    }
+
+    /// The state sample of step `seq` at sim time `t_s` ([`Self::measure`]): timestamps and
+    /// the timing flags are the driver's to fill in.
+    #[inline]
+    pub fn state(&mut self, seq: u64, t_s: f64) -> StateSample {
+        self.measure(seq).state(seq, t_s)
     }
 
     /// The servo (for tests and truth).
@@ -199,17 +211,14 @@ impl Driver for EmulatedDriver {
         self.read_seq = seq;
         self.read_t_s = t_sim_s;
         self.held_from_s = 0.0;
-        let s = self.plant.state(seq, t_sim_s);
+        let mut m = self.plant.measure(seq);
         // What the amplifier puts out *now*: the held command. After a full period this is
         // what the last hold applied; after a `go_safe` at this instant it is already zero.
         let now = self.plant.amplifier.apply(self.held_u_v);
-        Measurement {
-            theta_rad: s.theta_rad,
-            omega_rad_s: s.omega_rad_s,
-            u_applied_v: now.u_v,
-            torque_v: now.torque_v,
-            cmd_seq_applied: self.held_seq,
-        }
+        m.u_applied_v = now.u_v;
+        m.torque_v = now.torque_v;
+        m.cmd_seq_applied = self.held_seq;
+        m
     }
 
     #[inline]
@@ -263,7 +272,7 @@ mod tests {
             let p = plain.state(k, t);
             assert_eq!(
                 (m.theta_rad, m.omega_rad_s, m.u_applied_v),
-                (p.theta_rad, p.omega_rad_s, p.u_applied_v)
+                (p.theta_rad, Some(p.omega_rad_s), p.u_applied_v)
             );
             let u = (k as f64 * 0.37).sin();
             driver.apply(u, k, 0.0);
@@ -294,7 +303,7 @@ mod tests {
         late.read(0, 0.0);
         early.apply(1.0, 0, 0.0);
         late.apply(1.0, 0, 0.5 * dt);
-        let (e, l) = (early.read(1, dt), late.read(1, dt));
+        let (e, l) = (early.read(1, dt).state(1, dt), late.read(1, dt).state(1, dt));
         assert!(l.omega_rad_s > 0.0 && l.omega_rad_s < e.omega_rad_s);
         assert!((l.omega_rad_s / e.omega_rad_s - 0.5).abs() < 1e-3, "about half the impulse");
     }
@@ -314,7 +323,7 @@ mod tests {
         let r = reference.state(3, 3.0 * dt);
         assert_eq!(
             (m.theta_rad, m.omega_rad_s, m.u_applied_v, m.cmd_seq_applied),
-            (r.theta_rad, r.omega_rad_s, 1.0, 0)
+            (r.theta_rad, Some(r.omega_rad_s), 1.0, 0)
         );
     }
 

@@ -25,7 +25,7 @@ use common::config::{Scenario, MAX_DELAY_PERIODS};
 use common::driver::Driver;
 use common::gate::{CommandGate, CommandVerdict, GateMode};
 use common::sample::{CommandSample, Flags};
-use controller::{respond, ControlLaw, Law};
+use controller::{respond, ControlLaw, Law, Observer};
 use hdrhistogram::Histogram;
 use monitor::hlog::{self, HlogReadError};
 use monitor::latency::Metric;
@@ -43,6 +43,7 @@ pub struct OfflineLoop<L = Law> {
     scenario: Scenario,
     plant: Emulator,
     law: L,
+    observer: Observer,
     recorder: Recorder,
 }
 
@@ -60,6 +61,7 @@ impl<L: ControlLaw> OfflineLoop<L> {
             scenario: scenario.clone(),
             plant: Emulator::new(scenario),
             law,
+            observer: observer_of(scenario),
             recorder: Recorder::new(scenario, trace_every),
         }
     }
@@ -74,7 +76,7 @@ impl<L: ControlLaw> OfflineLoop<L> {
             let t_s = self.scenario.t_of_step(k);
             let state = self.plant.state(k, t_s);
             self.recorder.on_state(&state);
-            let cmd = respond(&mut self.law, &trajectory, &state, true);
+            let cmd = respond(&mut self.law, &mut self.observer, &trajectory, &state, true);
             self.recorder.on_command(&cmd);
             self.plant.hold(cmd.u_v, cmd.seq, t_s, dt_s);
         }
@@ -94,6 +96,11 @@ impl<L: ControlLaw> OfflineLoop<L> {
     pub fn into_recorder(self) -> Recorder {
         self.recorder
     }
+}
+
+/// The scenario's `[observer]`, for its law.
+fn observer_of(scenario: &Scenario) -> Observer {
+    Observer::new(scenario.observer(), scenario.controller(), scenario.dt_s())
 }
 
 /// Why a scenario's delay could not be set up: its `latency.hlog` could not be used.
@@ -234,6 +241,7 @@ pub struct DelayedLoop<L = Law> {
     scenario: Scenario,
     driver: EmulatedDriver,
     law: L,
+    observer: Observer,
     recorder: Recorder,
     delay: DelaySource,
     queue: VecDeque<Pending>,
@@ -255,6 +263,7 @@ impl<L: ControlLaw> DelayedLoop<L> {
             scenario: scenario.clone(),
             driver: EmulatedDriver::new(scenario),
             law,
+            observer: observer_of(scenario),
             recorder: Recorder::new(scenario, trace_every),
             delay,
             queue: VecDeque::with_capacity(MAX_DELAY_PERIODS as usize + 2),
@@ -287,7 +296,7 @@ impl<L: ControlLaw> DelayedLoop<L> {
             }
             state.flags |= gate.state_flags(period);
             self.recorder.on_state(&state);
-            let cmd = respond(&mut self.law, &trajectory, &state, true);
+            let cmd = respond(&mut self.law, &mut self.observer, &trajectory, &state, true);
             self.recorder.on_command(&cmd);
 
             let mut delay_ns = self.delay.next_ns();

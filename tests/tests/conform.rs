@@ -422,7 +422,9 @@ impl common::driver::Driver for MapCheckingDriver {
         }
         common::driver::Measurement {
             theta_rad: 0.0,
-            omega_rad_s: 0.0,
+            omega_rad_s: Some(0.0),
+            encoder: None,
+            true_state: None,
             u_applied_v: 0.0,
             torque_v: 0.0,
             cmd_seq_applied: common::sample::NONE,

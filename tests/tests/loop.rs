@@ -5,8 +5,15 @@
 use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
 use std::path::Path;
 
-const SCENARIOS: [&str; 5] =
-    ["paper-pd", "paper-adaptive", "paper-disturbance", "paper-disturbance-neg", "paper-saturated"];
+const SCENARIOS: [&str; 7] = [
+    "paper-pd",
+    "paper-adaptive",
+    "paper-disturbance",
+    "paper-disturbance-neg",
+    "paper-saturated",
+    "encoder-16k",
+    "encoder-16k-observer",
+];
 
 fn servo_loop(args: &[&str], logs: &Path) -> String {
     let (status, err) = run("servo-loop", args, logs, RUN_LIMIT);

@@ -11,8 +11,13 @@ use std::path::{Path, PathBuf};
 
 pub use crate::trajectory::Trajectory;
 pub use overrides::{ScenarioOverrideError, ScenarioTable};
+pub use sensing::{
+    ObserverConfig, ObserverKind, SensorConfig, VelocitySource, MAX_OBSERVER_DELAY_PERIODS,
+    MAX_SENSOR_DELAY_PERIODS,
+};
 
 pub mod overrides;
+mod sensing;
 
 /// Why a scenario could not be loaded. Each message names the field, the value and the rule.
 #[derive(Debug, thiserror::Error)]
@@ -377,6 +382,10 @@ pub struct ScenarioFile {
     pub rt: RtConfig,
     /// `[delay]` (offline simulation only)
     pub delay: DelayConfig,
+    /// `[sensor]` (the emulator's encoder and velocity)
+    pub sensor: SensorConfig,
+    /// `[observer]` (the controller's state estimate)
+    pub observer: ObserverConfig,
 }
 
 /// A validated scenario. Built only by [`Scenario::validate`], [`Scenario::load`] or
@@ -388,8 +397,15 @@ pub struct Scenario {
 }
 
 /// The built-in scenario names, in the order `servo-loop scenarios` lists them.
-pub const BUILTIN_NAMES: [&str; 5] =
-    ["paper-pd", "paper-adaptive", "paper-disturbance", "paper-disturbance-neg", "paper-saturated"];
+pub const BUILTIN_NAMES: [&str; 7] = [
+    "paper-pd",
+    "paper-adaptive",
+    "paper-disturbance",
+    "paper-disturbance-neg",
+    "paper-saturated",
+    "encoder-16k",
+    "encoder-16k-observer",
+];
 
 /// The most steps one run may have (10⁹: a day at 10 kHz is 8.6·10⁸).
 pub const MAX_STEPS: f64 = 1e9;
@@ -418,6 +434,16 @@ impl ScenarioFile {
                 f.description = "Fig. 7 through a 0.8 V amplifier limit".into();
                 f.disturbance.step_v = 0.4;
                 f.amplifier.u_max_v = Some(0.8);
+            }
+            "encoder-16k" => {
+                f.description =
+                    "Figs. 4-6 through a real drive's sensor: 16384 counts/rev, velocity differenced".into();
+                f.sensor = SensorConfig::encoder_16k();
+            }
+            "encoder-16k-observer" => {
+                f.description = "encoder-16k with the controller's Kalman observer of theta, omega, d".into();
+                f.sensor = SensorConfig::encoder_16k();
+                f.observer.kind = ObserverKind::Kalman;
             }
             _ => return None,
         }
@@ -551,6 +577,8 @@ impl Scenario {
             return Err(InvalidField { field: "delay.seed", value: dl.seed.to_string(), rule });
         }
 
+        sensing::validate(&file.sensor, &file.observer)?;
+
         Ok(Self { file, steps: steps as u64 })
     }
 
@@ -660,6 +688,14 @@ impl Scenario {
     /// `[delay]` (offline simulation only)
     pub fn delay(&self) -> &DelayConfig {
         &self.file.delay
+    }
+    /// `[sensor]`
+    pub fn sensor(&self) -> &SensorConfig {
+        &self.file.sensor
+    }
+    /// `[observer]`
+    pub fn observer(&self) -> &ObserverConfig {
+        &self.file.observer
     }
 }
 

@@ -84,15 +84,19 @@ mod tests {
     fn a_peer_with_another_layout_version_is_refused_naming_both() {
         let names = ServiceNames::new(&unique_prefix("layout"), "x").unwrap();
         let other = ServoNode::create("other-build").unwrap();
-        let _peer = foreign_state_service(&other, names.state(), Some("2"));
+        let theirs = LAYOUT_VERSION + 1;
+        let _peer = foreign_state_service(&other, names.state(), Some(&theirs.to_string()));
         let node = ServoNode::create("controller").unwrap();
         let err = node.open_services(&names).unwrap_err();
-        assert!(matches!(err, ServiceOpenError::LayoutVersionMismatch { ours: 1, theirs: 2, .. }), "{err:?}");
+        assert!(
+            matches!(err, ServiceOpenError::LayoutVersionMismatch { ours: LAYOUT_VERSION, theirs: t, .. } if t == theirs),
+            "{err:?}"
+        );
         assert_eq!(
             err.to_string(),
             format!(
-                "layout version mismatch on {}: this process speaks 1, \
-                 the service was created with 2",
+                "layout version mismatch on {}: this process speaks {LAYOUT_VERSION}, \
+                 the service was created with {theirs}",
                 names.state()
             )
         );

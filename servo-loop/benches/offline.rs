@@ -1,7 +1,9 @@
 //! Offline closed-loop speed: trajectory + law + plant + recorder statistics, no file output.
 //! Run: `cargo bench -p servo-loop --bench offline`. Reports steps per second for each
 //! scenario and, as the baseline measured in the same run, a loop that only evaluates the
-//! reference trajectory (the two sin/cos pairs every step needs).
+//! reference trajectory (the two sin/cos pairs every step needs). Last, the cost of the Kalman
+//! observer: `encoder-16k-observer` against `encoder-16k` (the same loop without an observer),
+//! measured in the same run (target ≤ 2×).
 
 use common::config::{Scenario, BUILTIN_NAMES};
 use servo_loop::sim::OfflineLoop;
@@ -44,6 +46,7 @@ fn main() {
         steps as f64 / baseline,
         "1.00x"
     );
+    let mut times = Vec::new();
     for name in BUILTIN_NAMES {
         let s = Scenario::builtin(name).expect("built-in");
         let t = median(
@@ -55,5 +58,11 @@ fn main() {
                 .collect(),
         );
         println!("{:<24} {:>8.2}ms {:>14.3e} {:>11.2}x", name, t * 1e3, steps as f64 / t, t / baseline);
+        times.push((name, t));
     }
+    let time_of = |name: &str| times.iter().find(|(n, _)| *n == name).map_or(f64::NAN, |&(_, t)| t);
+    let ratio = time_of("encoder-16k-observer") / time_of("encoder-16k");
+    println!(
+        "kalman observer / no observer (encoder-16k-observer / encoder-16k): {ratio:.2}x (target <= 2x)"
+    );
 }

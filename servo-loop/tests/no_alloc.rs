@@ -5,22 +5,34 @@
 use common::config::Scenario;
 use servo_loop::sim::OfflineLoop;
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 struct Counting;
 
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+std::thread_local! {
+    /// This thread's allocations: the test harness and the other tests allocate on their own
+    /// threads meanwhile, and must not show in a loop's count.
+    static MINE: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+fn count() {
+    // `try_with`: a thread being torn down has no slot left, and is no test's loop.
+    let _ = MINE.try_with(|n| n.set(n.get() + 1));
+}
+
+fn mine() -> u64 {
+    MINE.with(std::cell::Cell::get)
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -33,10 +45,33 @@ fn the_offline_loop_does_not_allocate_per_step() {
     for (name, every) in [("paper-adaptive", 1), ("paper-pd", 10), ("paper-saturated", 7)] {
         let s = Scenario::builtin(name).unwrap();
         let mut run = OfflineLoop::new(&s, every);
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let before = mine();
         run.run();
-        let during = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        let during = mine() - before;
         assert_eq!(during, 0, "{name}: {during} allocations in 100 000 steps");
         assert_eq!(run.recorder().steps(), 100_000);
+    }
+}
+
+#[test]
+fn no_sensor_model_or_observer_allocates_per_step() {
+    let base = Scenario::builtin("encoder-16k").unwrap();
+    for observer in ["none", "difference", "lowpass", "kalman"] {
+        let s = base
+            .with_overrides(&[
+                ("observer.kind", observer),
+                ("observer.delay_periods", "3"),
+                ("sensor.velocity", "filtered"),
+                ("sensor.noise_rad", "1e-4"),
+                ("sensor.delay_periods", "3"),
+                ("run.duration_s", "2"),
+            ])
+            .unwrap();
+        let mut run = OfflineLoop::new(&s, 1);
+        let before = mine();
+        run.run();
+        let during = mine() - before;
+        assert_eq!(during, 0, "observer {observer}: {during} allocations in 20 000 steps");
+        assert_eq!(run.recorder().steps(), 20_000);
     }
 }

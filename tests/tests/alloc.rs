@@ -8,15 +8,22 @@ use servo_tests::{report, temp_dir, unique_prefix, Proc, RUN_LIMIT};
 
 const PROCESSES: [&str; 3] = ["monitor", "controller", "plant-sim"];
 
-/// Runs the three processes by hand in `mode` for `duration` seconds of the paper-adaptive
-/// scenario; returns the report lines of those whose loop allocated more than it loaned.
-fn loops_that_allocate(mode: &str, duration: &str) -> Vec<String> {
-    let dir = temp_dir(&format!("alloc-{mode}"));
-    let prefix = unique_prefix(&format!("alloc-{mode}"));
+/// Runs the three processes by hand in `mode` for `duration` seconds of `scenario` (a built-in
+/// name, or a TOML text written to a file first); returns the report lines of those whose loop
+/// allocated more than it loaned.
+fn loops_that_allocate(tag: &str, scenario: &str, mode: &str, duration: &str) -> Vec<String> {
+    let dir = temp_dir(&format!("alloc-{tag}-{mode}"));
+    let prefix = unique_prefix(&format!("alloc-{tag}-{mode}"));
     let out = dir.join("out");
     let out_s = out.to_str().unwrap();
-    let common =
-        ["--scenario", "paper-adaptive", "--mode", mode, "--duration", duration, "--prefix", &prefix];
+    let scenario = if scenario.contains('[') {
+        let path = dir.join(format!("{tag}.toml"));
+        std::fs::write(&path, scenario).unwrap();
+        path.to_str().unwrap().to_owned()
+    } else {
+        scenario.to_owned()
+    };
+    let common = ["--scenario", &scenario, "--mode", mode, "--duration", duration, "--prefix", &prefix];
     let env = [("SERVO_REPORT_ALLOCATIONS", "1")];
     let mut procs: Vec<Proc> = PROCESSES
         .iter()
@@ -56,10 +63,18 @@ fn allocations_are_loans(line: &str) -> bool {
     matches!((number("allocations in the loop: "), number("iceoryx2 loans: ")), (Some(n), Some(l)) if n == l)
 }
 
-/// One test, lockstep then realtime: run side by side, the two loops would share the cores.
+/// One test, lockstep then realtime, then every observer behind a noisy, delayed encoder: run
+/// side by side, the loops would share the cores.
 #[test]
 fn no_process_allocates_in_its_loop_beyond_iceoryx2s_box_per_loan() {
-    let mut allocating = loops_that_allocate("lockstep", "1");
-    allocating.extend(loops_that_allocate("realtime", "0.5"));
+    let mut allocating = loops_that_allocate("paper", "paper-adaptive", "lockstep", "1");
+    allocating.extend(loops_that_allocate("paper", "paper-adaptive", "realtime", "0.5"));
+    for observer in ["difference", "lowpass", "kalman"] {
+        let toml = format!(
+            "[sensor]\ncounts_per_rev = 16384\nvelocity = \"none\"\nnoise_rad = 1e-4\ndelay_periods = 3\n\
+             [observer]\nkind = \"{observer}\"\ndelay_periods = 3\n"
+        );
+        allocating.extend(loops_that_allocate(observer, &toml, "lockstep", "0.5"));
+    }
     assert!(allocating.is_empty(), "allocations in the steady-state loop:\n{allocating:#?}");
 }

@@ -37,13 +37,51 @@ fn lockstep_is_bit_identical_to_the_offline_run_for_every_builtin_scenario() {
         let b = std::fs::read(sim.join("trace.csv")).unwrap();
         assert!(a.len() > 100_000, "{name}: a real trace");
         assert!(a == b, "{name}: lockstep trace.csv differs from sim");
+        let a = std::fs::read(ipc.join("sensing.csv")).unwrap();
+        let b = std::fs::read(sim.join("sensing.csv")).unwrap();
+        assert!(a == b, "{name}: lockstep sensing.csv differs from sim");
         let (ra, rb) = (report(&ipc), report(&sim));
         assert_eq!(ra["tracking"], rb["tracking"], "{name}");
         assert_eq!(ra["estimates"], rb["estimates"], "{name}");
+        assert_eq!(ra["sensing"], rb["sensing"], "{name}");
         assert_eq!(ra["steps"], 100_000, "{name}");
         assert_eq!(ra["mode"], "lockstep");
         assert_eq!(ra["counters"]["lost_samples"], 0, "{name}");
     }
+}
+
+/// Every stateful part of the sensor model and the observers at once — seeded noise, a filtered
+/// velocity, a delay line, the Kalman filter's delay compensation — and still bit for bit.
+#[test]
+fn lockstep_is_bit_identical_to_the_offline_run_with_a_noisy_delayed_encoder_and_the_kalman_observer() {
+    let dir = temp_dir("lockstep-sensor");
+    let scenario = dir.join("noisy-encoder.toml");
+    std::fs::write(
+        &scenario,
+        "[run]\nduration_s = 3.0\n\
+         [sensor]\ncounts_per_rev = 4096\nvelocity = \"filtered\"\nvelocity_tau_s = 5e-4\n\
+         noise_rad = 2e-4\nseed = 42\ndelay_periods = 2\n\
+         [observer]\nkind = \"kalman\"\ndelay_periods = 2\n",
+    )
+    .unwrap();
+    let sc = scenario.to_str().unwrap();
+    let (ipc, sim) = (dir.join("lockstep"), dir.join("sim"));
+    let prefix = unique_prefix("lockstep-sensor");
+    servo_loop(
+        &["run", "--scenario", sc, "--mode", "lockstep", "--out", ipc.to_str().unwrap(), "--prefix", &prefix],
+        &dir,
+    );
+    servo_loop(&["sim", "--scenario", sc, "--out", sim.to_str().unwrap()], &dir);
+    for file in ["trace.csv", "sensing.csv"] {
+        let (a, b) = (std::fs::read(ipc.join(file)).unwrap(), std::fs::read(sim.join(file)).unwrap());
+        assert!(a.len() > 10_000 && a == b, "{file}: lockstep differs from sim");
+    }
+    let r = report(&ipc);
+    assert_eq!(r["sensing"], report(&sim)["sensing"]);
+    assert_eq!(r["sensing"]["counts_per_rev"], 4096);
+    // The sensor really was noisy and late: the measurement is off by more than a count.
+    let count_rad = std::f64::consts::TAU / 4096.0;
+    assert!(r["sensing"]["max_abs_theta_meas_err_late"].as_f64().unwrap() > count_rad);
 }
 
 #[test]

@@ -44,6 +44,56 @@ pub fn error(path: &Path, title: &str, rows: &[TraceRow]) -> Result<(), PlotErro
     write_png(path, WIDTH, HEIGHT, &[chart(title, "e = θd − θ (rad)", &series)])
 }
 
+/// |e| of several runs against time, log scale: one line per (label, rows).
+pub fn error_compare(path: &Path, title: &str, runs: &[(&str, &[TraceRow])]) -> Result<(), PlotError> {
+    const COLORS: [Color; 5] = [Color::Blue, Color::Red, Color::Green, Color::Orange, Color::Purple];
+    // A zero |e| (a step exactly on the reference) has no place on a log axis.
+    let lines: Vec<Vec<(f64, f64)>> = runs
+        .iter()
+        .map(|(_, rows)| points(rows, |r| r.e_rad.abs()).into_iter().filter(|p| p.1 > 0.0).collect())
+        .collect();
+    let series: Vec<Series<'_>> = runs
+        .iter()
+        .zip(&lines)
+        .enumerate()
+        .map(|(i, ((label, _), pts))| Series { label, points: pts, color: COLORS[i % COLORS.len()] })
+        .collect();
+    let chart = Chart { y_scale: Scale::Log10, ..chart(title, "|e| = |θd − θ| (rad, true θ)", &series) };
+    write_png(path, WIDTH, HEIGHT + 80, &[chart])
+}
+
+/// The speed the law used against the true one and the driver's measurement, over a window
+/// of `window_s` from `from_s` (a whole run would be a band of noise), and the estimate's error
+/// over the whole run.
+pub fn sensing(
+    path: &Path,
+    title: &str,
+    rows: &[TraceRow],
+    from_s: f64,
+    window_s: f64,
+) -> Result<(), PlotError> {
+    let window: Vec<TraceRow> =
+        rows.iter().filter(|r| r.t_s >= from_s && r.t_s <= from_s + window_s).copied().collect();
+    let measured = points(&window, |r| r.omega_meas_rad_s);
+    let estimate = points(&window, |r| r.omega_hat_rad_s);
+    let truth = points(&window, |r| r.omega_rad_s);
+    let mut speed = Vec::new();
+    if measured.iter().any(|p| p.1.is_finite()) {
+        speed.push(Series { label: "θ̇ measured (driver)", points: &measured, color: Color::Gray });
+    }
+    speed.push(Series { label: "θ̇ the law used", points: &estimate, color: Color::Blue });
+    speed.push(Series { label: "θ̇ true", points: &truth, color: Color::Red });
+    let error = points(rows, |r| (r.omega_hat_rad_s - r.omega_rad_s).abs());
+    let error = [Series { label: "|θ̇ used − θ̇ true|", points: &error, color: Color::Blue }];
+    let zoom_title = format!("{title}: speed, t = {from_s} … {} s", from_s + window_s);
+    let error_title = format!("{title}: error of the speed the law used");
+    let charts = [
+        chart(&zoom_title, "θ̇ (rad/s)", &speed),
+        Chart { y_scale: Scale::Log10, ..chart(&error_title, "rad/s", &error) },
+    ];
+    write_png(path, WIDTH, 2 * HEIGHT, &charts)
+}
+
 /// The applied u against time.
 pub fn input(path: &Path, title: &str, rows: &[TraceRow]) -> Result<(), PlotError> {
     let u = points(rows, |r| r.u_v);

@@ -45,7 +45,9 @@ pub fn write_data(dir: &Path, recorder: &Recorder, report: &Report) -> Result<()
     Ok(())
 }
 
-/// Writes the run's plots: `tracking.png`, `error.png`, `input.png`, `estimates.png`.
+/// Writes the run's plots: `tracking.png`, `error.png`, `input.png`, `estimates.png`, and
+/// `sensing.png` when the law did not see the plant's exact speed (a sensor model or a driver
+/// whose truth is known).
 pub fn write_plots(dir: &Path, recorder: &Recorder, report: &Report) -> Result<(), OutputWriteError> {
     let rows = recorder.rows();
     let name = &report.scenario;
@@ -54,6 +56,10 @@ pub fn write_plots(dir: &Path, recorder: &Recorder, report: &Report) -> Result<(
     figures::input(&dir.join("input.png"), &format!("{name}: applied input u"), rows)?;
     let truth = report.estimates.as_ref().and_then(|e| e.truth.as_ref());
     figures::estimates(&dir.join("estimates.png"), name, rows, truth)?;
+    if report.sensing.is_some_and(|s| s.max_abs_omega_hat_err_late > 0.0) {
+        let from_s = report.tracking.late_from_s;
+        figures::sensing(&dir.join("sensing.png"), name, rows, from_s, 0.2)?;
+    }
     Ok(())
 }
 

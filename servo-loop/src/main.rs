@@ -43,7 +43,8 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         trace_every: u64,
     },
-    /// Every paper scenario offline: fig3.png … fig7.png, one folder per scenario, summary.md.
+    /// Every paper scenario offline: fig3.png … fig7.png, encoder.png (the same through a real
+    /// encoder), one folder per scenario, summary.md.
     Paper {
         /// Output folder.
         #[arg(long)]
@@ -210,7 +211,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 print!("{}", r.report.summary());
             }
             println!(
-                "wrote {0}/fig3.png … fig7.png, {0}/summary.md and one folder per scenario",
+                "wrote {0}/fig3.png … fig7.png, {0}/encoder.png, {0}/summary.md and one folder per scenario",
                 out.display()
             );
         }

@@ -1,5 +1,6 @@
 //! `servo-loop paper`: every built-in paper scenario offline, the paper's Figs. 3–7 and a
-//! side-by-side summary.
+//! side-by-side summary; and what they become through a real drive's encoder (`encoder.png`,
+//! the summary's last section).
 
 use crate::sim::simulate;
 use common::config::{Scenario, BUILTIN_NAMES};
@@ -19,7 +20,7 @@ pub struct PaperRun {
 }
 
 /// Runs every built-in scenario (in parallel, one thread each), writes `DIR/NAME/` for each,
-/// `fig3.png` … `fig7.png` and `summary.md`. Returns the runs in [`BUILTIN_NAMES`] order.
+/// `fig3.png` … `fig7.png`, `encoder.png` and `summary.md`. Returns the runs in [`BUILTIN_NAMES`] order.
 pub fn reproduce(out: &Path, trace_every: u64) -> Result<Vec<PaperRun>, OutputWriteError> {
     let scenarios: Vec<Scenario> = BUILTIN_NAMES
         .iter()
@@ -63,6 +64,17 @@ pub fn reproduce(out: &Path, trace_every: u64) -> Result<Vec<PaperRun>, OutputWr
         "Fig. 7: tracking error, T_d = +0.4 V (−0.4 V at the input) from t = 2 s",
         dist.recorder.rows(),
         1.0,
+    )?;
+    let (enc, obs) = (by_name("encoder-16k"), by_name("encoder-16k-observer"));
+    figures::error_compare(
+        &out.join("encoder.png"),
+        "Figs. 4-6 through a 16384-count encoder: |e| of the true θ",
+        &[
+            ("exact θ, θ̇ (the paper)", ad.recorder.rows()),
+            ("encoder, differenced θ̇, no observer", enc.recorder.rows()),
+            ("encoder, Kalman observer", obs.recorder.rows()),
+            ("PD, exact θ, θ̇ (Fig. 3)", pd.recorder.rows()),
+        ],
     )?;
     let summary = out.join("summary.md");
     std::fs::write(&summary, summary_markdown(&runs))
@@ -118,5 +130,43 @@ pub fn summary_markdown(runs: &[PaperRun]) -> String {
     md += "\nPD keeps its estimates at zero (it has none). The adaptive estimates are not expected to reach ";
     md += "the truth: the σ-modification caps d̂ near ±1/k and Ĵ, B̂ freeze once s stays inside the ";
     md += "boundary layer (see INTERPRETATION.md).\n";
+    md += &encoder_markdown(runs);
+    md
+}
+
+/// The summary's last section: the paper's figures through a real drive's encoder.
+fn encoder_markdown(runs: &[PaperRun]) -> String {
+    let find = |name: &str| runs.iter().find(|r| r.report.scenario == name).map(|r| &r.report);
+    let (Some(exact), Some(pd)) = (find("paper-adaptive"), find("paper-pd")) else {
+        return String::new();
+    };
+    let mut md = String::from("\n## What the paper's figures become with a real encoder\n\n");
+    md += "The same law and gains, the plant's θ seen through a 16384-count encoder (θ in whole counts, ";
+    md += "2π/16384 rad each) and the drive's θ̇ differenced from it (`encoder-16k`), then with the ";
+    md += "controller's Kalman observer (`encoder-16k-observer`). |e| is of the plant's true θ. ";
+    md += "`encoder.png` shows |e| against time.\n\n";
+    md += "| run | max \\|e\\|, t ≥ 5 s (rad) | × the paper's | RMS e, t ≥ 5 s (rad) | RMS θ̇ error the law saw, t ≥ 5 s (rad/s) |\n";
+    md += "|---|---:|---:|---:|---:|\n";
+    let late = |r: &Report| r.tracking.max_abs_e_late.unwrap_or(f64::NAN);
+    let speed = |r: &Report| {
+        r.sensing.map_or_else(|| "—".to_owned(), |s| format!("{:.3e}", s.rms_omega_hat_err_late))
+    };
+    let rows = [
+        ("paper-adaptive: exact θ, θ̇", Some(exact)),
+        ("encoder-16k: no observer", find("encoder-16k")),
+        ("encoder-16k-observer: Kalman", find("encoder-16k-observer")),
+        ("paper-pd: PD, exact θ, θ̇", Some(pd)),
+    ];
+    for (label, report) in rows {
+        let Some(r) = report else { continue };
+        let _ = writeln!(
+            md,
+            "| {label} | {:.3e} | {:.0} | {:.3e} | {} |",
+            late(r),
+            late(r) / late(exact),
+            r.tracking.rms_e_late.unwrap_or(f64::NAN),
+            speed(r)
+        );
+    }
     md
 }

@@ -103,3 +103,38 @@ fn a_diverging_setting_shows_in_the_figures_not_as_a_crash() {
     let late = report.tracking.max_abs_e_late.unwrap_or(f64::NAN);
     assert!(late.is_nan() || late >= 1.0, "expected divergence, late max |e| = {late}");
 }
+
+/// Issue 15's target: through a 16384-count encoder with a differenced velocity, the Kalman
+/// observer brings the paper's law to ≤ 1e-3 rad late, > 100× better than without it and
+/// > 300× better than PD with exact sensors; and the error is of the plant's true θ.
+#[test]
+fn the_kalman_observer_makes_the_paper_law_survive_a_real_encoder() {
+    let late = |name: &str| run(name).1.tracking.max_abs_e_late.unwrap();
+    let (observer, bare, pd) = (late("encoder-16k-observer"), late("encoder-16k"), late("paper-pd"));
+    assert!(observer <= 1e-3, "encoder-16k-observer late max |e| = {observer}");
+    assert!(bare / observer > 100.0, "{bare} without the observer, {observer} with");
+    assert!(pd / observer > 300.0, "PD {pd}, {observer} with the observer");
+    // The quantisation floor: nothing reported through the encoder is below half a count of
+    // error for long, and the record's error is the plant's, not the measurement's.
+    let (rec, report) = run("encoder-16k-observer");
+    let sensing = report.sensing.expect("the emulator gives the true state");
+    let count_rad = std::f64::consts::TAU / 16384.0;
+    assert_eq!(sensing.counts_per_rev, 16384);
+    assert!(sensing.max_abs_theta_meas_err_late <= count_rad + 1e-12);
+    assert!(rec.rows().iter().any(|r| r.theta_meas_rad != r.theta_rad), "measured ≠ true θ");
+    assert!(sensing.rms_omega_meas_err_late.unwrap() > 100.0 * sensing.rms_omega_hat_err_late);
+}
+
+/// A drive that measures position only (no θ̇ at all) is controlled through the observer.
+#[test]
+fn a_position_only_drive_is_controlled_through_the_observer() {
+    let s = Scenario::builtin("encoder-16k-observer")
+        .unwrap()
+        .with_overrides(&[("sensor.velocity", "none")])
+        .unwrap();
+    let (rec, report) = simulate(&s, 1);
+    assert!(rec.rows().iter().all(|r| r.omega_meas_rad_s.is_nan()), "no speed was measured");
+    assert!(!report.sensing.unwrap().velocity_measured);
+    let late = report.tracking.max_abs_e_late.unwrap();
+    assert!(late <= 1e-3, "late max |e| {late}");
+}

@@ -24,14 +24,18 @@ use super::{InvalidField, Scenario, ScenarioFile};
 use toml::{Table, Value};
 
 /// Short names for the keys a control engineer sweeps most. An alias may set several keys.
-pub const ALIASES: [(&str, &[&str]); 15] = [
+pub const ALIASES: [(&str, &[&str]); 18] = [
     ("lambda", &["controller.lambda_per_s"]),
     ("k", &["controller.sigma_k"]),
     ("k_star", &["controller.k_star_v"]),
     ("phi", &["controller.phi_rad_s"]),
     ("gamma", &["controller.gamma_plus", "controller.gamma_minus"]),
     ("delay_us", &["delay.fixed_us"]),
-    ("seed", &["delay.seed"]),
+    // Every seeded draw of a run: the drawn delay and the sensor's noise.
+    ("seed", &["delay.seed", "sensor.seed"]),
+    ("counts", &["sensor.counts_per_rev"]),
+    ("noise", &["sensor.noise_rad"]),
+    ("observer", &["observer.kind"]),
     ("disturbance", &["disturbance.step_v"]),
     ("d_plus", &["amplifier.d_plus_v"]),
     ("d_minus", &["amplifier.d_minus_v"]),

@@ -164,3 +164,43 @@ pub(super) fn validate(sensor: &SensorConfig, observer: &ObserverConfig) -> Resu
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::config::{Scenario, ScenarioFile};
+
+    fn error_of(text: &str) -> String {
+        let file = ScenarioFile::from_toml(text, "test").expect("parses");
+        Scenario::validate(file).map(|_| ()).expect_err("invalid").to_string()
+    }
+
+    #[test]
+    fn each_sensing_rule_names_its_field() {
+        for (text, field) in [
+            ("[sensor]\nvelocity_tau_s = 0.0", "sensor.velocity_tau_s"),
+            ("[sensor]\nnoise_rad = -1e-3", "sensor.noise_rad"),
+            ("[sensor]\ndelay_periods = 1001", "sensor.delay_periods"),
+            ("[observer]\ntau_s = -1.0", "observer.tau_s"),
+            ("[observer]\ndelay_periods = 65", "observer.delay_periods"),
+            ("[observer]\naccel_sigma = -1.0", "observer.accel_sigma"),
+            ("[sensor]\nvelocity = \"none\"", "observer.kind"),
+        ] {
+            let e = error_of(text);
+            assert!(e.contains(field), "{text:?}: {e}");
+        }
+        let e = ScenarioFile::from_toml("[sensor]\nvelocity = \"guess\"", "test").unwrap_err().to_string();
+        assert!(e.contains("velocity") && e.contains("difference"), "{e}");
+    }
+
+    #[test]
+    fn the_defaults_are_the_exact_sensor_and_no_observer() {
+        let s = Scenario::builtin("paper-adaptive").expect("built-in");
+        assert!(s.sensor().is_exact());
+        assert_eq!(s.observer().kind, super::ObserverKind::None);
+        let e = Scenario::builtin("encoder-16k").expect("built-in");
+        assert_eq!(
+            (e.sensor().counts_per_rev, e.sensor().velocity),
+            (16384, super::VelocitySource::Difference)
+        );
+    }
+}

@@ -83,6 +83,10 @@ pub fn markdown(outcome: &StudyOutcome) -> String {
         ablation_table(&mut md, outcome);
     }
     let any_delay = outcome.results.iter().any(|r| r.delay.applied > 0);
+    // A sensor model or an observer: the speed the law saw was not the plant's.
+    let any_sensing =
+        outcome.results.iter().any(|r| r.report.sensing.is_some_and(|s| s.max_abs_omega_hat_err_late > 0.0));
+    let extra = 2 * usize::from(any_delay) + usize::from(any_sensing);
     md += "## All runs\n\n| run |";
     for c in &plan.columns {
         let _ = write!(md, " {} |", md_escape(c));
@@ -92,10 +96,13 @@ pub fn markdown(outcome: &StudyOutcome) -> String {
     if any_delay {
         md += " mean delay (µs) | deadline misses |";
     }
+    if any_sensing {
+        md += " late RMS θ̇ error the law saw (rad/s) |";
+    }
     md += "\n|---:|";
     md += &"---|".repeat(plan.columns.len());
     md += "---|";
-    md += &"---:|".repeat(if any_delay { 12 } else { 10 });
+    md += &"---:|".repeat(10 + extra);
     md += "\n";
     for r in &outcome.results {
         let t = &r.report.tracking;
@@ -112,6 +119,9 @@ pub fn markdown(outcome: &StudyOutcome) -> String {
             let _ = write!(md, " {status} | {} |{}", sci(t.max_abs_e), " — |".repeat(9));
             if any_delay {
                 let _ = write!(md, " {:.1} | {} |", r.delay.mean_ns * 1e-3, r.delay.deadline_misses);
+            }
+            if any_sensing {
+                md += " — |";
             }
             md += "\n";
             continue;
@@ -133,6 +143,9 @@ pub fn markdown(outcome: &StudyOutcome) -> String {
         );
         if any_delay {
             let _ = write!(md, " {:.1} | {} |", r.delay.mean_ns * 1e-3, r.delay.deadline_misses);
+        }
+        if any_sensing {
+            let _ = write!(md, " {} |", sci(r.report.sensing.map(|s| s.rms_omega_hat_err_late)));
         }
         md += "\n";
     }

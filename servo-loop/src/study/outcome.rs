@@ -110,7 +110,7 @@ fn est(r: &RunResult, f: fn(&monitor::report::EstimatesReport) -> Option<f64>) -
 
 /// Every figure of `report.json`'s tracking and estimates sections, the applied input, and what
 /// the delay did, in `study.csv` order.
-pub const FIGURES: [Figure; 19] = [
+pub const FIGURES: [Figure; 21] = [
     Figure { name: "max_abs_e", caption: "max |e| (rad)", get: |r| r.report.tracking.max_abs_e },
     Figure { name: "rms_e", caption: "RMS e (rad)", get: |r| r.report.tracking.rms_e },
     Figure {
@@ -144,4 +144,14 @@ pub const FIGURES: [Figure; 19] = [
     Figure { name: "rms_u", caption: "RMS u (V)", get: |r| r.report.input.rms_u },
     Figure { name: "delay_mean_us", caption: "mean delay (µs)", get: |r| Some(r.delay.mean_ns * 1e-3) },
     Figure { name: "delay_max_us", caption: "max delay (µs)", get: |r| Some(r.delay.max_ns as f64 * 1e-3) },
+    Figure {
+        name: "max_abs_theta_meas_err_late",
+        caption: "late max |θ measured − θ| (rad)",
+        get: |r| r.report.sensing.map(|s| s.max_abs_theta_meas_err_late),
+    },
+    Figure {
+        name: "rms_omega_hat_err_late",
+        caption: "late RMS θ̇ error the law saw (rad/s)",
+        get: |r| r.report.sensing.map(|s| s.rms_omega_hat_err_late),
+    },
 ];

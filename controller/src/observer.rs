@@ -124,6 +124,8 @@ struct Kalman {
     last_seq: Option<u64>,
     /// `w` sent at step k, at `k % HISTORY` (the driver holds it until the next).
     inputs: [f64; HISTORY],
+    /// The step of the last `w` sent.
+    last_input: Option<u64>,
 }
 
 impl Kalman {
@@ -140,6 +142,7 @@ impl Kalman {
             p: Matrix3::zeros(),
             last_seq: None,
             inputs: [0.0; HISTORY],
+            last_input: None,
         }
     }
 
@@ -153,7 +156,21 @@ impl Kalman {
     }
 
     fn on_output(&mut self, seq: u64, w_v: f64) {
+        self.hold_inputs_until(seq);
         self.inputs[seq as usize % HISTORY] = w_v;
+        self.last_input = Some(seq);
+    }
+
+    /// The driver held the last command over the steps before `seq` that got none (states
+    /// skipped or never received).
+    fn hold_inputs_until(&mut self, seq: u64) {
+        if let Some(last) = self.last_input {
+            let held = self.inputs[last as usize % HISTORY];
+            // More than the history back is never looked at again.
+            for k in (last + 1).max(seq.saturating_sub(HISTORY as u64))..seq {
+                self.inputs[k as usize % HISTORY] = held;
+            }
+        }
     }
 
     /// The transition matrix and input vector of one period with this Ĵ, B̂ (a constant
@@ -189,6 +206,9 @@ impl Kalman {
         // Unsure of everything but the position: the first few updates find speed and d.
         self.p = Matrix3::from_diagonal(&Vector3::new(r, 1.0, 1.0));
         self.last_seq = Some(state.seq);
+        // A first state, or one after a restart or a long silence: no input known before it.
+        self.inputs = [0.0; HISTORY];
+        self.last_input = None;
     }
 
     fn update(&mut self, state: &StateSample, estimates: &Estimates) -> Estimate {
@@ -212,10 +232,7 @@ impl Kalman {
         // The measurement is of step seq − delay; the filter was at last_seq − delay.
         let last = self.last_seq.unwrap_or(state.seq) as i64;
         let delay = self.delay as i64;
-        // The driver held the last command over states this controller never answered.
-        for k in last + 1..state.seq as i64 {
-            self.inputs[k as usize % HISTORY] = self.input(k - 1);
-        }
+        self.hold_inputs_until(state.seq);
         for k in last - delay..state.seq as i64 - delay {
             self.x = f * self.x + g_u * self.input(k);
             self.p = f * self.p * f.transpose() + q;
@@ -357,6 +374,36 @@ mod tests {
         let est = est.expect("estimated");
         assert!((est.disturbance_v - 0.3).abs() < 0.02, "d̂ {}", est.disturbance_v);
         assert!((est.omega_rad_s - omega).abs() < 0.05 * omega.abs(), "θ̇̂ {} vs {omega}", est.omega_rad_s);
+    }
+
+    #[test]
+    fn a_skipped_state_holds_the_last_input_and_a_safe_answer_stays_zero_volts() {
+        let model = Estimates { j_hat: 7.876e-3, b_hat: 8.666e-3, ..Default::default() };
+        let config = ObserverConfig { kind: ObserverKind::Kalman, delay_periods: 2, ..Default::default() };
+        let sc = Scenario::builtin("paper-adaptive").expect("a built-in");
+        let (mut skipping, mut told) =
+            (Observer::new(&config, sc.controller(), DT), Observer::new(&config, sc.controller(), DT));
+        let state = |k: u64| StateSample { seq: k, ..quantised(1e-3 * k as f64, 16384) };
+        let mut last = (None, None);
+        for k in 0..40u64 {
+            let w = if k == 20 { 0.0 } else { 0.5 };
+            // Neither sees states 10..13 (a controller that fell behind); `told` is given the
+            // command the driver held over them, `skipping` must hold it itself. Step 20 was a
+            // safe answer (zero volts) for both.
+            if (10..13).contains(&k) {
+                told.on_output(k, 0.5);
+                continue;
+            }
+            last.0 = Some(skipping.update(&state(k), &model));
+            skipping.on_output(k, w);
+            last.1 = Some(told.update(&state(k), &model));
+            told.on_output(k, w);
+        }
+        let (a, b) = (last.0.expect("estimated"), last.1.expect("estimated"));
+        assert!(
+            (a.theta_rad - b.theta_rad).abs() < 1e-6 && (a.omega_rad_s - b.omega_rad_s).abs() < 0.05,
+            "{a:?} vs {b:?}"
+        );
     }
 
     #[test]

@@ -3,10 +3,12 @@
 
 It implements the driver contract (docs/driver-contract.md) with the `iceoryx2` package from
 PyPI (0.10, the same version as the Rust crate) and ctypes mirrors of the two samples, around a
-small plant emulator of its own: forward-Euler steps of the same DC servo as `plant-sim`
+plant emulator of its own (servo_plant.py beside this file): the same DC servo as `plant-sim`
 (J·θ̈ + B·θ̇ + T_d + T_c·sign(θ̇) = D_d(sat(u)), eq. 8 of the seed paper, with the amplifier's
-optional saturation and deadzone, eq. 1). The Rust `controller` and `monitor` close the loop
-with it unchanged:
+optional saturation and deadzone, eq. 1), integrated by the same RK4, seen through the same
+`[sensor]` model (noise, encoder, velocity estimate, delay), so that a lockstep run records what
+`servo-loop sim` records, bit for bit. The Rust `controller` and `monitor` close the loop with
+it unchanged:
 
     python3 -m venv .venv && .venv/bin/pip install -r python/requirements.txt
     target/release/monitor    --scenario paper-adaptive --mode lockstep --out run-py &
@@ -14,8 +16,8 @@ with it unchanged:
     .venv/bin/python python/servo_driver.py --scenario paper-adaptive --mode lockstep
 
 To drive real hardware, replace `ServoPlant` with your SDK: `read()` returns what the encoder
-and the amplifier say at the start of a period, `apply()` puts out a voltage, `go_safe()` puts
-out zero. Everything else (clock, handshake, watchdog, validation, shutdown) is the contract and
+(θ from its count, no true state) and the amplifier say at the start of a period, `apply()`
+puts out a voltage, `go_safe()` puts out zero. Everything else (clock, handshake, watchdog, validation, shutdown) is the contract and
 stays as it is.
 
 Arguments mirror the Rust processes' (`--scenario`, `--mode`, `--axis`, `--prefix`,
@@ -35,6 +37,8 @@ import signal
 import sys
 import time
 import tomllib
+
+from servo_plant import ServoPlant
 
 PROG = "servo_driver.py"
 NODE_NAME = "servo-driver-py"  # the iceoryx2 node, and the process name in the run's report
@@ -196,15 +200,32 @@ DEFAULTS = {
     "loop": {"watchdog_periods": 3},
     "limits": {"u_max_cmd_v": 10.0},
     "rt": {"plant_core": 1, "fifo_priority": 80, "lock_memory": True},
+    # common/src/config/sensing.rs: the exact sensor.
+    "sensor": {
+        "counts_per_rev": 0,
+        "velocity": "exact",
+        "velocity_tau_s": 1e-3,
+        "noise_rad": 0.0,
+        "seed": 0,
+        "delay_periods": 0,
+    },
+    "observer": {"kind": "none"},  # the controller's; read only for the rule beside sensor.velocity
 }
 
-# What the five built-in scenarios change in the plant's part (common/src/config/mod.rs).
+VELOCITY_SOURCES = ("exact", "difference", "filtered", "none")
+OBSERVER_KINDS = ("none", "difference", "lowpass", "kalman")
+MAX_SENSOR_DELAY_PERIODS = 1000
+ENCODER_16K = {"counts_per_rev": 16384, "velocity": "difference"}
+
+# What the built-in scenarios change in the plant's part (common/src/config/mod.rs).
 BUILTIN = {
     "paper-pd": {},
     "paper-adaptive": {},
     "paper-disturbance": {"disturbance": {"step_v": 0.4}},
     "paper-disturbance-neg": {"disturbance": {"step_v": -0.4}},
     "paper-saturated": {"disturbance": {"step_v": 0.4}, "amplifier": {"u_max_v": 0.8}},
+    "encoder-16k": {"sensor": ENCODER_16K},
+    "encoder-16k-observer": {"sensor": ENCODER_16K, "observer": {"kind": "kalman"}},
 }
 
 
@@ -230,6 +251,13 @@ def load_scenario(name_or_path: str, duration: float | None) -> dict:
             f"unknown scenario '{name_or_path}' (built-in: {known}; or give a path to a .toml file)"
         )
     s = {section: dict(values) for section, values in DEFAULTS.items()}
+    sensor_given = given.get("sensor", {})
+    if not isinstance(sensor_given, dict):
+        raise InputError("invalid scenario: sensor must be a table ([sensor])")
+    for key in sensor_given:
+        if key not in s["sensor"]:
+            known = ", ".join(s["sensor"])
+            raise InputError(f"invalid scenario: unknown key sensor.{key} (known: {known})")
     for section, values in given.items():
         if section in s and isinstance(values, dict):
             for key, value in values.items():
@@ -242,7 +270,8 @@ def load_scenario(name_or_path: str, duration: float | None) -> dict:
         section, key = field.split(".")
         value = s[section][key]
         if not ok:
-            raise InputError(f"invalid scenario: {field} = {value} ({text})")
+            shown = f'"{value}"' if isinstance(value, str) else value  # as TOML writes it
+            raise InputError(f"invalid scenario: {field} = {shown} ({text})")
 
     def num(field: str) -> float:
         section, key = field.split(".")
@@ -269,86 +298,36 @@ def load_scenario(name_or_path: str, duration: float | None) -> dict:
     wd = s["loop"]["watchdog_periods"]
     rule("loop.watchdog_periods", isinstance(wd, int) and wd >= 1, "must be >= 1")
     rule("limits.u_max_cmd_v", num("limits.u_max_cmd_v") > 0, "must be finite and > 0")
+    check_sensor(s, rule, num)
     run["steps"] = int(round(run["duration_s"] / run["dt_s"]))
     return s
 
 
-# ---------------------------------------------------------------------------------------------
-# The plant: what a real driver replaces with its SDK.
-# ---------------------------------------------------------------------------------------------
+def check_sensor(s: dict, rule, num) -> None:
+    """`[sensor]` by the rules of common/src/config/sensing.rs (and the TOML types its serde
+    reads: whole numbers in range, a known velocity)."""
+    sensor = s["sensor"]
 
-EULER_STEP_MAX_S = 1e-4  # sub-steps of at most 100 µs (J/B ≈ 0.9 s: Euler is plenty)
+    def whole(field: str, top: int) -> None:
+        value = sensor[field.split(".")[1]]
+        ok = isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= top
+        rule(field, ok, f"must be a whole number from 0 to {top}")
 
-
-class ServoPlant:
-    """The DC servo of eq. (8) behind a saturating deadzone amplifier, forward-Euler.
-
-    `read(seq, t)` integrates the rest of the previous period with the voltage last given and
-    returns the measurement; `apply(u, cmd_seq, since_read_s)` puts out `u` from that moment on,
-    so a late command acts only from its arrival, as on a real motor.
-    """
-
-    def __init__(self, s: dict) -> None:
-        self.j = s["plant"]["j"]
-        self.b = s["plant"]["b"]
-        self.coulomb_v = s["plant"]["coulomb_v"]
-        self.d_plus_v = s["amplifier"]["d_plus_v"]
-        self.d_minus_v = s["amplifier"]["d_minus_v"]
-        self.u_max_v = s["amplifier"]["u_max_v"]
-        self.step_v = s["disturbance"]["step_v"]
-        self.step_at_s = s["disturbance"]["step_at_s"]
-        self.dt_s = s["run"]["dt_s"]
-        self.theta_rad = float(s["run"]["theta0_rad"])
-        self.omega_rad_s = float(s["run"]["omega0_rad_s"])
-        self.u_v = 0.0  # after saturation: what the amplifier puts out
-        self.torque_v = 0.0  # D_d(u)
-        self.cmd_seq = NONE
-        self.read_seq = 0
-        self.read_t_s = 0.0
-        self.held_from_s = 0.0  # since the last read, when the held voltage started
-
-    def _integrate(self, t_s: float, h_s: float) -> None:
-        if h_s <= 0.0:
-            return
-        t_d = self.step_v if t_s >= self.step_at_s else 0.0
-        n = max(1, math.ceil(h_s / EULER_STEP_MAX_S - 1e-9))
-        h = h_s / n
-        theta, omega = self.theta_rad, self.omega_rad_s
-        j, b, c, torque = self.j, self.b, self.coulomb_v, self.torque_v
-        for _ in range(n):
-            coulomb = c if omega > 0.0 else (-c if omega < 0.0 else 0.0)
-            alpha = (torque - t_d - coulomb - b * omega) / j
-            theta += h * omega
-            omega += h * alpha
-        self.theta_rad, self.omega_rad_s = theta, omega
-
-    def read(self, seq: int, t_sim_s: float) -> tuple[float, float, float, float, int]:
-        """(θ rad, θ̇ rad/s, u_applied V, torque V, cmd_seq_applied) at the start of period seq."""
-        if seq > self.read_seq:
-            span_s = (seq - self.read_seq) * self.dt_s
-            self._integrate(self.read_t_s + self.held_from_s, span_s - self.held_from_s)
-        self.read_seq, self.read_t_s, self.held_from_s = seq, t_sim_s, 0.0
-        return self.theta_rad, self.omega_rad_s, self.u_v, self.torque_v, self.cmd_seq
-
-    def apply(self, u_v: float, cmd_seq: int, since_read_s: float) -> None:
-        """Puts out u_v from `since_read_s` after this period's read on."""
-        since = min(max(since_read_s, 0.0), self.dt_s)
-        if since > self.held_from_s:
-            self._integrate(self.read_t_s + self.held_from_s, since - self.held_from_s)
-            self.held_from_s = since
-        if self.u_max_v is not None:
-            u_v = min(max(u_v, -self.u_max_v), self.u_max_v)
-        if u_v > self.d_plus_v:
-            torque = u_v - self.d_plus_v
-        elif u_v > self.d_minus_v:
-            torque = 0.0
-        else:
-            torque = u_v - self.d_minus_v
-        self.u_v, self.torque_v, self.cmd_seq = u_v, torque, cmd_seq
-
-    def go_safe(self, since_read_s: float) -> None:
-        """Zero volts now (watchdog, shutdown)."""
-        self.apply(0.0, NONE, since_read_s)
+    whole("sensor.counts_per_rev", 2**32 - 1)
+    velocity = sensor["velocity"]
+    choices = ", ".join(f'"{v}"' for v in VELOCITY_SOURCES)
+    rule("sensor.velocity", velocity in VELOCITY_SOURCES, f"must be one of {choices}")
+    rule("sensor.velocity_tau_s", num("sensor.velocity_tau_s") > 0, "must be finite and > 0")
+    rule("sensor.noise_rad", num("sensor.noise_rad") >= 0, "must be finite and >= 0")
+    whole("sensor.seed", 2**63 - 1)
+    delay = sensor["delay_periods"]
+    whole("sensor.delay_periods", 2**32 - 1)
+    rule("sensor.delay_periods", delay <= MAX_SENSOR_DELAY_PERIODS, f"must be <= {MAX_SENSOR_DELAY_PERIODS}")
+    kind = s["observer"]["kind"]
+    choices = ", ".join(f'"{k}"' for k in OBSERVER_KINDS)
+    rule("observer.kind", kind in OBSERVER_KINDS, f"must be one of {choices}")
+    if velocity == "none" and kind == "none":
+        rule("observer.kind", False, "must not be none when sensor.velocity = none (the drive measures no speed)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -661,8 +640,14 @@ class Summary:
 
 
 def make_state(seq: int, t_sim_s: float, m) -> StateSample:
-    theta, omega, u, torque, cmd_seq = m
-    return StateSample(
+    """The state of a measurement from ServoPlant.read (common/src/driver.rs, Measurement::state)."""
+    theta, omega, encoder, theta_true, omega_true, u, torque, cmd_seq = m
+    # An emulator knows the plant's exact state: the record's tracking error is of it. A real
+    # drive leaves theta_true_rad, omega_true_rad_s at 0 and never sets TRUE_STATE.
+    flags = TRUE_STATE
+    if omega is None:
+        omega, flags = 0.0, flags | VELOCITY_NOT_MEASURED
+    state = StateSample(
         seq=seq,
         t_sim_s=t_sim_s,
         theta_rad=theta,
@@ -671,12 +656,14 @@ def make_state(seq: int, t_sim_s: float, m) -> StateSample:
         torque_v=torque,
         cmd_seq_applied=cmd_seq,
         t_cmd_rx_ns=NONE,
-        # An emulator knows the plant's exact state: the record's tracking error is of it.
-        theta_true_rad=theta,
-        omega_true_rad_s=omega,
+        theta_true_rad=theta_true,
+        omega_true_rad_s=omega_true,
         layout_version=LAYOUT_VERSION,
-        flags=TRUE_STATE,
+        flags=flags,
     )
+    if encoder is not None:
+        state.encoder_count, state.counts_per_rev = encoder
+    return state
 
 
 # The contract's timeouts and limits (common::timeouts; common/tests/driver_contract.rs checks them).

@@ -167,6 +167,33 @@ fn conform_passes_for_the_python_driver() {
     assert!(process_with(&prefix).is_none(), "a process was left behind");
 }
 
+/// A drive that measures position only: an encoder, no velocity (`VELOCITY_NOT_MEASURED`,
+/// `omega_rad_s` meaningless). conform judges what the contract asks of every driver, so
+/// plant-sim and the Python driver pass it measuring position only, as with every sensor.
+#[test]
+fn conform_passes_for_position_only_drivers() {
+    let _serial = serial();
+    let dir = temp_dir("conform-position-only");
+    let scenario = dir.join("position-only.toml");
+    let toml = "name = \"position-only\"\n[sensor]\ncounts_per_rev = 16384\nvelocity = \"none\"\n[observer]\nkind = \"kalman\"\n";
+    std::fs::write(&scenario, toml).unwrap();
+    let with_scenario = |driver: String| format!("{driver} --scenario {}", scenario.display());
+    let mut drivers = vec![("plant-sim", with_scenario(bin("plant-sim").display().to_string()))];
+    if let Some(python) = python() {
+        drivers.push(("python", with_scenario(python_driver(&python))));
+    }
+    for (what, driver) in drivers {
+        let (o, prefix) = conform_judged(&driver, &format!("conform-position-only-{what}"));
+        assert_all_pass(&o, &format!("{what}, position only"));
+        let layout = o.line("layout");
+        assert!(
+            layout.contains("16384-count encoder; position only (VELOCITY_NOT_MEASURED)"),
+            "{what}: {layout}"
+        );
+        assert!(process_with(&prefix).is_none(), "{what}: a process was left behind");
+    }
+}
+
 /// Lockstep: the three drivers wait for every answer, apply it for the period after it, turn
 /// invalid answers into 0 V, and give up with 0 V and exit code 1 when answers stop.
 #[test]
@@ -351,8 +378,8 @@ fn the_python_driver_closes_the_loop_in_lockstep_with_the_rust_controller_and_mo
     assert_eq!(r["steps"], 20_000);
     assert_eq!(r["counters"]["lost_samples"], 0);
     assert_eq!(r["counters"]["rejected_samples"], 0);
-    // Euler instead of RK4, so not bit-identical to `sim`; the same loop all the same: the
-    // adaptive law settles as in the paper (0.586 s with plant-sim) and holds the error small.
+    // The adaptive law settles as in the paper (0.586 s with plant-sim) and holds the error
+    // small (bit for bit as `sim`: tests/tests/python_sensing.rs).
     let settle = r["tracking"]["settle_time_s"].as_f64().expect("settles");
     assert!((0.5..0.7).contains(&settle), "settle time {settle}");
     let late = r["tracking"]["max_abs_e_late"].as_f64().unwrap();

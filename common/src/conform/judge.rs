@@ -183,8 +183,9 @@ pub fn layout_and_handshake(states: &[Seen], started_by_us: bool, report: &mut C
         report.pass(
             "layout",
             format!(
-                "servo.layout_version = {LAYOUT_VERSION} on the services and in all {} states",
-                states.len()
+                "servo.layout_version = {LAYOUT_VERSION} on the services and in all {} states{}",
+                states.len(),
+                sensing_note(states)
             ),
         );
     } else {
@@ -202,6 +203,22 @@ pub fn layout_and_handshake(states: &[Seen], started_by_us: bool, report: &mut C
             format!("the first state seen has seq {base}: states were published before conform's ports were counted"),
         );
     }
+}
+
+/// What the states say the drive measures, for the layout line: a note, never a verdict (a
+/// position-only drive is as conformant as any; no check reads `omega_rad_s`).
+fn sensing_note(states: &[Seen]) -> String {
+    let mut note = String::new();
+    if let Some(s) = states.iter().find(|s| s.state.counts_per_rev != 0) {
+        note += &format!("; θ from a {}-count encoder", s.state.counts_per_rev);
+    }
+    let no_velocity = states.iter().filter(|s| s.state.flags.contains(Flags::VELOCITY_NOT_MEASURED)).count();
+    if no_velocity == states.len() {
+        note += "; position only (VELOCITY_NOT_MEASURED)";
+    } else if no_velocity > 0 {
+        note += &format!("; VELOCITY_NOT_MEASURED in {no_velocity} of {} states", states.len());
+    }
+    note
 }
 
 fn period_check(judge: &Judge<'_>, states: &[Seen], report: &mut ConformReport) {
@@ -496,6 +513,23 @@ pub(super) mod tests {
         let report = verdicts(&plan, &record);
         assert!(report.passed(), "{report}");
         assert_eq!(report.checks.len(), 8, "{report}");
+    }
+
+    #[test]
+    fn a_position_only_drive_passes_and_its_layout_line_says_so() {
+        let (plan, mut record) = simulate(true, false);
+        for s in &mut record.states {
+            // No check may read θ̇: with the flag it means nothing, whatever it holds.
+            s.state.flags |= Flags::VELOCITY_NOT_MEASURED;
+            (s.state.omega_rad_s, s.state.counts_per_rev) = (f64::NAN, 16384);
+        }
+        let report = verdicts(&plan, &record);
+        assert!(report.passed(), "{report}");
+        let layout = &report.get("layout").unwrap().detail;
+        assert!(
+            layout.ends_with("; θ from a 16384-count encoder; position only (VELOCITY_NOT_MEASURED)"),
+            "{layout}"
+        );
     }
 
     #[test]

@@ -1,0 +1,176 @@
+//! The Python driver's plant and `[sensor]` model against plant-sim's: in lockstep with the
+//! unchanged Rust controller and monitor it records `trace.csv` and `sensing.csv` byte for byte
+//! as plant-sim and `servo-loop sim` do — noise, encoder, filtered velocity and delay on the drive's side, the
+//! Kalman observer compensating the delay on the controller's — and a position-only Python
+//! drive (`velocity = "none"`, `VELOCITY_NOT_MEASURED`) closes the loop through the observer.
+//!
+//! Needs `SERVO_PYTHON` (a Python with `pip install -r python/requirements.txt`); skipped with a
+//! message without it, except under CI.
+#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+
+use servo_tests::{report, run, temp_dir, unique_prefix, RUN_LIMIT};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The Python of the venv with iceoryx2, or `None` (test skipped, said on stderr).
+fn python() -> Option<String> {
+    match std::env::var("SERVO_PYTHON") {
+        Ok(p) if !p.is_empty() => Some(p),
+        _ if std::env::var_os("CI").is_some() => {
+            panic!("CI is set but SERVO_PYTHON is not: .ci/run must install the Python driver's venv")
+        }
+        _ => {
+            let _ = writeln!(
+                std::io::stderr(),
+                "skipped: SERVO_PYTHON is not set (a python with `pip install -r python/requirements.txt`)"
+            );
+            None
+        }
+    }
+}
+
+fn python_driver(python: &str) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../python/servo_driver.py");
+    format!("{python} {}", script.display())
+}
+
+fn servo_loop(args: &[&str], logs: &Path) {
+    let (status, err) = run("servo-loop", args, logs, RUN_LIMIT);
+    assert!(status.success(), "servo-loop {args:?}: {status}\n{err}");
+}
+
+/// A noisy 4096-count encoder, velocity differenced through a low-pass, two periods late, and
+/// the Kalman observer that compensates those two periods.
+const NOISY_DELAYED: &str = "name = \"python-sensing\"
+[run]
+duration_s = 1.0
+[sensor]
+counts_per_rev = 4096
+velocity = \"filtered\"
+velocity_tau_s = 5e-4
+noise_rad = 2e-4
+seed = 42
+delay_periods = 2
+[observer]
+kind = \"kalman\"
+delay_periods = 2
+";
+
+/// encoder-16k measuring position only: the controller's observer estimates θ̇.
+const POSITION_ONLY: &str = "name = \"python-position-only\"
+[run]
+duration_s = 2.0
+[sensor]
+counts_per_rev = 16384
+velocity = \"none\"
+[observer]
+kind = \"kalman\"
+";
+
+/// Where one scenario's runs went.
+struct Runs {
+    python: PathBuf,
+    plant_sim: PathBuf,
+    sim: PathBuf,
+}
+
+/// The scenario run in lockstep by the Python driver and by plant-sim, and by `servo-loop
+/// sim`, every step recorded.
+fn three_runs(python: &str, name: &str, toml: &str) -> Runs {
+    let dir = temp_dir(name);
+    let scenario = dir.join("scenario.toml");
+    std::fs::write(&scenario, toml).unwrap();
+    let scenario = scenario.to_str().unwrap();
+    let runs = Runs { python: dir.join("python"), plant_sim: dir.join("plant-sim"), sim: dir.join("sim") };
+    let every = ["--trace-every", "1"];
+    let lockstep = |driver: Option<&str>, out: &Path| {
+        let prefix = unique_prefix(name);
+        let run = ["run", "--scenario", scenario, "--mode", "lockstep", "--prefix", &prefix];
+        let driver = driver.map_or(Vec::new(), |d| vec!["--driver", d]);
+        servo_loop(&[&run[..], &driver, &every, &["--out", out.to_str().unwrap()]].concat(), &dir);
+    };
+    lockstep(Some(&python_driver(python)), &runs.python);
+    lockstep(None, &runs.plant_sim);
+    let sim = ["sim", "--scenario", scenario];
+    servo_loop(&[&sim[..], &every, &["--out", runs.sim.to_str().unwrap()]].concat(), &dir);
+    runs
+}
+
+fn csv(dir: &Path, file: &str) -> String {
+    std::fs::read_to_string(dir.join(file)).unwrap()
+}
+
+/// The column `name` of a CSV text, every row.
+fn column(text: &str, name: &str) -> Vec<f64> {
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    lines.map(|l| l.split(',').nth(i).unwrap().parse().unwrap()).collect()
+}
+
+/// `a` and `b` byte for byte, the last `skip_last` rows left out; the first differing row shown.
+fn assert_same(a: &str, b: &str, skip_last: usize, what: &str) {
+    let rows = |t: &str| t.lines().count();
+    assert!(rows(a) > 10_000, "{what}: every step recorded");
+    assert_eq!(rows(a), rows(b), "{what}: the number of rows");
+    let keep = |t: &str| t.lines().take(rows(t) - skip_last).collect::<Vec<_>>().join("\n");
+    let (x, y) = (keep(a), keep(b));
+    if x != y {
+        let row = x.lines().zip(y.lines()).position(|(p, q)| p != q).unwrap_or(0);
+        let show = |t: &str| t.lines().nth(row).unwrap_or("(missing)").to_owned();
+        panic!("{what}: differ first at row {row}:\n  {}\n  {}", show(&x), show(&y));
+    }
+}
+
+/// The Python driver's records are plant-sim's, byte for byte (the same lockstep, shutdown
+/// included), and `sim`'s but for trace.csv's last row: its `u`, `torque` come from the
+/// END_OF_RUN state, which a driver reads after going to 0 V and `sim` before (plant-sim's
+/// differ there the same way; the default `--trace-every 10` does not record that row).
+fn assert_same_records(runs: &Runs, what: &str) {
+    for file in ["trace.csv", "sensing.csv"] {
+        let py = csv(&runs.python, file);
+        assert_same(&py, &csv(&runs.plant_sim, file), 0, &format!("{what}: {file}, python vs plant-sim"));
+        let skip = usize::from(file == "trace.csv");
+        assert_same(&py, &csv(&runs.sim, file), skip, &format!("{what}: {file}, python vs sim"));
+    }
+}
+
+#[test]
+fn the_python_drivers_sensor_model_records_what_plant_sim_and_sim_record_bit_for_bit() {
+    let Some(python) = python() else { return };
+    let runs = three_runs(&python, "python-sensing", NOISY_DELAYED);
+    assert_same_records(&runs, "noisy delayed encoder");
+    let (py, sim) = (&runs.python, &runs.sim);
+    // The sensor model was at work: θ as measured is whole counts, noisy, two periods late, so
+    // it differs from the true θ; θ̇ was measured (filtered), so it is a number.
+    let s = csv(py, "sensing.csv");
+    let (theta, meas) = (column(&s, "theta"), column(&s, "theta_meas"));
+    let q = std::f64::consts::TAU / 4096.0;
+    let off_count = meas.iter().filter(|m| ((*m / q) - (*m / q).round()).abs() > 1e-6).count();
+    assert_eq!(off_count, 0, "every measured θ is a whole count");
+    assert!(theta.iter().zip(&meas).filter(|(t, m)| t != m).count() > theta.len() / 2);
+    assert!(column(&s, "omega_meas").iter().all(|w| w.is_finite()), "a velocity was measured");
+    let (rp, rs) = (report(py), report(sim));
+    assert_eq!(rp["tracking"], rs["tracking"]);
+    assert_eq!(rp["sensing"], rs["sensing"]);
+    assert_eq!(rp["counters"]["lost_samples"], 0);
+}
+
+#[test]
+fn a_position_only_python_drive_closes_the_loop_through_the_observer() {
+    let Some(python) = python() else { return };
+    let runs = three_runs(&python, "python-position-only", POSITION_ONLY);
+    assert_same_records(&runs, "position only");
+    let s = csv(&runs.python, "sensing.csv");
+    // VELOCITY_NOT_MEASURED on every state: the record has no measured θ̇ at all.
+    assert!(column(&s, "omega_meas").iter().all(|w| w.is_nan()), "no velocity measured");
+    let r = report(&runs.python);
+    assert_eq!(r["steps"], 20_000);
+    assert_eq!(r["sensing"]["velocity_measured"], false, "{}", r["sensing"]);
+    // It settles as with the exact sensor (0.586 s; this run: 0.5865 s, late max|e| 3.1e-4
+    // rad): the observer's θ̇ serves the law as a measured one would.
+    let settle = r["tracking"]["settle_time_s"].as_f64().expect("the loop settles");
+    assert!((0.5..0.7).contains(&settle), "settle time {settle}");
+    let late = r["tracking"]["max_abs_e_late"].as_f64().unwrap();
+    assert!(late < 1e-3, "late max|e| {late}");
+}

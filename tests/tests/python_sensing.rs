@@ -3,6 +3,7 @@
 //! as plant-sim and `servo-loop sim` do — noise, encoder, filtered velocity and delay on the drive's side, the
 //! Kalman observer compensating the delay on the controller's — and a position-only Python
 //! drive (`velocity = "none"`, `VELOCITY_NOT_MEASURED`) closes the loop through the observer.
+//! A bad `[sensor]` is refused by both, naming the key.
 //!
 //! Needs `SERVO_PYTHON` (a Python with `pip install -r python/requirements.txt`); skipped with a
 //! message without it, except under CI.
@@ -173,4 +174,40 @@ fn a_position_only_python_drive_closes_the_loop_through_the_observer() {
     assert!((0.5..0.7).contains(&settle), "settle time {settle}");
     let late = r["tracking"]["max_abs_e_late"].as_f64().unwrap();
     assert!(late < 1e-3, "late max|e| {late}");
+}
+
+/// A bad `[sensor]` is refused before anything starts, naming the key, by the Python driver
+/// with the rules plant-sim applies (exit 2 both).
+#[test]
+fn the_python_driver_refuses_a_bad_sensor_section_as_plant_sim_does() {
+    let Some(python) = python() else { return };
+    let dir = temp_dir("python-bad-sensor");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../python/servo_driver.py");
+    let cases = [
+        ("counts_per_rev = -1", "counts_per_rev"),
+        ("counts_per_rev = 1.5", "counts_per_rev"),
+        ("velocity = \"fast\"", "velocity"),
+        ("velocity_tau_s = 0.0", "sensor.velocity_tau_s"),
+        ("noise_rad = -1e-3", "sensor.noise_rad"),
+        ("seed = -1", "seed"),
+        ("delay_periods = 1001", "sensor.delay_periods"),
+        ("bogus = 1", "bogus"),
+        ("velocity = \"none\"", "observer.kind"),
+    ];
+    for (i, (line, key)) in cases.iter().enumerate() {
+        let file = dir.join(format!("bad-{i}.toml"));
+        std::fs::write(&file, format!("[sensor]\n{line}\n")).unwrap();
+        let file = file.to_str().unwrap();
+        let py =
+            std::process::Command::new(&python).arg(&script).args(["--scenario", file]).output().unwrap();
+        let rust = std::process::Command::new(servo_tests::bin("plant-sim"))
+            .args(["--scenario", file])
+            .output()
+            .unwrap();
+        for (who, out) in [("python", &py), ("plant-sim", &rust)] {
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{who}, {line}: {err}");
+            assert!(err.contains("invalid scenario") && err.contains(key), "{who}, {line}: {err}");
+        }
+    }
 }

@@ -934,11 +934,13 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # noqa: BLE001 - an iceoryx2 error: one line, exit 1
         print(f"{PROG}: {type(e).__name__}: {e}", file=sys.stderr)
         code = 1
-    # Shutdown: zero volts, then the END_OF_RUN state so the controller and monitor finish.
+    # Shutdown: the last period runs to its end with its command held (as the kit and `sim` do),
+    # then zero volts at once, then the END_OF_RUN state so the controller and monitor finish.
+    last = sm.next_seq
+    t = last * s["run"]["dt_s"]
+    plant.read(last, t)
     plant.go_safe(0.0)
     if ports is not None and ports.states is not None:
-        last = sm.next_seq
-        t = last * s["run"]["dt_s"]
         end = make_state(last, t, plant.read(last, t))
         end.flags |= END_OF_RUN | SAFE_OUTPUT
         end.t_wake_ns = monotonic_ns()

@@ -367,9 +367,12 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
         }
     });
     crate::alloc_count::loop_finished();
-    driver.go_safe(0.0);
+    // The last period runs to its end with its command held, as every period does (`sim`'s
+    // too); the output goes to zero volts at that instant, which the END_OF_RUN state shows.
     let last = summary.next_seq;
     let t = last as f64 * opts.dt_s;
+    let _ = driver.read(last, t);
+    driver.go_safe(0.0);
     let m = driver.read(last, t);
     // The END_OF_RUN state is a period too; its counters go before it, on which the monitor
     // finishes.

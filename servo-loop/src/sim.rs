@@ -24,7 +24,7 @@
 use common::config::{Scenario, MAX_DELAY_PERIODS};
 use common::driver::Driver;
 use common::gate::{CommandGate, CommandVerdict, GateMode};
-use common::sample::{CommandSample, Flags};
+use common::sample::{CommandSample, Flags, NONE};
 use controller::{respond, ControlLaw, Law, Observer};
 use hdrhistogram::Histogram;
 use monitor::hlog::{self, HlogReadError};
@@ -80,8 +80,11 @@ impl<L: ControlLaw> OfflineLoop<L> {
             self.recorder.on_command(&cmd);
             self.plant.hold(cmd.u_v, cmd.seq, t_s, dt_s);
         }
-        let mut last = self.plant.state(steps, self.scenario.t_of_step(steps));
-        last.flags |= Flags::END_OF_RUN;
+        // The driver's end of run: the last period held to its end, then zero volts at once.
+        let t_end = self.scenario.t_of_step(steps);
+        self.plant.hold(0.0, NONE, t_end, 0.0);
+        let mut last = self.plant.state(steps, t_end);
+        last.flags |= Flags::END_OF_RUN | Flags::SAFE_OUTPUT;
         self.recorder.on_state(&last);
         self.recorder.finish();
         start.elapsed().as_secs_f64()
@@ -341,8 +344,12 @@ impl<L: ControlLaw> DelayedLoop<L> {
             }
         }
         let t_end = self.scenario.t_of_step(steps);
+        // The driver's end of run, as `run_driver` does it: the last period held to its end,
+        // then zero volts at once.
+        let _ = self.driver.read(steps, t_end);
+        self.driver.go_safe(0.0);
         let mut last = self.driver.read(steps, t_end).state(steps, t_end);
-        last.flags |= Flags::END_OF_RUN;
+        last.flags |= Flags::END_OF_RUN | Flags::SAFE_OUTPUT;
         self.recorder.on_state(&last);
         self.recorder.finish();
         let loop_s = start.elapsed().as_secs_f64();

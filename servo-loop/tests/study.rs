@@ -187,6 +187,7 @@ fn a_delay_of_one_period_is_the_command_applied_one_step_late() {
         plant.hold(held_u, held_seq, t, s.dt_s());
         (held_u, held_seq) = (cmd.u_v, cmd.seq);
     }
+    plant.hold(0.0, NONE, s.t_of_step(s.steps()), 0.0);
     let mut last = plant.state(s.steps(), s.t_of_step(s.steps()));
     last.flags |= Flags::END_OF_RUN;
     rec.on_state(&last);

@@ -68,10 +68,15 @@ fn lockstep_is_bit_identical_to_the_offline_run_with_a_noisy_delayed_encoder_and
     let (ipc, sim) = (dir.join("lockstep"), dir.join("sim"));
     let prefix = unique_prefix("lockstep-sensor");
     servo_loop(
-        &["run", "--scenario", sc, "--mode", "lockstep", "--out", ipc.to_str().unwrap(), "--prefix", &prefix],
+        &[
+            &["run", "--scenario", sc, "--mode", "lockstep", "--trace-every", "1"][..],
+            &["--out", ipc.to_str().unwrap(), "--prefix", &prefix],
+        ]
+        .concat(),
         &dir,
     );
-    servo_loop(&["sim", "--scenario", sc, "--out", sim.to_str().unwrap()], &dir);
+    // Every row, the last one (the end of run) included.
+    servo_loop(&["sim", "--scenario", sc, "--trace-every", "1", "--out", sim.to_str().unwrap()], &dir);
     for file in ["trace.csv", "sensing.csv"] {
         let (a, b) = (std::fs::read(ipc.join(file)).unwrap(), std::fs::read(sim.join(file)).unwrap());
         assert!(a.len() > 10_000 && a == b, "{file}: lockstep differs from sim");

@@ -109,30 +109,25 @@ fn column(text: &str, name: &str) -> Vec<f64> {
     lines.map(|l| l.split(',').nth(i).unwrap().parse().unwrap()).collect()
 }
 
-/// `a` and `b` byte for byte, the last `skip_last` rows left out; the first differing row shown.
-fn assert_same(a: &str, b: &str, skip_last: usize, what: &str) {
+/// `a` and `b` byte for byte; the first differing row shown.
+fn assert_same(a: &str, b: &str, what: &str) {
     let rows = |t: &str| t.lines().count();
     assert!(rows(a) > 10_000, "{what}: every step recorded");
     assert_eq!(rows(a), rows(b), "{what}: the number of rows");
-    let keep = |t: &str| t.lines().take(rows(t) - skip_last).collect::<Vec<_>>().join("\n");
-    let (x, y) = (keep(a), keep(b));
-    if x != y {
-        let row = x.lines().zip(y.lines()).position(|(p, q)| p != q).unwrap_or(0);
+    if a != b {
+        let row = a.lines().zip(b.lines()).position(|(p, q)| p != q).unwrap_or(0);
         let show = |t: &str| t.lines().nth(row).unwrap_or("(missing)").to_owned();
-        panic!("{what}: differ first at row {row}:\n  {}\n  {}", show(&x), show(&y));
+        panic!("{what}: differ first at row {row}:\n  {}\n  {}", show(a), show(b));
     }
 }
 
-/// The Python driver's records are plant-sim's, byte for byte (the same lockstep, shutdown
-/// included), and `sim`'s but for trace.csv's last row: its `u`, `torque` come from the
-/// END_OF_RUN state, which a driver reads after going to 0 V and `sim` before (plant-sim's
-/// differ there the same way; the default `--trace-every 10` does not record that row).
+/// The Python driver's records are plant-sim's and `sim`'s, byte for byte, every row (the
+/// shutdown included: the last period held to its end, then zero volts, in all three).
 fn assert_same_records(runs: &Runs, what: &str) {
     for file in ["trace.csv", "sensing.csv"] {
         let py = csv(&runs.python, file);
-        assert_same(&py, &csv(&runs.plant_sim, file), 0, &format!("{what}: {file}, python vs plant-sim"));
-        let skip = usize::from(file == "trace.csv");
-        assert_same(&py, &csv(&runs.sim, file), skip, &format!("{what}: {file}, python vs sim"));
+        assert_same(&py, &csv(&runs.plant_sim, file), &format!("{what}: {file}, python vs plant-sim"));
+        assert_same(&py, &csv(&runs.sim, file), &format!("{what}: {file}, python vs sim"));
     }
 }
 

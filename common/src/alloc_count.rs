@@ -15,6 +15,7 @@
 #![allow(unsafe_code, reason = "the counting global allocator implements GlobalAlloc")]
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Allocations so far: `alloc`, `alloc_zeroed` and `realloc` calls (`dealloc` is not counted).
@@ -25,6 +26,26 @@ const UNSET: u64 = u64::MAX;
 static LOOP_START: AtomicU64 = AtomicU64::new(UNSET);
 /// [`allocations`] when the steady-state loop finished, or [`UNSET`].
 static LOOP_END: AtomicU64 = AtomicU64::new(UNSET);
+thread_local! {
+    /// This thread is not the loop's ([`exempt_this_thread`]): its allocations are not counted.
+    /// Const-initialised and without a destructor, so reading it never allocates.
+    static EXEMPT: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Counts one allocation, unless this thread is exempt.
+#[inline]
+fn count() {
+    if !EXEMPT.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// Marks the calling thread as off the loop (the monitor's record writer): its allocations are
+/// not the loop's, and are not counted. Call it first thing in such a thread.
+pub fn exempt_this_thread() {
+    EXEMPT.with(|e| e.set(true));
+}
+
 /// iceoryx2 sample loans so far ([`note_loan`]), and at the two marks.
 static LOANS: AtomicU64 = AtomicU64::new(0);
 static LOANS_AT_START: AtomicU64 = AtomicU64::new(UNSET);
@@ -47,7 +68,7 @@ pub struct CountingAllocator;
 unsafe impl GlobalAlloc for CountingAllocator {
     #[inline]
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: the caller upholds `GlobalAlloc::alloc`'s contract (non-zero size), which
         // is `System::alloc`'s.
         unsafe { System.alloc(layout) }
@@ -55,7 +76,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
 
     #[inline]
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: as for `alloc`.
         unsafe { System.alloc_zeroed(layout) }
     }
@@ -69,7 +90,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
 
     #[inline]
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: the caller passes a block `System` handed out, its layout, and a valid
         // non-zero new size, which is `System::realloc`'s contract.
         unsafe { System.realloc(ptr, layout, new_size) }

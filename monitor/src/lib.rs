@@ -11,6 +11,7 @@ pub mod live;
 pub mod output;
 pub mod plot;
 pub mod process;
+pub mod record;
 pub mod recorder;
 pub mod report;
 pub mod status;

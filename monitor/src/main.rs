@@ -32,6 +32,10 @@ struct Args {
     /// page stays on the terminal.
     #[arg(long)]
     live: bool,
+    /// `mcap`: write DIR/record.mcap, every state and command as they crossed the shared
+    /// memory (docs/record-format.md); `none`: no record.
+    #[arg(long, value_enum, default_value = "mcap")]
+    record: monitor::record::RecordKind,
 }
 
 /// The name in every message of this process.
@@ -51,6 +55,7 @@ fn main() -> ExitCode {
         trace_every: args.trace_every,
         start_timeout: args.common.start_timeout(),
         live: args.live,
+        record: args.record,
     };
     let code = match run(&scenario, &opts) {
         Ok((_, report)) => {

@@ -5,6 +5,11 @@
 
 use crate::live::{LiveFrame, LiveStartError, LiveView, Phase, LIVE_INTERVAL};
 use crate::output::{write_report_files, OutputWriteError};
+use crate::record::proto::publisher_key;
+use crate::record::{
+    RecordEnd, RecordInfo, RecordKind, RecordWriteError, RecordWriter, RecordedCommand, RecordedState,
+    RECORD_FILE,
+};
 use crate::status::StatusBook;
 use crate::trace::TraceWriter;
 use crate::{Recorder, Report};
@@ -38,6 +43,8 @@ pub struct MonitorOptions {
     pub start_timeout: Duration,
     /// Draw the live view on the terminal (`--live`).
     pub live: bool,
+    /// Write `record.mcap` (`--record`).
+    pub record: RecordKind,
 }
 
 /// Why a monitor run failed.
@@ -64,6 +71,9 @@ pub enum MonitorRunError {
     /// The live view could not start.
     #[error(transparent)]
     Live(#[from] LiveStartError),
+    /// The record could not be started.
+    #[error(transparent)]
+    Record(#[from] RecordWriteError),
 }
 
 common::port_io_errors_into!(MonitorRunError);
@@ -111,9 +121,18 @@ impl Queues {
         self.first_publish_ns.map_or(0.0, |first| self.last_publish_ns.saturating_sub(first) as f64 * 1e-9)
     }
 
-    fn drain(&mut self, ports: &Ports, recorder: &mut Recorder) -> Result<(), MonitorRunError> {
-        while let Some(s) = ports.states.receive()? {
-            let s = *s;
+    fn drain(
+        &mut self,
+        ports: &Ports,
+        recorder: &mut Recorder,
+        mut record: Option<&mut RecordWriter>,
+    ) -> Result<(), MonitorRunError> {
+        while let Some(sample) = ports.states.receive()? {
+            let s = *sample;
+            // Every state as it came, before any check: the record is what crossed the memory.
+            if let Some(r) = record.as_deref_mut() {
+                r.offer_state(RecordedState { sample: s, publisher: publisher_key(sample.origin().value()) });
+            }
             // A state the controller would reject is not the plant's: never recorded. (A `seq`
             // that does not increase is the recorder's to reject.)
             if check_state(&s, None, &self.limits).is_some() {
@@ -128,8 +147,14 @@ impl Queues {
         }
         // Commands after states: a command answering a drained state was sent before the next
         // state was, so it is here already unless it is truly late.
-        while let Some(c) = ports.commands.receive()? {
-            let c = *c;
+        while let Some(sample) = ports.commands.receive()? {
+            let c = *sample;
+            if let Some(r) = record.as_deref_mut() {
+                r.offer_command(RecordedCommand {
+                    sample: c,
+                    publisher: publisher_key(sample.origin().value()),
+                });
+            }
             if c.layout_version != LAYOUT_VERSION {
                 recorder.counters_mut().rejected_samples += 1;
                 continue;
@@ -197,6 +222,19 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     let trace_path = opts.out.join("trace.csv");
     let io = |source| OutputWriteError::Io { path: trace_path.clone(), source };
     let mut trace = TraceWriter::create(&trace_path).map_err(io)?;
+    let mut record = match opts.record {
+        RecordKind::Mcap => Some(RecordWriter::start(
+            &opts.out.join(RECORD_FILE),
+            &RecordInfo {
+                scenario_toml: scenario.file().to_toml(),
+                scenario_name: scenario.name().to_owned(),
+                mode: opts.mode.name().to_owned(),
+                axis: opts.names.axis().to_owned(),
+                prefix: opts.names.prefix().to_owned(),
+            },
+        )?),
+        RecordKind::None => None,
+    };
     let mut recorder = Recorder::new(scenario, opts.trace_every);
     recorder.set_realtime(opts.mode == Mode::Realtime);
     // Dropped on every way out of this function: the terminal is always given back.
@@ -228,7 +266,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     // unless the driver is gone or the grace is over.
     let mut stop_asked: Option<Instant> = None;
     loop {
-        queues.drain(&ports, &mut recorder)?;
+        queues.drain(&ports, &mut recorder, record.as_mut())?;
         status.drain(&ports.status);
         if stop_asked.is_none() && common::stop::requested() {
             stop_asked = Some(Instant::now());
@@ -293,6 +331,26 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     }
     let mut report = recorder.report(mode, loop_s);
     status.fill(&mut report);
+    if let Some(writer) = record {
+        let end = RecordEnd {
+            statuses: status.texts(),
+            report_json: serde_json::to_string(&report).unwrap_or_default(),
+            ..RecordEnd::default()
+        };
+        // A record that cannot be finished does not cost the run its other files.
+        match writer.finish(end) {
+            Ok(counts) => {
+                if counts.dropped_states + counts.dropped_commands > 0 {
+                    eprintln!(
+                        "monitor: {RECORD_FILE} misses {} states and {} commands: its writer fell behind",
+                        counts.dropped_states, counts.dropped_commands
+                    );
+                }
+                report.record = Some(counts);
+            }
+            Err(e) => eprintln!("monitor: {e}"),
+        }
+    }
     write_report_files(&opts.out, &recorder, &report)?;
     Ok((recorder, report))
 }

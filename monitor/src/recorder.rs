@@ -474,6 +474,7 @@ impl Recorder {
             wall: Wall { loop_s, real_time_factor: if loop_s > 0.0 { sim_s / loop_s } else { 0.0 } },
             rt: Vec::new(),
             processes: BTreeMap::new(),
+            record: None,
         }
     }
 }

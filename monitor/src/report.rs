@@ -185,6 +185,9 @@ pub struct Report {
     /// and for a driver that sends no status).
     #[serde(default)]
     pub processes: BTreeMap<String, BTreeMap<String, u64>>,
+    /// What `record.mcap` holds (absent without a record: `sim`, `--record none`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub record: Option<crate::record::RecordCounts>,
 }
 
 impl Report {

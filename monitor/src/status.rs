@@ -34,13 +34,19 @@ enum Line {
 #[derive(Debug)]
 pub struct StatusBook {
     samples: Vec<StatusSample>,
+    /// When each of `samples` was received (CLOCK_MONOTONIC ns), for the record.
+    received_ns: Vec<u64>,
     /// Reports beyond [`MAX_REPORTS`], or of another layout.
     dropped: u64,
 }
 
 impl Default for StatusBook {
     fn default() -> Self {
-        Self { samples: Vec::with_capacity(MAX_REPORTS), dropped: 0 }
+        Self {
+            samples: Vec::with_capacity(MAX_REPORTS),
+            received_ns: Vec::with_capacity(MAX_REPORTS),
+            dropped: 0,
+        }
     }
 }
 
@@ -56,6 +62,7 @@ impl StatusBook {
                         continue;
                     }
                     self.samples.push(*sample);
+                    self.received_ns.push(common::rt::monotonic_ns());
                 }
                 Ok(None) => return,
                 Err(_) => {
@@ -64,6 +71,16 @@ impl StatusBook {
                 }
             }
         }
+    }
+
+    /// Every report's text with when it was received (0 if unknown), for the record.
+    pub fn texts(&self) -> Vec<(u64, String)> {
+        let time = |i: usize| self.received_ns.get(i).copied().unwrap_or(0);
+        self.samples
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (time(i), s.text().unwrap_or_default().to_owned()))
+            .collect()
     }
 
     /// Every line received, parsed, grouped by report; a line that is neither a setting nor

@@ -41,6 +41,8 @@ pub struct LaunchOptions {
     /// A driver command line to run in place of plant-sim (`--driver "CMD …"`), split like a
     /// shell would; `--scenario`, `--mode`, `--axis`, `--prefix` and `--duration` are appended.
     pub driver: Option<String>,
+    /// What the monitor records beside the report (`--record`): `record.mcap` or nothing.
+    pub record: monitor::record::RecordKind,
 }
 
 /// Why a launch failed.
@@ -174,6 +176,7 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
         let group = if matches!(name, "plant-sim" | DRIVER) { Group::Own } else { Group::Inherit };
         if name == "monitor" {
             cmd.arg("--out").arg(&out).args(["--trace-every", &opts.trace_every.to_string(), "--summary"]);
+            cmd.args(["--record", opts.record.name()]);
             if opts.live {
                 cmd.arg("--live");
             }

@@ -90,6 +90,10 @@ enum Command {
         /// (docs/driver-contract.md).
         #[arg(long, value_name = "COMMAND")]
         driver: Option<String>,
+        /// `mcap`: DIR/record.mcap, every state and command at full rate, for Foxglove,
+        /// PlotJuggler and `servo-loop replay`; `none`: no record.
+        #[arg(long, value_enum, default_value = "mcap")]
+        record: monitor::record::RecordKind,
     },
     /// Sweep scenario keys over a grid, or run the paper controller's ablations, offline and in
     /// parallel: DIR/study.csv, DIR/study.md and a plot.
@@ -214,7 +218,19 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 out.display()
             );
         }
-        Command::Run { scenario, set, mode, out, duration, axis, prefix, trace_every, live, driver } => {
+        Command::Run {
+            scenario,
+            set,
+            mode,
+            out,
+            duration,
+            axis,
+            prefix,
+            trace_every,
+            live,
+            driver,
+            record,
+        } => {
             let mut scenario = with_set(load(&scenario)?, &set)?;
             if let Some(d) = duration {
                 scenario =
@@ -237,6 +253,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 bin_dir,
                 live,
                 driver,
+                record,
             };
             launch(&opts).map_err(|e| match e {
                 LaunchError::NotATerminal | LaunchError::DriverCommand(_) => Failure::Input(e.to_string()),

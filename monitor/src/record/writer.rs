@@ -1,0 +1,279 @@
+//! `record.mcap`'s writer: a thread of its own, fed by the monitor's drain through a bounded
+//! channel allocated once at start-up. The drain only copies a sample into a free slot
+//! ([`RecordWriter::offer_state`]) and never waits: with the channel full (the disk stalls for
+//! longer than [`RING_SLOTS`] samples take) a sample is dropped from the record and counted, the
+//! loop and the rest of the monitor go on. The thread wakes every [`WAKE_INTERVAL`] and takes
+//! what is waiting, so the drain never has a sleeping thread to wake (no system call per
+//! sample), and ends a chunk every [`CHUNK_INTERVAL`]: a killed monitor loses at most that.
+
+use super::proto::{
+    command_words, encode, encode_status, file_descriptor_set, state_words, RecordedCommand, RecordedState,
+    COMMAND_FIELDS, PACKAGE, STATE_FIELDS,
+};
+use super::{topic, RecordCounts, Topic, METADATA_RECORD, METADATA_REPORT, METADATA_SCENARIO};
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Compression, WriteOptions, Writer};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError, TrySendError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Samples the channel holds: 1.6 s of a 10 kHz loop's states and commands.
+pub const RING_SLOTS: usize = 32_768;
+/// How often the writer thread takes what is waiting.
+pub const WAKE_INTERVAL: Duration = Duration::from_millis(5);
+/// How often a chunk is ended and reaches the file, whatever its size.
+pub const CHUNK_INTERVAL: Duration = Duration::from_secs(1);
+
+/// What the run is, for the record's metadata.
+#[derive(Debug, Clone)]
+pub struct RecordInfo {
+    /// The scenario, as TOML (the exact one every process ran).
+    pub scenario_toml: String,
+    /// The scenario's name.
+    pub scenario_name: String,
+    /// lockstep or realtime.
+    pub mode: String,
+    /// The axis.
+    pub axis: String,
+    /// The service prefix.
+    pub prefix: String,
+}
+
+/// What the monitor hands over at the end of the run.
+#[derive(Debug, Clone, Default)]
+pub struct RecordEnd {
+    /// The status reports as received: (monitor's CLOCK_MONOTONIC ns, text).
+    pub statuses: Vec<(u64, String)>,
+    /// `report.json`'s text.
+    pub report_json: String,
+    /// States dropped because the writer was behind (filled in by [`RecordWriter::finish`]).
+    pub dropped_states: u64,
+    /// Commands dropped because the writer was behind (filled in by [`RecordWriter::finish`]).
+    pub dropped_commands: u64,
+}
+
+enum Item {
+    State(RecordedState),
+    Command(RecordedCommand),
+    End(Box<RecordEnd>),
+}
+
+/// Why the record could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordWriteError {
+    /// The file.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The MCAP library refused.
+    #[error("cannot write {path}: {source}")]
+    Mcap {
+        /// The path.
+        path: PathBuf,
+        /// Its error.
+        source: mcap::McapError,
+    },
+    /// The writer thread could not start, or panicked.
+    #[error("the record's writer thread failed: {0}")]
+    Thread(String),
+}
+
+/// The monitor's side of the record: a slot to offer samples through, and the thread.
+#[derive(Debug)]
+pub struct RecordWriter {
+    tx: Option<SyncSender<Item>>,
+    thread: Option<JoinHandle<Result<RecordCounts, RecordWriteError>>>,
+    dropped_states: u64,
+    dropped_commands: u64,
+}
+
+struct Channels {
+    state: u16,
+    command: u16,
+    status: u16,
+}
+
+impl RecordWriter {
+    /// Creates `path` (MCAP header, schemas, channels, the scenario as metadata) and starts the
+    /// writer thread.
+    pub fn start(path: &Path, info: &RecordInfo) -> Result<Self, RecordWriteError> {
+        let io = |source| RecordWriteError::Io { path: path.to_owned(), source };
+        let mcap = |source| RecordWriteError::Mcap { path: path.to_owned(), source };
+        let file = BufWriter::with_capacity(1 << 20, File::create(path).map_err(io)?);
+        let options = WriteOptions::new()
+            .compression(Some(Compression::Lz4))
+            .profile("")
+            .library(format!("servo-loop monitor {}", env!("CARGO_PKG_VERSION")));
+        let mut w = options.create(file).map_err(mcap)?;
+        let schema = file_descriptor_set();
+        let schema_id =
+            |w: &mut Writer<_>, name: &str| w.add_schema(&format!("{PACKAGE}.{name}"), "protobuf", &schema);
+        let (s, c, st) = (
+            schema_id(&mut w, "State").map_err(mcap)?,
+            schema_id(&mut w, "Command").map_err(mcap)?,
+            schema_id(&mut w, "Status").map_err(mcap)?,
+        );
+        let none = BTreeMap::new();
+        let channels = Channels {
+            state: w.add_channel(s, &topic(&info.axis, Topic::State), "protobuf", &none).map_err(mcap)?,
+            command: w.add_channel(c, &topic(&info.axis, Topic::Command), "protobuf", &none).map_err(mcap)?,
+            status: w.add_channel(st, &topic(&info.axis, Topic::Status), "protobuf", &none).map_err(mcap)?,
+        };
+        let scenario = BTreeMap::from([
+            ("scenario.toml".to_owned(), info.scenario_toml.clone()),
+            ("name".to_owned(), info.scenario_name.clone()),
+            ("mode".to_owned(), info.mode.clone()),
+            ("axis".to_owned(), info.axis.clone()),
+            ("prefix".to_owned(), info.prefix.clone()),
+            ("layout_version".to_owned(), common::sample::LAYOUT_VERSION.to_string()),
+            ("servo_loop_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned()),
+        ]);
+        // First, outside any chunk: a record cut short by a killed monitor still says what ran.
+        w.write_metadata(&Metadata { name: METADATA_SCENARIO.to_owned(), metadata: scenario })
+            .map_err(mcap)?;
+        w.flush().map_err(mcap)?;
+        let (tx, rx) = sync_channel(RING_SLOTS);
+        let owned = path.to_owned();
+        let thread = std::thread::Builder::new()
+            .name("record-writer".to_owned())
+            .spawn(move || write_loop(w, &channels, &rx, &owned))
+            .map_err(|e| RecordWriteError::Thread(e.to_string()))?;
+        Ok(Self { tx: Some(tx), thread: Some(thread), dropped_states: 0, dropped_commands: 0 })
+    }
+
+    /// Offers a state to the record; never waits (a full channel drops it, counted).
+    #[inline]
+    pub fn offer_state(&mut self, state: RecordedState) {
+        if !self.offer(Item::State(state)) {
+            self.dropped_states += 1;
+        }
+    }
+
+    /// Offers a command to the record; never waits.
+    #[inline]
+    pub fn offer_command(&mut self, command: RecordedCommand) {
+        if !self.offer(Item::Command(command)) {
+            self.dropped_commands += 1;
+        }
+    }
+
+    fn offer(&self, item: Item) -> bool {
+        match &self.tx {
+            Some(tx) => match tx.try_send(item) {
+                Ok(()) => true,
+                // Full: the writer is behind. Disconnected: it stopped on an error, which
+                // `finish` reports. Either way the sample is not in the record.
+                Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => false,
+            },
+            None => false,
+        }
+    }
+
+    /// Samples dropped so far because the writer was behind: (states, commands).
+    pub const fn dropped(&self) -> (u64, u64) {
+        (self.dropped_states, self.dropped_commands)
+    }
+
+    /// Hands over the end of the run, waits for the thread to write the rest and the summary,
+    /// and returns what the record holds.
+    pub fn finish(mut self, end: RecordEnd) -> Result<RecordCounts, RecordWriteError> {
+        let mut end = end;
+        let dropped = self.dropped();
+        (end.dropped_states, end.dropped_commands) = dropped;
+        if let Some(tx) = self.tx.take() {
+            // Waits for a free slot: the loop is over, nothing else to keep up with.
+            let _ = tx.send(Item::End(Box::new(end)));
+        }
+        let thread = self.thread.take().ok_or_else(|| RecordWriteError::Thread("finished twice".into()))?;
+        let mut counts = thread.join().map_err(|_| RecordWriteError::Thread("it panicked".into()))??;
+        counts.dropped_states = dropped.0;
+        counts.dropped_commands = dropped.1;
+        Ok(counts)
+    }
+}
+
+impl Drop for RecordWriter {
+    /// Without [`RecordWriter::finish`] (the monitor left on an error): the thread ends the
+    /// file as it is, summary included.
+    fn drop(&mut self) {
+        self.tx.take();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+fn write_loop(
+    mut w: Writer<BufWriter<File>>,
+    ch: &Channels,
+    rx: &Receiver<Item>,
+    path: &Path,
+) -> Result<RecordCounts, RecordWriteError> {
+    // Off the loop: its allocations (chunk buffers, indexes) are not the hot loop's.
+    common::alloc_count::exempt_this_thread();
+    let mcap = |source| RecordWriteError::Mcap { path: path.to_owned(), source };
+    let mut counts = RecordCounts::default();
+    let mut buf = Vec::with_capacity(512);
+    let mut last_chunk = Instant::now();
+    let mut seq = [0u32; 3];
+    let mut write = |w: &mut Writer<_>, channel_id: u16, slot: usize, time: u64, data: &[u8]| {
+        seq[slot] = seq[slot].wrapping_add(1);
+        let header = MessageHeader { channel_id, sequence: seq[slot], log_time: time, publish_time: time };
+        w.write_to_known_channel(&header, data)
+    };
+    let end = loop {
+        match rx.try_recv() {
+            Ok(Item::State(s)) => {
+                encode(&STATE_FIELDS, &state_words(&s), &mut buf);
+                write(&mut w, ch.state, 0, s.sample.t_publish_ns, &buf).map_err(mcap)?;
+                counts.states += 1;
+            }
+            Ok(Item::Command(c)) => {
+                encode(&COMMAND_FIELDS, &command_words(&c), &mut buf);
+                write(&mut w, ch.command, 1, c.sample.t_publish_ns, &buf).map_err(mcap)?;
+                counts.commands += 1;
+            }
+            Ok(Item::End(end)) => break Some(end),
+            Err(TryRecvError::Disconnected) => break None,
+            Err(TryRecvError::Empty) => {
+                if last_chunk.elapsed() >= CHUNK_INTERVAL {
+                    w.flush().map_err(mcap)?;
+                    last_chunk = Instant::now();
+                }
+                std::thread::sleep(WAKE_INTERVAL);
+            }
+        }
+    };
+    if let Some(end) = end {
+        for (time, text) in &end.statuses {
+            encode_status(text, &mut buf);
+            write(&mut w, ch.status, 2, *time, &buf).map_err(mcap)?;
+            counts.statuses += 1;
+        }
+        let record = BTreeMap::from([
+            ("states".to_owned(), counts.states.to_string()),
+            ("commands".to_owned(), counts.commands.to_string()),
+            ("statuses".to_owned(), counts.statuses.to_string()),
+            ("dropped_states".to_owned(), end.dropped_states.to_string()),
+            ("dropped_commands".to_owned(), end.dropped_commands.to_string()),
+        ]);
+        w.write_metadata(&Metadata { name: METADATA_RECORD.to_owned(), metadata: record }).map_err(mcap)?;
+        let report = BTreeMap::from([("report.json".to_owned(), end.report_json.clone())]);
+        w.write_metadata(&Metadata { name: METADATA_REPORT.to_owned(), metadata: report }).map_err(mcap)?;
+    }
+    w.finish().map_err(mcap)?;
+    let file = w.into_inner();
+    let file = file
+        .into_inner()
+        .map_err(|e| RecordWriteError::Io { path: path.to_owned(), source: e.into_error() })?;
+    counts.bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
+    Ok(counts)
+}

@@ -8,5 +8,6 @@ pub mod driver_command;
 pub mod faults;
 pub mod launch;
 pub mod paper;
+pub mod replay;
 pub mod sim;
 pub mod study;

@@ -144,6 +144,13 @@ enum Command {
     },
     /// The fault-injection matrix (kills, stops, restarts, NaN states) many times, with figures.
     Faults(servo_loop::faults::FaultsArgs),
+    /// Replay DIR/record.mcap through the controller's own code and compare every command it
+    /// computes with the recorded one, bit for bit: exit 0 all equal, 1 a difference (the
+    /// first is named: step, field, both values), 2 no readable record.
+    Replay {
+        /// A run's output folder (or the record.mcap itself).
+        dir: PathBuf,
+    },
     /// List the built-in scenarios.
     Scenarios,
     /// Print a built-in scenario as TOML, to copy and edit.
@@ -302,6 +309,21 @@ fn run(cli: Cli) -> Result<(), Failure> {
         }
         Command::Faults(args) => {
             servo_loop::faults::run(&args).map_err(|e| Failure::Runtime(e.to_string()))?;
+        }
+        Command::Replay { dir } => {
+            use servo_loop::replay;
+            let (path, record, scenario) = replay::load(&dir, &[]).map_err(|e| match e.is_input() {
+                true => Failure::Input(e.to_string()),
+                false => Failure::Runtime(e.to_string()),
+            })?;
+            let outcome = replay::replay(&record, &scenario);
+            print!("{}", outcome.text(&path, &scenario, record.info("mode").unwrap_or("?")));
+            if !outcome.passed() {
+                return Err(Failure::Runtime(format!(
+                    "replay: {} of {} recorded commands not reproduced",
+                    outcome.differing, outcome.commands
+                )));
+            }
         }
         Command::Scenarios => {
             for name in BUILTIN_NAMES {

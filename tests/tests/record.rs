@@ -6,7 +6,7 @@
 //! (CI sets it; elsewhere it is skipped, said on stderr).
 #![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
 
-use servo_tests::{report, run, temp_dir, unique_prefix, RUN_LIMIT};
+use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -84,4 +84,131 @@ fn record_none_writes_no_record() {
     let out = run_loop(&dir, "none", "lockstep", "0.2", &["--record", "none"]);
     assert!(!out.join("record.mcap").exists());
     assert!(report(&out).get("record").is_none());
+}
+
+/// `servo-loop replay DIR`: its exit code and standard output.
+fn replay(dir: &Path, extra: &[&str]) -> (i32, String) {
+    let o = Command::new(servo_tests::bin("servo-loop")).arg("replay").arg(dir).args(extra).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+    (o.status.code().unwrap_or(-1), out)
+}
+
+fn assert_replays(dir: &Path, what: &str) -> String {
+    let (code, out) = replay(dir, &[]);
+    assert_eq!(code, 0, "{what}: replay failed:\n{out}");
+    assert!(out.contains("0 differences"), "{what}: {out}");
+    out
+}
+
+#[test]
+fn replay_of_a_lockstep_run_reproduces_every_command_and_an_altered_one_is_named() {
+    let dir = temp_dir("replay-lockstep");
+    let out = run_loop(&dir, "lockstep", "lockstep", "1", &[]);
+    let text = assert_replays(&out, "lockstep");
+    assert!(text.contains("compared 10000 commands"), "{text}");
+    // One command altered by one bit of u_v, another's flags: the first is named.
+    let mut record = monitor::record::read_record(&out.join("record.mcap")).unwrap();
+    let u = &mut record.commands[1234].sample.u_v;
+    *u = f64::from_bits(u.to_bits() ^ 1);
+    record.commands[5000].sample.flags = common::sample::Flags::ADAPTATION_FROZEN;
+    let altered = dir.join("altered");
+    std::fs::create_dir_all(&altered).unwrap();
+    monitor::record::write_record(&altered.join("record.mcap"), &record).unwrap();
+    let (code, text) = replay(&altered, &[]);
+    assert_eq!(code, 1, "{text}");
+    assert!(text.contains("2 command(s) differ"), "{text}");
+    assert!(text.contains("command 1234 (step 1234), field u_v: recorded "), "{text}");
+    // Only the two process timestamps are not compared: altering one passes.
+    let mut record = monitor::record::read_record(&out.join("record.mcap")).unwrap();
+    record.commands[10].sample.t_publish_ns += 1;
+    monitor::record::write_record(&altered.join("record.mcap"), &record).unwrap();
+    assert_replays(&altered, "a timestamp altered");
+}
+
+#[test]
+fn replay_of_a_realtime_run_reproduces_every_command() {
+    let dir = temp_dir("replay-realtime");
+    let out = run_loop(&dir, "realtime", "realtime", "2", &[]);
+    let r = report(&out);
+    let text = assert_replays(&out, "realtime");
+    let commands = r["record"]["commands"].as_u64().unwrap();
+    assert!(text.contains(&format!("compared {commands} commands")), "{text}");
+}
+
+/// The three processes started by hand, `plant_extra` to plant-sim.
+fn start(dir: &Path, mode: &str, duration: &str, plant_extra: &[&str]) -> (PathBuf, String, [Proc; 3]) {
+    let out = dir.join("out");
+    let prefix = unique_prefix(&dir.file_name().unwrap().to_string_lossy());
+    let args = ["--scenario", "paper-adaptive", "--mode", mode, "--duration", duration, "--prefix", &prefix];
+    let out_s = out.to_str().unwrap();
+    let logs = |tag: &str| {
+        let d = dir.join(tag);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    };
+    let monitor = Proc::spawn("monitor", &[&args[..], &["--out", out_s]].concat(), &logs("m"));
+    let controller = Proc::spawn("controller", &args, &logs("c"));
+    let plant = Proc::spawn("plant-sim", &[&args[..], plant_extra].concat(), &logs("p"));
+    (out, prefix, [monitor, controller, plant])
+}
+
+#[test]
+fn replay_reproduces_the_safe_answers_to_nan_states() {
+    let dir = temp_dir("replay-nan");
+    let (out, _, mut procs) = start(&dir, "lockstep", "0.5", &["--inject", "nan", "--inject-every", "97"]);
+    for p in &mut procs {
+        assert!(p.wait(RUN_LIMIT).success(), "{}", p.name);
+    }
+    let record = monitor::record::read_record(&out.join("record.mcap")).unwrap();
+    let nan =
+        record.states.iter().filter(|s| !s.sample.theta_rad.is_finite() || !s.sample.omega_rad_s.is_finite());
+    assert_eq!(nan.count(), 5_000 / 97, "every NaN state is in the record, as it came");
+    let text = assert_replays(&out, "NaN states");
+    assert_eq!(report(&out)["counters"]["invalid_state_commands"].as_u64(), Some(5_000 / 97), "{text}");
+}
+
+#[test]
+fn replay_starts_the_law_afresh_where_the_controller_restarted() {
+    let dir = temp_dir("replay-restart");
+    let (out, prefix, mut procs) = start(&dir, "realtime", "4", &[]);
+    let record = out.join("record.mcap");
+    // About a second in (the writer ends a chunk every second): kill the controller, start another.
+    assert!(wait_for(RUN_LIMIT, || std::fs::metadata(&record).is_ok_and(|m| m.len() > 1_000_000)));
+    procs[1].signal(libc::SIGKILL);
+    let _ = procs[1].wait(RUN_LIMIT);
+    let args = ["--scenario", "paper-adaptive", "--mode", "realtime", "--duration", "4", "--prefix", &prefix];
+    let logs = dir.join("c2");
+    std::fs::create_dir_all(&logs).unwrap();
+    let mut controller2 = Proc::spawn("controller", &args, &logs);
+    assert!(procs[2].wait(RUN_LIMIT).success(), "plant");
+    assert!(controller2.wait(RUN_LIMIT).success(), "second controller");
+    assert!(procs[0].wait(RUN_LIMIT).success(), "monitor");
+    let text = assert_replays(&out, "a controller restart");
+    assert!(text.contains("from 2 controller start(s)"), "{text}");
+}
+
+#[test]
+fn a_sigkilled_monitor_leaves_a_record_that_replays_to_its_last_chunk() {
+    let dir = temp_dir("replay-killed");
+    let (out, _, mut procs) = start(&dir, "realtime", "3", &[]);
+    let record = out.join("record.mcap");
+    assert!(wait_for(RUN_LIMIT, || std::fs::metadata(&record).is_ok_and(|m| m.len() > 1_000_000)));
+    procs[0].signal(libc::SIGKILL);
+    let _ = procs[0].wait(RUN_LIMIT);
+    assert!(procs[2].wait(RUN_LIMIT).success(), "the loop runs on");
+    assert!(procs[1].wait(RUN_LIMIT).success());
+    let text = assert_replays(&out, "a killed monitor's record");
+    assert!(text.contains("no end-of-run metadata"), "{text}");
+    let states: u64 = text.split_whitespace().nth(4).and_then(|n| n.parse().ok()).unwrap_or(0);
+    assert!(states > 3_000, "what was written before the kill is read: {text}");
+}
+
+#[test]
+fn replay_of_the_python_drivers_run_reproduces_every_command() {
+    let Some(py) = python() else { return };
+    let dir = temp_dir("replay-python");
+    let driver = format!("{py} {}", repo("python/servo_driver.py").display());
+    let out = run_loop(&dir, "python", "lockstep", "0.5", &["--driver", &driver]);
+    let text = assert_replays(&out, "the Python driver");
+    assert!(text.contains("compared 5000 commands"), "{text}");
 }

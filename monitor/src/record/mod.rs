@@ -9,7 +9,7 @@ pub mod writer;
 
 pub use proto::{RecordedCommand, RecordedState};
 pub use read::{read_record, Record, RecordReadError};
-pub use writer::{RecordEnd, RecordInfo, RecordWriteError, RecordWriter};
+pub use writer::{write_record, RecordEnd, RecordFile, RecordInfo, RecordWriteError, RecordWriter};
 
 /// The record's file name in a run's output folder.
 pub const RECORD_FILE: &str = "record.mcap";

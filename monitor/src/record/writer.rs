@@ -10,7 +10,7 @@ use super::proto::{
     command_words, encode, encode_status, file_descriptor_set, state_words, RecordedCommand, RecordedState,
     COMMAND_FIELDS, PACKAGE, STATE_FIELDS,
 };
-use super::{topic, RecordCounts, Topic, METADATA_RECORD, METADATA_REPORT, METADATA_SCENARIO};
+use super::{topic, Record, RecordCounts, Topic, METADATA_RECORD, METADATA_REPORT, METADATA_SCENARIO};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 use std::collections::BTreeMap;
@@ -105,46 +105,11 @@ impl RecordWriter {
     /// Creates `path` (MCAP header, schemas, channels, the scenario as metadata) and starts the
     /// writer thread.
     pub fn start(path: &Path, info: &RecordInfo) -> Result<Self, RecordWriteError> {
-        let io = |source| RecordWriteError::Io { path: path.to_owned(), source };
-        let mcap = |source| RecordWriteError::Mcap { path: path.to_owned(), source };
-        let file = BufWriter::with_capacity(1 << 20, File::create(path).map_err(io)?);
-        let options = WriteOptions::new()
-            .compression(Some(Compression::Lz4))
-            .profile("")
-            .library(format!("servo-loop monitor {}", env!("CARGO_PKG_VERSION")));
-        let mut w = options.create(file).map_err(mcap)?;
-        let schema = file_descriptor_set();
-        let schema_id =
-            |w: &mut Writer<_>, name: &str| w.add_schema(&format!("{PACKAGE}.{name}"), "protobuf", &schema);
-        let (s, c, st) = (
-            schema_id(&mut w, "State").map_err(mcap)?,
-            schema_id(&mut w, "Command").map_err(mcap)?,
-            schema_id(&mut w, "Status").map_err(mcap)?,
-        );
-        let none = BTreeMap::new();
-        let channels = Channels {
-            state: w.add_channel(s, &topic(&info.axis, Topic::State), "protobuf", &none).map_err(mcap)?,
-            command: w.add_channel(c, &topic(&info.axis, Topic::Command), "protobuf", &none).map_err(mcap)?,
-            status: w.add_channel(st, &topic(&info.axis, Topic::Status), "protobuf", &none).map_err(mcap)?,
-        };
-        let scenario = BTreeMap::from([
-            ("scenario.toml".to_owned(), info.scenario_toml.clone()),
-            ("name".to_owned(), info.scenario_name.clone()),
-            ("mode".to_owned(), info.mode.clone()),
-            ("axis".to_owned(), info.axis.clone()),
-            ("prefix".to_owned(), info.prefix.clone()),
-            ("layout_version".to_owned(), common::sample::LAYOUT_VERSION.to_string()),
-            ("servo_loop_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned()),
-        ]);
-        // First, outside any chunk: a record cut short by a killed monitor still says what ran.
-        w.write_metadata(&Metadata { name: METADATA_SCENARIO.to_owned(), metadata: scenario })
-            .map_err(mcap)?;
-        w.flush().map_err(mcap)?;
+        let file = RecordFile::create(path, info)?;
         let (tx, rx) = sync_channel(RING_SLOTS);
-        let owned = path.to_owned();
         let thread = std::thread::Builder::new()
             .name("record-writer".to_owned())
-            .spawn(move || write_loop(w, &channels, &rx, &owned))
+            .spawn(move || write_loop(file, &rx))
             .map_err(|e| RecordWriteError::Thread(e.to_string()))?;
         Ok(Self { tx: Some(tx), thread: Some(thread), dropped_states: 0, dropped_commands: 0 })
     }
@@ -211,69 +176,200 @@ impl Drop for RecordWriter {
     }
 }
 
-fn write_loop(
-    mut w: Writer<BufWriter<File>>,
-    ch: &Channels,
-    rx: &Receiver<Item>,
-    path: &Path,
-) -> Result<RecordCounts, RecordWriteError> {
+fn write_loop(mut file: RecordFile, rx: &Receiver<Item>) -> Result<RecordCounts, RecordWriteError> {
     // Off the loop: its allocations (chunk buffers, indexes) are not the hot loop's.
     common::alloc_count::exempt_this_thread();
-    let mcap = |source| RecordWriteError::Mcap { path: path.to_owned(), source };
-    let mut counts = RecordCounts::default();
-    let mut buf = Vec::with_capacity(512);
     let mut last_chunk = Instant::now();
-    let mut seq = [0u32; 3];
-    let mut write = |w: &mut Writer<_>, channel_id: u16, slot: usize, time: u64, data: &[u8]| {
-        seq[slot] = seq[slot].wrapping_add(1);
-        let header = MessageHeader { channel_id, sequence: seq[slot], log_time: time, publish_time: time };
-        w.write_to_known_channel(&header, data)
-    };
     let end = loop {
         match rx.try_recv() {
-            Ok(Item::State(s)) => {
-                encode(&STATE_FIELDS, &state_words(&s), &mut buf);
-                write(&mut w, ch.state, 0, s.sample.t_publish_ns, &buf).map_err(mcap)?;
-                counts.states += 1;
-            }
-            Ok(Item::Command(c)) => {
-                encode(&COMMAND_FIELDS, &command_words(&c), &mut buf);
-                write(&mut w, ch.command, 1, c.sample.t_publish_ns, &buf).map_err(mcap)?;
-                counts.commands += 1;
-            }
-            Ok(Item::End(end)) => break Some(end),
-            Err(TryRecvError::Disconnected) => break None,
+            Ok(Item::State(s)) => file.write_state(&s)?,
+            Ok(Item::Command(c)) => file.write_command(&c)?,
+            Ok(Item::End(end)) => break *end,
+            // The monitor left on an error: end the file as it is.
+            Err(TryRecvError::Disconnected) => break RecordEnd::default(),
             Err(TryRecvError::Empty) => {
                 if last_chunk.elapsed() >= CHUNK_INTERVAL {
-                    w.flush().map_err(mcap)?;
+                    file.end_chunk()?;
                     last_chunk = Instant::now();
                 }
                 std::thread::sleep(WAKE_INTERVAL);
             }
         }
     };
-    if let Some(end) = end {
+    file.finish(&end)
+}
+
+/// A record being written, synchronously: what the writer thread drives, and what a tool that
+/// writes a record itself ([`write_record`]) uses.
+pub struct RecordFile {
+    w: Writer<BufWriter<File>>,
+    channels: Channels,
+    buf: Vec<u8>,
+    sequence: [u32; 3],
+    counts: RecordCounts,
+    path: PathBuf,
+}
+
+impl std::fmt::Debug for RecordFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RecordFile").field("path", &self.path).field("counts", &self.counts).finish()
+    }
+}
+
+impl RecordFile {
+    /// Creates `path`: the MCAP header, schemas, channels, and the scenario as metadata, flushed.
+    pub fn create(path: &Path, info: &RecordInfo) -> Result<Self, RecordWriteError> {
+        let io = |source| RecordWriteError::Io { path: path.to_owned(), source };
+        let mcap = |source| RecordWriteError::Mcap { path: path.to_owned(), source };
+        let file = BufWriter::with_capacity(1 << 20, File::create(path).map_err(io)?);
+        let options = WriteOptions::new()
+            .compression(Some(Compression::Lz4))
+            .profile("")
+            .library(format!("servo-loop monitor {}", env!("CARGO_PKG_VERSION")));
+        let mut w = options.create(file).map_err(mcap)?;
+        let schema = file_descriptor_set();
+        let schema_id =
+            |w: &mut Writer<_>, name: &str| w.add_schema(&format!("{PACKAGE}.{name}"), "protobuf", &schema);
+        let (s, c, st) = (
+            schema_id(&mut w, "State").map_err(mcap)?,
+            schema_id(&mut w, "Command").map_err(mcap)?,
+            schema_id(&mut w, "Status").map_err(mcap)?,
+        );
+        let none = BTreeMap::new();
+        let channels = Channels {
+            state: w.add_channel(s, &topic(&info.axis, Topic::State), "protobuf", &none).map_err(mcap)?,
+            command: w.add_channel(c, &topic(&info.axis, Topic::Command), "protobuf", &none).map_err(mcap)?,
+            status: w.add_channel(st, &topic(&info.axis, Topic::Status), "protobuf", &none).map_err(mcap)?,
+        };
+        let scenario = BTreeMap::from([
+            ("scenario.toml".to_owned(), info.scenario_toml.clone()),
+            ("name".to_owned(), info.scenario_name.clone()),
+            ("mode".to_owned(), info.mode.clone()),
+            ("axis".to_owned(), info.axis.clone()),
+            ("prefix".to_owned(), info.prefix.clone()),
+            ("layout_version".to_owned(), common::sample::LAYOUT_VERSION.to_string()),
+            ("servo_loop_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned()),
+        ]);
+        // First, outside any chunk: a record cut short by a killed monitor still says what ran.
+        w.write_metadata(&Metadata { name: METADATA_SCENARIO.to_owned(), metadata: scenario })
+            .map_err(mcap)?;
+        w.flush().map_err(mcap)?;
+        Ok(Self {
+            w,
+            channels,
+            buf: Vec::with_capacity(512),
+            sequence: [0; 3],
+            counts: RecordCounts::default(),
+            path: path.to_owned(),
+        })
+    }
+
+    fn mcap_error(&self) -> impl FnOnce(mcap::McapError) -> RecordWriteError + '_ {
+        move |source| RecordWriteError::Mcap { path: self.path.clone(), source }
+    }
+
+    fn write(&mut self, slot: usize, time: u64) -> Result<(), mcap::McapError> {
+        let channel_id = [self.channels.state, self.channels.command, self.channels.status][slot];
+        self.sequence[slot] = self.sequence[slot].wrapping_add(1);
+        let header =
+            MessageHeader { channel_id, sequence: self.sequence[slot], log_time: time, publish_time: time };
+        self.w.write_to_known_channel(&header, &self.buf)
+    }
+
+    /// Writes one state (log time its `t_publish_ns`).
+    pub fn write_state(&mut self, s: &RecordedState) -> Result<(), RecordWriteError> {
+        encode(&STATE_FIELDS, &state_words(s), &mut self.buf);
+        let written = self.write(0, s.sample.t_publish_ns);
+        written.map_err(self.mcap_error())?;
+        self.counts.states += 1;
+        Ok(())
+    }
+
+    /// Writes one command (log time its `t_publish_ns`).
+    pub fn write_command(&mut self, c: &RecordedCommand) -> Result<(), RecordWriteError> {
+        encode(&COMMAND_FIELDS, &command_words(c), &mut self.buf);
+        let written = self.write(1, c.sample.t_publish_ns);
+        written.map_err(self.mcap_error())?;
+        self.counts.commands += 1;
+        Ok(())
+    }
+
+    /// Ends the current chunk and flushes it to the file: what a killed writer leaves is whole.
+    pub fn end_chunk(&mut self) -> Result<(), RecordWriteError> {
+        let flushed = self.w.flush();
+        flushed.map_err(self.mcap_error())
+    }
+
+    /// Writes the status reports and the end-of-run metadata, then the summary; returns what
+    /// the file holds.
+    pub fn finish(mut self, end: &RecordEnd) -> Result<RecordCounts, RecordWriteError> {
         for (time, text) in &end.statuses {
-            encode_status(text, &mut buf);
-            write(&mut w, ch.status, 2, *time, &buf).map_err(mcap)?;
-            counts.statuses += 1;
+            encode_status(text, &mut self.buf);
+            let written = self.write(2, *time);
+            written.map_err(self.mcap_error())?;
+            self.counts.statuses += 1;
         }
+        let c = self.counts;
         let record = BTreeMap::from([
-            ("states".to_owned(), counts.states.to_string()),
-            ("commands".to_owned(), counts.commands.to_string()),
-            ("statuses".to_owned(), counts.statuses.to_string()),
+            ("states".to_owned(), c.states.to_string()),
+            ("commands".to_owned(), c.commands.to_string()),
+            ("statuses".to_owned(), c.statuses.to_string()),
             ("dropped_states".to_owned(), end.dropped_states.to_string()),
             ("dropped_commands".to_owned(), end.dropped_commands.to_string()),
         ]);
-        w.write_metadata(&Metadata { name: METADATA_RECORD.to_owned(), metadata: record }).map_err(mcap)?;
+        let path = self.path.clone();
+        let mcap = |source| RecordWriteError::Mcap { path: path.clone(), source };
+        self.w
+            .write_metadata(&Metadata { name: METADATA_RECORD.to_owned(), metadata: record })
+            .map_err(mcap)?;
         let report = BTreeMap::from([("report.json".to_owned(), end.report_json.clone())]);
-        w.write_metadata(&Metadata { name: METADATA_REPORT.to_owned(), metadata: report }).map_err(mcap)?;
+        self.w
+            .write_metadata(&Metadata { name: METADATA_REPORT.to_owned(), metadata: report })
+            .map_err(mcap)?;
+        self.w.finish().map_err(mcap)?;
+        let file = self.w.into_inner();
+        let file = file
+            .into_inner()
+            .map_err(|e| RecordWriteError::Io { path: path.clone(), source: e.into_error() })?;
+        let mut counts = self.counts;
+        counts.bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
+        Ok(counts)
     }
-    w.finish().map_err(mcap)?;
-    let file = w.into_inner();
-    let file = file
-        .into_inner()
-        .map_err(|e| RecordWriteError::Io { path: path.to_owned(), source: e.into_error() })?;
-    counts.bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
-    Ok(counts)
+}
+
+/// Writes `record` (as read back by [`crate::record::read_record`], perhaps changed) to `path`,
+/// with its own scenario metadata and end of run: what a test uses to alter a record.
+pub fn write_record(path: &Path, record: &Record) -> Result<RecordCounts, RecordWriteError> {
+    let info = |k: &str| record.info(k).unwrap_or_default().to_owned();
+    let mut file = RecordFile::create(
+        path,
+        &RecordInfo {
+            scenario_toml: record.scenario_toml().unwrap_or_default().to_owned(),
+            scenario_name: info("name"),
+            mode: info("mode"),
+            axis: info("axis"),
+            prefix: info("prefix"),
+        },
+    )?;
+    for s in &record.states {
+        file.write_state(s)?;
+    }
+    for c in &record.commands {
+        file.write_command(c)?;
+    }
+    let meta = |k: &str| {
+        record.metadata.get(METADATA_RECORD).and_then(|m| m.get(k)).and_then(|v| v.parse().ok()).unwrap_or(0)
+    };
+    let end = RecordEnd {
+        statuses: record.statuses.clone(),
+        report_json: record
+            .metadata
+            .get(METADATA_REPORT)
+            .and_then(|m| m.get("report.json"))
+            .cloned()
+            .unwrap_or_default(),
+        dropped_states: meta("dropped_states"),
+        dropped_commands: meta("dropped_commands"),
+    };
+    file.finish(&end)
 }

@@ -1,0 +1,304 @@
+//! `servo-loop replay DIR`: feeds every state of `DIR/record.mcap`, in order, to the very
+//! [`Supervisor`] the controller process runs (gate, law, observer, recovery), and compares each
+//! command it computes with the recorded one, field by field, bit for bit. Only the two
+//! timestamps the process stamps (`t_state_rx_ns`, `t_publish_ns`) are not compared: they are
+//! the clock's, not the law's.
+//!
+//! What the controller did with each recorded state is read off the record itself:
+//! - a command answers the state of its `seq`; recorded states before it that no command
+//!   answered were skipped (the controller found a newer one waiting, [`Supervisor::on_skipped`]);
+//! - a command of `seq` NONE is the controller's stale notice ([`Supervisor::on_silence`]);
+//! - a command from another iceoryx2 publisher than the one before is a restarted controller:
+//!   the replay starts a fresh [`Supervisor`] there, as the new process did.
+
+use common::config::{Scenario, ScenarioFile};
+use common::sample::{CommandSample, NONE};
+use controller::supervisor::{Reply, Supervisor};
+use monitor::record::proto::{
+    command_words, Kind, RecordedCommand, COMMAND_FIELDS, COMMAND_FIELDS_NOT_COMPARED,
+};
+use monitor::record::{read_record, Record, RecordReadError, METADATA_RECORD, RECORD_FILE};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Why a replay could not run at all (as opposed to a replay that found a difference).
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// No record, or not one.
+    #[error(transparent)]
+    Read(#[from] RecordReadError),
+    /// The record carries no scenario.
+    #[error("{0}: no scenario metadata (not a servo-loop record?)")]
+    NoScenario(PathBuf),
+    /// Its scenario does not load.
+    #[error("{path}: its scenario does not load: {message}")]
+    Scenario {
+        /// The record.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+    /// A `--set` the scenario refuses.
+    #[error("--set: {0}")]
+    Set(String),
+    /// The what-if output could not be written.
+    #[error("cannot write {path}: {message}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+}
+
+impl ReplayError {
+    /// A problem of the user's input (exit 2) rather than of the run (exit 1).
+    pub const fn is_input(&self) -> bool {
+        !matches!(self, Self::Write { .. })
+    }
+}
+
+/// The first field of a replayed command that differs from the recorded one.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Difference {
+    /// Its place among the record's commands (from 0).
+    pub command_index: usize,
+    /// The step (`seq`) it answers, or `None` for a stale notice.
+    pub step: Option<u64>,
+    /// The field.
+    pub field: &'static str,
+    /// The recorded value.
+    pub recorded: String,
+    /// The replayed value.
+    pub replayed: String,
+}
+
+/// What the replay did, and the first thing it could not reproduce.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOutcome {
+    /// States in the record.
+    pub states: usize,
+    /// Commands in the record.
+    pub commands: usize,
+    /// Commands replayed and compared.
+    pub compared: usize,
+    /// Commands with at least one field different.
+    pub differing: usize,
+    /// The first difference.
+    pub first: Option<Difference>,
+    /// States no command answered (skipped by the controller, or after its last command).
+    pub unanswered_states: usize,
+    /// Controller starts seen in the record (a new command publisher).
+    pub controller_starts: usize,
+    /// What the record says about itself that limits the replay (a cut-off file, dropped samples).
+    pub notes: Vec<String>,
+}
+
+impl ReplayOutcome {
+    /// Whether every recorded command was reproduced.
+    pub const fn passed(&self) -> bool {
+        self.first.is_none() && self.differing == 0
+    }
+
+    /// The lines `servo-loop replay` prints.
+    pub fn text(&self, path: &Path, scenario: &Scenario, mode: &str) -> String {
+        let mut out = String::new();
+        let _ = writeln!(out, "replay {} ({}, {mode})", path.display(), scenario.name());
+        let _ = writeln!(
+            out,
+            "  {} states, {} commands from {} controller start(s); {} states answered by no command",
+            self.states, self.commands, self.controller_starts, self.unanswered_states
+        );
+        for note in &self.notes {
+            let _ = writeln!(out, "  note: {note}");
+        }
+        let _ = writeln!(
+            out,
+            "  compared {} commands field by field, bit for bit (all but t_state_rx_ns, t_publish_ns: the process's clock)",
+            self.compared
+        );
+        match &self.first {
+            None => {
+                let _ =
+                    writeln!(out, "  0 differences: the controller's code reproduces every recorded command");
+            }
+            Some(d) => {
+                let step = d.step.map_or("a stale notice".to_owned(), |s| format!("step {s}"));
+                let _ = writeln!(
+                    out,
+                    "  FAILED: {} command(s) differ; the first is command {} ({step}), field {}: recorded {}, replayed {}",
+                    self.differing, d.command_index, d.field, d.recorded, d.replayed
+                );
+            }
+        }
+        out
+    }
+}
+
+/// The scenario a record ran, with `set` applied.
+pub fn scenario_of(record: &Record, path: &Path, set: &[(&str, &str)]) -> Result<Scenario, ReplayError> {
+    let toml = record.scenario_toml().ok_or_else(|| ReplayError::NoScenario(path.to_owned()))?;
+    let bad = |message: String| ReplayError::Scenario { path: path.to_owned(), message };
+    let file = ScenarioFile::from_toml(toml, &path.display().to_string()).map_err(|e| bad(e.to_string()))?;
+    let scenario = Scenario::validate(file).map_err(|e| bad(e.to_string()))?;
+    scenario.with_overrides(set).map_err(|e| ReplayError::Set(e.to_string()))
+}
+
+/// `DIR/record.mcap`, or the file itself if `dir` is one.
+pub fn record_path(dir: &Path) -> PathBuf {
+    if dir.is_file() {
+        dir.to_owned()
+    } else {
+        dir.join(RECORD_FILE)
+    }
+}
+
+/// Reads the record of `dir` and its scenario (with `set`).
+pub fn load(dir: &Path, set: &[(&str, &str)]) -> Result<(PathBuf, Record, Scenario), ReplayError> {
+    let path = record_path(dir);
+    let record = read_record(&path)?;
+    let scenario = scenario_of(&record, &path, set)?;
+    Ok((path, record, scenario))
+}
+
+/// One step of the walk: a recorded command and what the supervisor answered in its place.
+#[derive(Debug, Clone, Copy)]
+pub struct Step<'a> {
+    /// The recorded command.
+    pub recorded: &'a RecordedCommand,
+    /// The supervisor's answer: `None` where it would have sent nothing.
+    pub replayed: Option<CommandSample>,
+    /// Its place among the record's commands.
+    pub index: usize,
+}
+
+/// Walks the record as the controller did (see the module docs), calling `each` with every
+/// recorded command and the supervisor's answer to the same input. Returns the states no
+/// command answered, the controller starts, and the index of a command whose state is not in
+/// the record (the walk stops there).
+pub fn walk(
+    record: &Record,
+    scenario: &Scenario,
+    mut each: impl FnMut(Step<'_>),
+) -> (usize, usize, Option<usize>) {
+    let states = &record.states;
+    let mut supervisor: Option<Supervisor> = None;
+    let mut publisher = None;
+    let mut starts = 0;
+    let mut next = 0usize;
+    let mut answered = 0usize;
+    for (index, recorded) in record.commands.iter().enumerate() {
+        if publisher != Some(recorded.publisher) {
+            publisher = Some(recorded.publisher);
+            supervisor = None;
+        }
+        let sup = supervisor.get_or_insert_with(|| {
+            starts += 1;
+            Supervisor::new(scenario)
+        });
+        let c = &recorded.sample;
+        let replayed = if c.seq == NONE {
+            sup.on_silence()
+        } else {
+            // The state it answers: the next recorded one of its seq that had been published
+            // when the controller received it (a restarted driver repeats seqs).
+            let found = states[next..]
+                .iter()
+                .position(|s| s.sample.seq == c.seq && s.sample.t_publish_ns <= c.t_state_rx_ns);
+            let Some(offset) = found else {
+                return (states.len() - answered, starts, Some(index));
+            };
+            for older in &states[next..next + offset] {
+                sup.on_skipped(&older.sample);
+            }
+            let state = &states[next + offset].sample;
+            next += offset + 1;
+            answered += 1;
+            match sup.on_state(state) {
+                Reply::Send(cmd) => Some(cmd),
+                Reply::Nothing | Reply::Finish => None,
+            }
+        };
+        each(Step { recorded, replayed, index });
+    }
+    (states.len() - answered, starts, None)
+}
+
+/// The first field where `replayed` differs from `recorded` (bits), timestamps excepted.
+pub fn first_difference(
+    recorded: &RecordedCommand,
+    replayed: &CommandSample,
+) -> Option<(&'static str, String, String)> {
+    let replayed = RecordedCommand { sample: *replayed, publisher: recorded.publisher };
+    let (a, b) = (command_words(recorded), command_words(&replayed));
+    COMMAND_FIELDS.iter().zip(a.iter().zip(&b)).find_map(|(&(name, kind), (&x, &y))| {
+        (x != y && !COMMAND_FIELDS_NOT_COMPARED.contains(&name)).then(|| (name, kind.show(x), kind.show(y)))
+    })
+}
+
+/// Replays `record` on `scenario`'s controller and compares every command.
+pub fn replay(record: &Record, scenario: &Scenario) -> ReplayOutcome {
+    let mut out =
+        ReplayOutcome { states: record.states.len(), commands: record.commands.len(), ..Default::default() };
+    if let Some(why) = &record.truncated {
+        out.notes.push(format!("the record ends early ({why}): replayed up to its last whole chunk"));
+    }
+    if let Some(meta) = record.metadata.get(METADATA_RECORD) {
+        let dropped = |k: &str| meta.get(k).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+        let (s, c) = (dropped("dropped_states"), dropped("dropped_commands"));
+        if s + c > 0 {
+            out.notes
+                .push(format!("the monitor's writer dropped {s} states and {c} commands from the record"));
+        }
+    } else {
+        out.notes.push("no end-of-run metadata: the monitor did not finish the record (killed?)".to_owned());
+    }
+    let (unanswered, starts, missing) = walk(record, scenario, |step| {
+        out.compared += 1;
+        let diff = match &step.replayed {
+            Some(cmd) => first_difference(step.recorded, cmd),
+            None => Some((
+                "(the whole command)",
+                "sent".to_owned(),
+                "nothing: the supervisor would send none".to_owned(),
+            )),
+        };
+        if let Some((field, recorded, replayed)) = diff {
+            out.differing += 1;
+            if out.first.is_none() {
+                let seq = step.recorded.sample.seq;
+                out.first = Some(Difference {
+                    command_index: step.index,
+                    step: (seq != NONE).then_some(seq),
+                    field,
+                    recorded,
+                    replayed,
+                });
+            }
+        }
+    });
+    out.unanswered_states = unanswered;
+    out.controller_starts = starts;
+    if let Some(index) = missing {
+        let seq = record.commands[index].sample.seq;
+        out.first.get_or_insert(Difference {
+            command_index: index,
+            step: Some(seq),
+            field: "(its state)",
+            recorded: "a command".to_owned(),
+            replayed: "no recorded state to answer (the monitor lost it): cannot replay further".to_owned(),
+        });
+        out.differing += 1;
+    }
+    out
+}
+
+/// Exit status of a replay: 0 all equal, 1 a difference.
+pub fn exit_code(outcome: &ReplayOutcome) -> u8 {
+    u8::from(!outcome.passed())
+}
+
+/// Kind of a command field, for a what-if column or a message.
+pub fn command_field_kind(name: &str) -> Option<Kind> {
+    COMMAND_FIELDS.iter().find(|(n, _)| *n == name).map(|&(_, k)| k)
+}

@@ -150,6 +150,14 @@ enum Command {
     Replay {
         /// A run's output folder (or the record.mcap itself).
         dir: PathBuf,
+        /// What-if: set a scenario key, KEY=VALUE (repeatable, as `sim --set`), and compute the
+        /// commands that controller would have sent on the recorded states (open loop), beside
+        /// the recorded ones: whatif.csv and whatif.png. Compares nothing; exit 0.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Where the what-if files go (default: DIR).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// List the built-in scenarios.
     Scenarios,
@@ -310,12 +318,24 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Faults(args) => {
             servo_loop::faults::run(&args).map_err(|e| Failure::Runtime(e.to_string()))?;
         }
-        Command::Replay { dir } => {
+        Command::Replay { dir, set, out } => {
             use servo_loop::replay;
-            let (path, record, scenario) = replay::load(&dir, &[]).map_err(|e| match e.is_input() {
+            let failure = |e: replay::ReplayError| match e.is_input() {
                 true => Failure::Input(e.to_string()),
                 false => Failure::Runtime(e.to_string()),
-            })?;
+            };
+            let input = |e: ScenarioOverrideError| Failure::Input(format!("--set: {e}"));
+            let pairs =
+                set.iter().map(|s| parse_assignment(s)).collect::<Result<Vec<_>, _>>().map_err(input)?;
+            let (path, record, scenario) = replay::load(&dir, &pairs).map_err(failure)?;
+            if !pairs.is_empty() {
+                let w = replay::whatif::what_if(&record, &scenario);
+                let folder = out.unwrap_or_else(|| path.parent().map(PathBuf::from).unwrap_or_default());
+                let title = format!("{} what-if {}", scenario.name(), set.join(" "));
+                let (csv, png) = replay::whatif::write(&folder, &w, &title).map_err(failure)?;
+                print!("{}", replay::whatif::text(&w, &set, &csv, &png));
+                return Ok(());
+            }
             let outcome = replay::replay(&record, &scenario);
             print!("{}", outcome.text(&path, &scenario, record.info("mode").unwrap_or("?")));
             if !outcome.passed() {

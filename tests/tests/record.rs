@@ -212,3 +212,41 @@ fn replay_of_the_python_drivers_run_reproduces_every_command() {
     let text = assert_replays(&out, "the Python driver");
     assert!(text.contains("compared 5000 commands"), "{text}");
 }
+
+/// whatif.csv's rows, as numbers by column name.
+fn whatif_rows(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(str::to_owned).collect();
+    let rows = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    (header, rows)
+}
+
+#[test]
+fn a_what_if_replay_writes_another_controllers_commands_beside_the_recorded_ones() {
+    let dir = temp_dir("replay-whatif");
+    let out = run_loop(&dir, "lockstep", "lockstep", "0.5", &[]);
+    // The scenario's own λ: the what-if is the recorded run, to the bit.
+    let same = dir.join("same");
+    let same_s = same.to_str().unwrap();
+    let (code, text) = replay(&out, &["--set", "controller.lambda_per_s=10", "--out", same_s]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("open loop"), "says so: {text}");
+    assert!(text.contains("max |Δu| 0.000000 V"), "{text}");
+    let (header, rows) = whatif_rows(&same.join("whatif.csv"));
+    assert_eq!(rows.len(), 5_000);
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let (u_rec, u_what) = (col("u_recorded"), col("u_whatif"));
+    assert!(rows.iter().all(|r| r[u_rec].to_bits() == r[u_what].to_bits()));
+    // Another λ: other commands, written beside the recorded ones (default folder: DIR).
+    let (code, text) = replay(&out, &["--set", "controller.lambda_per_s=20"]);
+    assert_eq!(code, 0, "{text}");
+    let (_, rows) = whatif_rows(&out.join("whatif.csv"));
+    assert_eq!(rows.len(), 5_000);
+    assert!(rows.iter().filter(|r| r[u_rec] != r[u_what]).count() > 4_000, "λ = 20 answers otherwise");
+    assert!(std::fs::metadata(out.join("whatif.png")).unwrap().len() > 10_000);
+    // A bad key is refused by name, as `sim --set` refuses it.
+    let (code, text) = replay(&out, &["--set", "controller.lambda=20"]);
+    assert_eq!(code, 2, "{text}");
+    assert!(text.contains("lambda"), "{text}");
+}

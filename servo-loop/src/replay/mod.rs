@@ -10,6 +10,11 @@
 //! - a command of `seq` NONE is the controller's stale notice ([`Supervisor::on_silence`]);
 //! - a command from another iceoryx2 publisher than the one before is a restarted controller:
 //!   the replay starts a fresh [`Supervisor`] there, as the new process did.
+//!
+//! With `--set` ([`whatif`]) the same walk runs another scenario's controller on the recorded
+//! states — open loop — and writes what it would have sent beside what was sent.
+
+pub mod whatif;
 
 use common::config::{Scenario, ScenarioFile};
 use common::sample::{CommandSample, NONE};

@@ -35,6 +35,15 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * NS_PER_S + ts.tv_nsec as u64
 }
 
+/// CPU time this process has used so far, every thread's (ended ones too), in nanoseconds
+/// (`CLOCK_PROCESS_CPUTIME_ID`): what a process reports of its own cost.
+pub fn process_cpu_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec; the clock exists on every Linux since 2.6.
+    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    ts.tv_sec.max(0) as u64 * NS_PER_S + ts.tv_nsec.max(0) as u64
+}
+
 /// Sleeps until `CLOCK_MONOTONIC` reaches `deadline_ns` (returns at once if it has).
 ///
 /// `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`: an absolute deadline, so the time spent

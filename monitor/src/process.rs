@@ -351,6 +351,7 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
             Err(e) => eprintln!("monitor: {e}"),
         }
     }
+    report.monitor_cpu_s = Some(common::rt::process_cpu_ns() as f64 * 1e-9);
     write_report_files(&opts.out, &recorder, &report)?;
     Ok((recorder, report))
 }

@@ -475,6 +475,7 @@ impl Recorder {
             rt: Vec::new(),
             processes: BTreeMap::new(),
             record: None,
+            monitor_cpu_s: None,
         }
     }
 }

@@ -299,6 +299,20 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench(args) => {
             let exe = std::env::current_exe()
                 .map_err(|e| Failure::Runtime(format!("cannot find this executable: {e}")))?;
+            if args.record_cost {
+                use servo_loop::bench::record_cost;
+                let scenario = load(&args.scenario)?;
+                let duration = args.duration.unwrap_or(if args.quick { 3.0 } else { 10.0 });
+                if !(duration.is_finite() && duration > 0.0) {
+                    return Err(Failure::Input(format!("--duration = {duration} (must be finite and > 0)")));
+                }
+                let bin_dir = exe.parent().map(PathBuf::from).unwrap_or_default();
+                let cost = record_cost::measure(&bin_dir, &scenario, duration, &args.out)
+                    .map_err(|e| Failure::Runtime(e.to_string()))?;
+                print!("{}", record_cost::table(&cost));
+                println!("wrote {0}/record-cost.json, {0}/record-cost.txt", args.out.display());
+                return Ok(());
+            }
             let report = servo_loop::bench::main(&args, exe).map_err(|e| match e.is_input() {
                 true => Failure::Input(e.to_string()),
                 false => Failure::Runtime(e.to_string()),

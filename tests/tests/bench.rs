@@ -91,3 +91,30 @@ fn bench_quick_runs_end_to_end_with_every_row_idle_and_under_stress() {
     let tool = doc["stress"]["tool"].as_str().expect("the load is named");
     assert!(tool == "stress-ng" || tool == "built-in", "{tool}");
 }
+
+/// `bench --record-cost`: both monitors of the side-by-side run saw the loop, one recorded it; four alternated runs follow. No figure is asserted, only that each was measured.
+#[test]
+fn record_cost_measures_two_monitors_of_one_loop_and_four_alternated_runs() {
+    let dir = temp_dir("bench-record-cost");
+    let out = dir.join("out");
+    let args = ["bench", "--record-cost", "--duration", "0.5", "--out", out.to_str().unwrap()];
+    let (status, err) = run("servo-loop", &args, &dir, RUN_LIMIT);
+    assert!(status.success(), "{status}\n{err}");
+    let printed = std::fs::read_to_string(dir.join("servo-loop.out")).unwrap();
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("record-cost.json")).unwrap()).unwrap();
+    let [on, off] = [&v["side_by_side"][0], &v["side_by_side"][1]];
+    assert_eq!((on["record"].as_bool(), off["record"].as_bool()), (Some(true), Some(false)));
+    assert!(
+        on["steps"].as_u64().unwrap() > 0 && off["steps"].as_u64().unwrap() > 0,
+        "both saw the loop: {v}"
+    );
+    assert!(on["record_bytes"].as_u64().unwrap() > 100_000 && off["record_bytes"] == 0, "{v}");
+    assert!(on["cpu_s"].as_f64().unwrap() > 0.0 && off["cpu_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(v["cpu_ratio"].as_f64().unwrap().is_finite(), "{v}");
+    let alt: Vec<bool> =
+        v["alternated"].as_array().unwrap().iter().map(|r| r["record"].as_bool().unwrap()).collect();
+    assert_eq!(alt, [true, false, true, false]);
+    assert!(printed.contains("extra") && printed.contains("% of one core"), "{printed}");
+    assert!(out.join("side-by-side/record/record.mcap").is_file());
+}

@@ -58,6 +58,14 @@ pub enum RecordReadError {
         /// The library's word.
         source: mcap::McapError,
     },
+    /// Chunks compressed with what this build does not read (the monitor writes lz4).
+    #[error("{path}: its chunks are compressed with {format}; servo-loop reads lz4 or uncompressed records (the monitor writes lz4): rewrite it with one of those")]
+    Compression {
+        /// The path.
+        path: PathBuf,
+        /// The compression.
+        format: String,
+    },
     /// A message of ours that does not decode.
     #[error("{path}: message {index} on {topic} does not decode: {source}")]
     Decode {
@@ -95,6 +103,9 @@ pub fn read_record(path: &Path) -> Result<Record, RecordReadError> {
         let record = match record {
             Ok(r) => r,
             Err(e) if n == 0 => return Err(RecordReadError::NotMcap { path: path.to_owned(), source: e }),
+            Err(mcap::McapError::UnsupportedCompression(format)) => {
+                return Err(RecordReadError::Compression { path: path.to_owned(), format })
+            }
             Err(e) => {
                 out.truncated = Some(e.to_string());
                 break;

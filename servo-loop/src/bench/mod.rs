@@ -35,6 +35,7 @@ pub mod pingpong;
 mod plan;
 pub mod proc;
 mod ratios;
+pub mod record_cost;
 mod report;
 pub mod stats;
 pub mod stress;
@@ -94,6 +95,11 @@ pub struct BenchArgs {
     /// Length of each calibration loop and of the loop run, in seconds.
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Only what record.mcap costs: one realtime loop with a recording and a plain monitor
+    /// side by side (their CPU ratio), then four loops alternating a recording and a plain
+    /// monitor (the loop's misses and latencies with and without): DIR/record-cost.json, .txt.
+    #[arg(long)]
+    pub record_cost: bool,
 }
 
 /// Invalid `bench` arguments, or a bench that could not run.

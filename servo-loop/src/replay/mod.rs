@@ -102,7 +102,7 @@ pub struct ReplayOutcome {
 impl ReplayOutcome {
     /// Whether every recorded command was reproduced.
     pub const fn passed(&self) -> bool {
-        self.first.is_none() && self.differing == 0
+        self.first.is_none() && self.differing == 0 && self.compared > 0
     }
 
     /// The lines `servo-loop replay` prints.
@@ -123,6 +123,9 @@ impl ReplayOutcome {
             self.compared
         );
         match &self.first {
+            None if self.compared == 0 => {
+                let _ = writeln!(out, "  FAILED: the record holds no command: nothing was reproduced");
+            }
             None => {
                 let _ =
                     writeln!(out, "  0 differences: the controller's code reproduces every recorded command");
@@ -306,4 +309,81 @@ pub fn exit_code(outcome: &ReplayOutcome) -> u8 {
 /// Kind of a command field, for a what-if column or a message.
 pub fn command_field_kind(name: &str) -> Option<Kind> {
     COMMAND_FIELDS.iter().find(|(n, _)| *n == name).map(|&(_, k)| k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::sample::StateSample;
+    use monitor::record::RecordedState;
+
+    fn scenario() -> Scenario {
+        Scenario::builtin("paper-adaptive").expect("a built-in")
+    }
+
+    fn state(sc: &Scenario, seq: u64, theta: f64) -> RecordedState {
+        let sample = StateSample {
+            seq,
+            t_sim_s: sc.t_of_step(seq),
+            theta_rad: theta,
+            t_publish_ns: 1_000 * (seq + 1),
+            ..StateSample::zeroed()
+        };
+        RecordedState { sample, publisher: 1 }
+    }
+
+    fn sent(reply: Reply, publisher: u64, rx_ns: u64) -> RecordedCommand {
+        match reply {
+            Reply::Send(mut sample) => {
+                sample.t_state_rx_ns = rx_ns;
+                RecordedCommand { sample, publisher }
+            }
+            other => panic!("expected a command, got {other:?}"),
+        }
+    }
+
+    /// A record made by two controllers in turn: the first skips state 2, goes stale after 3;
+    /// the second (another publisher) starts afresh at 5. States 4 and 7 got no command.
+    fn record(sc: &Scenario) -> Record {
+        let states: Vec<RecordedState> = (0..8).map(|k| state(sc, k, 0.01 * k as f64)).collect();
+        let mut first = Supervisor::new(sc);
+        let mut commands = Vec::new();
+        for k in [0, 1, 3] {
+            if k == 3 {
+                first.on_skipped(&states[2].sample);
+            }
+            commands.push(sent(first.on_state(&states[k].sample), 7, 1_000 * (k as u64 + 1)));
+        }
+        let stale = first.on_silence().expect("a stale notice");
+        commands.push(RecordedCommand { sample: stale, publisher: 7 });
+        let mut second = Supervisor::new(sc);
+        for k in [5, 6] {
+            commands.push(sent(second.on_state(&states[k].sample), 8, 1_000 * (k as u64 + 1)));
+        }
+        Record { states, commands, ..Record::default() }
+    }
+
+    #[test]
+    fn skips_silence_and_a_restarted_controller_are_read_off_the_record() {
+        let sc = scenario();
+        let out = replay(&record(&sc), &sc);
+        assert!(out.passed(), "{out:?}");
+        assert_eq!((out.compared, out.unanswered_states, out.controller_starts), (6, 3, 2), "{out:?}");
+    }
+
+    #[test]
+    fn a_changed_bit_is_named_by_step_and_field_and_an_empty_record_fails() {
+        let sc = scenario();
+        let mut r = record(&sc);
+        r.commands[2].sample.j_hat = f64::from_bits(r.commands[2].sample.j_hat.to_bits() + 1);
+        let out = replay(&r, &sc);
+        let first = out.first.clone().expect("a difference");
+        assert_eq!((first.command_index, first.step, first.field), (2, Some(3), "j_hat"), "{out:?}");
+        assert_eq!(out.differing, 1);
+        // The same record, read as one controller throughout, is not the controller's either.
+        let mut one = record(&sc);
+        one.commands.iter_mut().for_each(|c| c.publisher = 7);
+        assert!(!replay(&one, &sc).passed());
+        assert!(!replay(&Record::default(), &sc).passed(), "nothing compared is no pass");
+    }
 }

@@ -91,6 +91,10 @@ enum Command {
         /// (docs/driver-contract.md).
         #[arg(long, value_name = "COMMAND")]
         driver: Option<String>,
+        /// `mcap`: DIR/record.mcap, every state and command at full rate, for Foxglove,
+        /// PlotJuggler and `servo-loop replay`; `none`: no record.
+        #[arg(long, value_enum, default_value = "mcap")]
+        record: monitor::record::RecordKind,
     },
     /// Sweep scenario keys over a grid, or run the paper controller's ablations, offline and in
     /// parallel: DIR/study.csv, DIR/study.md and a plot.
@@ -141,6 +145,21 @@ enum Command {
     },
     /// The fault-injection matrix (kills, stops, restarts, NaN states) many times, with figures.
     Faults(servo_loop::faults::FaultsArgs),
+    /// Replay DIR/record.mcap through the controller's own code and compare every command it
+    /// computes with the recorded one, bit for bit: exit 0 all equal, 1 a difference (the
+    /// first is named: step, field, both values), 2 no readable record.
+    Replay {
+        /// A run's output folder (or the record.mcap itself).
+        dir: PathBuf,
+        /// What-if: set a scenario key, KEY=VALUE (repeatable, as `sim --set`), and compute the
+        /// commands that controller would have sent on the recorded states (open loop), beside
+        /// the recorded ones: whatif.csv and whatif.png. Compares nothing; exit 0.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Where the what-if files go (default: DIR).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// List the built-in scenarios.
     Scenarios,
     /// Print a built-in scenario as TOML, to copy and edit.
@@ -215,7 +234,19 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 out.display()
             );
         }
-        Command::Run { scenario, set, mode, out, duration, axis, prefix, trace_every, live, driver } => {
+        Command::Run {
+            scenario,
+            set,
+            mode,
+            out,
+            duration,
+            axis,
+            prefix,
+            trace_every,
+            live,
+            driver,
+            record,
+        } => {
             let mut scenario = with_set(load(&scenario)?, &set)?;
             if let Some(d) = duration {
                 scenario =
@@ -238,6 +269,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 bin_dir,
                 live,
                 driver,
+                record,
             };
             launch(&opts).map_err(|e| match e {
                 LaunchError::NotATerminal | LaunchError::DriverCommand(_) => Failure::Input(e.to_string()),
@@ -268,6 +300,20 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench(args) => {
             let exe = std::env::current_exe()
                 .map_err(|e| Failure::Runtime(format!("cannot find this executable: {e}")))?;
+            if args.record_cost {
+                use servo_loop::bench::record_cost;
+                let scenario = load(&args.scenario)?;
+                let duration = args.duration.unwrap_or(if args.quick { 3.0 } else { 10.0 });
+                if !(duration.is_finite() && duration > 0.0) {
+                    return Err(Failure::Input(format!("--duration = {duration} (must be finite and > 0)")));
+                }
+                let bin_dir = exe.parent().map(PathBuf::from).unwrap_or_default();
+                let cost = record_cost::measure(&bin_dir, &scenario, duration, &args.out)
+                    .map_err(|e| Failure::Runtime(e.to_string()))?;
+                print!("{}", record_cost::table(&cost));
+                println!("wrote {0}/record-cost.json, {0}/record-cost.txt", args.out.display());
+                return Ok(());
+            }
             let report = servo_loop::bench::main(&args, exe).map_err(|e| match e.is_input() {
                 true => Failure::Input(e.to_string()),
                 false => Failure::Runtime(e.to_string()),
@@ -286,6 +332,33 @@ fn run(cli: Cli) -> Result<(), Failure> {
         }
         Command::Faults(args) => {
             servo_loop::faults::run(&args).map_err(|e| Failure::Runtime(e.to_string()))?;
+        }
+        Command::Replay { dir, set, out } => {
+            use servo_loop::replay;
+            let failure = |e: replay::ReplayError| match e.is_input() {
+                true => Failure::Input(e.to_string()),
+                false => Failure::Runtime(e.to_string()),
+            };
+            let input = |e: ScenarioOverrideError| Failure::Input(format!("--set: {e}"));
+            let pairs =
+                set.iter().map(|s| parse_assignment(s)).collect::<Result<Vec<_>, _>>().map_err(input)?;
+            let (path, record, scenario) = replay::load(&dir, &pairs).map_err(failure)?;
+            if !pairs.is_empty() {
+                let w = replay::whatif::what_if(&record, &scenario);
+                let folder = out.unwrap_or_else(|| path.parent().map(PathBuf::from).unwrap_or_default());
+                let title = format!("{} what-if {}", scenario.name(), set.join(" "));
+                let (csv, png) = replay::whatif::write(&folder, &w, &title).map_err(failure)?;
+                print!("{}", replay::whatif::text(&w, &set, &csv, &png));
+                return Ok(());
+            }
+            let outcome = replay::replay(&record, &scenario);
+            print!("{}", outcome.text(&path, &scenario, record.info("mode").unwrap_or("?")));
+            if !outcome.passed() {
+                return Err(Failure::Runtime(format!(
+                    "replay: {} of {} recorded commands not reproduced",
+                    outcome.differing, outcome.commands
+                )));
+            }
         }
         Command::Scenarios => {
             for name in BUILTIN_NAMES {

@@ -643,8 +643,10 @@ def make_state(seq: int, t_sim_s: float, m) -> StateSample:
     """The state of a measurement from ServoPlant.read (common/src/driver.rs, Measurement::state)."""
     theta, omega, encoder, theta_true, omega_true, u, torque, cmd_seq = m
     # An emulator knows the plant's exact state: the record's tracking error is of it. A real
-    # drive leaves theta_true_rad, omega_true_rad_s at 0 and never sets TRUE_STATE.
-    flags = TRUE_STATE
+    # drive gives None for it: theta_true_rad, omega_true_rad_s stay 0 and TRUE_STATE clear.
+    flags = 0 if theta_true is None else TRUE_STATE
+    if theta_true is None:
+        theta_true, omega_true = 0.0, 0.0
     if omega is None:
         omega, flags = 0.0, flags | VELOCITY_NOT_MEASURED
     state = StateSample(

@@ -87,7 +87,9 @@ impl Measurement {
 /// A plant, emulated or real, driven by [`run_driver`].
 pub trait Driver {
     /// Reads the sensors at the start of period `seq`, sim time `t_sim_s = seq·dt`. An emulator
-    /// advances its physics up to here first, with the voltage it was last given.
+    /// advances its physics up to here first, with the voltage it was last given. A second read
+    /// of the same `seq` returns the same reading, with the output as it is now (the kit reads
+    /// again after its watchdog cut the output, and at the end of the run).
     fn read(&mut self, seq: u64, t_sim_s: f64) -> Measurement;
     /// Puts out `u_v` from now on; `since_read_s` is the time since this period's `read` (0 in
     /// lockstep). `cmd_seq` is the command's `seq`, [`NONE`] for the safe zero.

@@ -20,11 +20,14 @@ pub enum StateFault {
 /// Checks a state against the contract and `[limits]`; `None` means the law may see it.
 #[inline]
 pub fn check_state(s: &StateSample, last_seq: Option<u64>, limits: &LimitsConfig) -> Option<StateFault> {
+    // A position-only drive's `omega_rad_s` means nothing (the contract asks for 0.0): not
+    // judged, and never used.
+    let omega = s.measured_omega().unwrap_or(0.0);
     if s.layout_version != LAYOUT_VERSION {
         Some(StateFault::Layout)
-    } else if !(s.theta_rad.is_finite() && s.omega_rad_s.is_finite() && s.t_sim_s.is_finite()) {
+    } else if !(s.theta_rad.is_finite() && omega.is_finite() && s.t_sim_s.is_finite()) {
         Some(StateFault::NonFinite)
-    } else if s.theta_rad.abs() > limits.theta_max_rad || s.omega_rad_s.abs() > limits.omega_max_rad_s {
+    } else if s.theta_rad.abs() > limits.theta_max_rad || omega.abs() > limits.omega_max_rad_s {
         Some(StateFault::OutOfRange)
     } else if last_seq.is_some_and(|last| s.seq <= last) {
         Some(StateFault::SeqNotIncreasing)
@@ -54,6 +57,13 @@ mod tests {
         let inf = StateSample { omega_rad_s: f64::NEG_INFINITY, ..good };
         assert_eq!(check_state(&inf, None, &lim), Some(StateFault::NonFinite));
         let far = StateSample { theta_rad: 1e9, ..good };
+        let position_only =
+            StateSample { omega_rad_s: f64::NAN, flags: crate::sample::Flags::VELOCITY_NOT_MEASURED, ..good };
+        assert_eq!(
+            check_state(&position_only, None, &lim),
+            None,
+            "a position-only drive's speed is not judged"
+        );
         assert_eq!(check_state(&far, None, &lim), Some(StateFault::OutOfRange));
         let old = StateSample { layout_version: LAYOUT_VERSION + 1, ..good };
         assert_eq!(check_state(&old, None, &lim), Some(StateFault::Layout));

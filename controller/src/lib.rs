@@ -46,6 +46,20 @@ pub fn respond<L: ControlLaw>(
     adapt: bool,
 ) -> CommandSample {
     let estimate = observer.update(state, &law.estimates());
+    respond_to(law, observer, trajectory, state, &estimate, adapt)
+}
+
+/// [`respond`] on an estimate the caller already made of `state` (the supervisor decides
+/// whether the law may adapt on what the law will see, not on the raw measurement).
+#[inline]
+pub fn respond_to<L: ControlLaw>(
+    law: &mut L,
+    observer: &mut Observer,
+    trajectory: &Trajectory,
+    state: &StateSample,
+    estimate: &Estimate,
+    adapt: bool,
+) -> CommandSample {
     let input = LawInput {
         theta_rad: estimate.theta_rad,
         omega_rad_s: estimate.omega_rad_s,

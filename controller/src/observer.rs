@@ -30,10 +30,16 @@ pub struct Estimate {
     pub disturbance_v: f64,
 }
 
-/// Entries of the input history: the compensated delay plus the periods a late or skipped
-/// state may leave between two updates. A longer gap starts the filter again from the
-/// measurement (the driver restarted, or it was silent that long).
+/// Entries of the input history: the compensated delay plus as many periods again (older
+/// entries are the held command, by [`Kalman::hold_inputs_until`]).
 const HISTORY: usize = 2 * MAX_OBSERVER_DELAY_PERIODS as usize;
+
+/// A gap between two states longer than this (10⁵ periods, 10 s at the paper's dt) starts the
+/// filter again from the measurement; a shorter one is predicted across with the held command.
+const MAX_GAP_PERIODS: u64 = 100_000;
+
+/// The longest step the filter predicts a gap in (periods): short against J/B ≈ 0.9 s.
+const GAP_STEP_PERIODS: u64 = 64;
 
 /// The observer of `[observer]`. See the module docs.
 #[derive(Debug, Clone)]
@@ -167,18 +173,19 @@ impl Kalman {
         if let Some(last) = self.last_input {
             let held = self.inputs[last as usize % HISTORY];
             // More than the history back is never looked at again.
-            for k in (last + 1).max(seq.saturating_sub(HISTORY as u64))..seq {
+            for k in last.saturating_add(1).max(seq.saturating_sub(HISTORY as u64))..seq {
                 self.inputs[k as usize % HISTORY] = held;
             }
         }
     }
 
-    /// The transition matrix and input vector of one period with this Ĵ, B̂ (a constant
-    /// acceleration over the period; the period is four orders of magnitude below J/B).
-    fn model(&self, estimates: &Estimates) -> (Matrix3<f64>, Vector3<f64>) {
+    /// The transition matrix, input vector and process noise of `periods` periods with this
+    /// Ĵ, B̂ (a constant acceleration over them: one period is four orders of magnitude below
+    /// J/B, and a long gap is taken in steps of at most [`GAP_STEP_PERIODS`]).
+    fn model(&self, estimates: &Estimates, periods: u64) -> (Matrix3<f64>, Vector3<f64>, Matrix3<f64>) {
         let j = if estimates.j_hat > 0.0 { estimates.j_hat } else { self.j_fallback };
         let b = if estimates.j_hat > 0.0 { estimates.b_hat } else { self.b_fallback };
-        let dt = self.dt_s;
+        let dt = self.dt_s * periods as f64;
         let h2 = 0.5 * dt * dt;
         #[rustfmt::skip]
         let f = Matrix3::new(
@@ -186,7 +193,15 @@ impl Kalman {
             0.0, 1.0 - dt * b / j, dt / j,
             0.0, 0.0, 1.0,
         );
-        (f, Vector3::new(h2 / j, dt / j, 0.0))
+        // Continuous white acceleration and a random-walk d, integrated over dt.
+        let qa = self.q_accel;
+        #[rustfmt::skip]
+        let q = Matrix3::new(
+            qa * dt * dt * dt / 3.0, qa * dt * dt / 2.0, 0.0,
+            qa * dt * dt / 2.0, qa * dt, 0.0,
+            0.0, 0.0, self.q_disturbance * dt,
+        );
+        (f, Vector3::new(h2 / j, dt / j, 0.0), q)
     }
 
     fn r_of(&self, state: &StateSample) -> f64 {
@@ -215,25 +230,35 @@ impl Kalman {
         let r = self.r_of(state);
         let gap = self.last_seq.map(|last| state.seq.saturating_sub(last));
         match gap {
-            Some(g) if (1..=MAX_OBSERVER_DELAY_PERIODS as u64).contains(&g) => {}
+            // A stall of the loop: the plant went on under the held command, and so does the
+            // filter (its speed and d̂ are still the best guess; P grows with the gap).
+            Some(g) if (1..=MAX_GAP_PERIODS).contains(&g) => {}
+            // The first state, a driver that started again (seq not increasing), or a silence
+            // so long the estimate means nothing: from the measurement.
             _ => {
                 self.start(state, r);
                 return self.predicted(state.seq, estimates);
             }
         }
-        let (f, g_u) = self.model(estimates);
-        let dt = self.dt_s;
-        #[rustfmt::skip]
-        let q = Matrix3::new(
-            self.q_accel * dt * dt * dt / 3.0, self.q_accel * dt * dt / 2.0, 0.0,
-            self.q_accel * dt * dt / 2.0, self.q_accel * dt, 0.0,
-            0.0, 0.0, self.q_disturbance * dt,
-        );
         // The measurement is of step seq − delay; the filter was at last_seq − delay.
         let last = self.last_seq.unwrap_or(state.seq) as i64;
-        let delay = self.delay as i64;
+        let (from, to) = (last - self.delay as i64, state.seq as i64 - self.delay as i64);
+        // The last command sent, held by the driver through a gap longer than the history.
+        let held = self.last_input.map_or(0.0, |k| self.inputs[k as usize % HISTORY]);
         self.hold_inputs_until(state.seq);
-        for k in last - delay..state.seq as i64 - delay {
+        // Steps older than the history (a long stall): the held command, in steps of at most
+        // GAP_STEP_PERIODS; then period by period with each period's own input.
+        let exact_from = from.max(state.seq as i64 - HISTORY as i64);
+        let mut rest = (exact_from - from).max(0) as u64;
+        while rest > 0 {
+            let n = rest.min(GAP_STEP_PERIODS);
+            let (f, g_u, q) = self.model(estimates, n);
+            self.x = f * self.x + g_u * held;
+            self.p = f * self.p * f.transpose() + q;
+            rest -= n;
+        }
+        let (f, g_u, q) = self.model(estimates, 1);
+        for k in exact_from..to {
             self.x = f * self.x + g_u * self.input(k);
             self.p = f * self.p * f.transpose() + q;
         }
@@ -252,7 +277,7 @@ impl Kalman {
     fn predicted(&self, seq: u64, estimates: &Estimates) -> Estimate {
         let mut x = self.x;
         if self.delay > 0 {
-            let (f, g_u) = self.model(estimates);
+            let (f, g_u, _) = self.model(estimates, 1);
             for k in seq as i64 - self.delay as i64..seq as i64 {
                 x = f * x + g_u * self.input(k);
             }
@@ -385,25 +410,53 @@ mod tests {
             (Observer::new(&config, sc.controller(), DT), Observer::new(&config, sc.controller(), DT));
         let state = |k: u64| StateSample { seq: k, ..quantised(1e-3 * k as f64, 16384) };
         let mut last = (None, None);
-        for k in 0..40u64 {
-            let w = if k == 20 { 0.0 } else { 0.5 };
+        for k in 0..300u64 {
             // Neither sees states 10..13 (a controller that fell behind); `told` is given the
-            // command the driver held over them, `skipping` must hold it itself. Step 20 was a
-            // safe answer (zero volts) for both.
+            // command the driver held over them, `skipping` must hold it itself.
             if (10..13).contains(&k) {
                 told.on_output(k, 0.5);
                 continue;
             }
             last.0 = Some(skipping.update(&state(k), &model));
-            skipping.on_output(k, w);
+            skipping.on_output(k, 0.5);
             last.1 = Some(told.update(&state(k), &model));
-            told.on_output(k, w);
+            told.on_output(k, 0.5);
         }
-        let (a, b) = (last.0.expect("estimated"), last.1.expect("estimated"));
-        assert!(
-            (a.theta_rad - b.theta_rad).abs() < 1e-6 && (a.omega_rad_s - b.omega_rad_s).abs() < 0.05,
-            "{a:?} vs {b:?}"
-        );
+        assert_eq!(last.0.expect("estimated"), last.1.expect("estimated"));
+        // An invalid state answered with zero volts: no update, and the zero is what the model
+        // is driven by over its step, not overwritten by the held command at the next update.
+        skipping.on_output(300, 0.0);
+        let _ = skipping.update(&state(301), &model);
+        assert_eq!(skipping.kalman.inputs[300 % HISTORY], 0.0);
+        assert_eq!(skipping.kalman.inputs[299 % HISTORY], 0.5);
+    }
+
+    #[test]
+    fn a_long_stall_keeps_the_speed_and_disturbance_and_a_restart_starts_again() {
+        // A motor coasting at 6 rad/s against an unmodelled 0.3 V, position only; then 500
+        // states missing (a 50 ms stall of the loop), then a driver that starts again at 0.
+        let (j, b) = (7.876e-3, 8.666e-3);
+        let model = Estimates { j_hat: j, b_hat: b, ..Default::default() };
+        let mut obs = observer(ObserverKind::Kalman);
+        let (mut theta, mut omega) = (0.0f64, 6.0f64);
+        let w = b * 6.0 - 0.3; // holds 6 rad/s with the 0.3 V
+        let mut before = None;
+        for k in 0..25_000u64 {
+            if !(20_000..20_500).contains(&k) {
+                let est = obs.update(&StateSample { seq: k, ..quantised(theta, 16384) }, &model);
+                obs.on_output(k, w);
+                before = before.or((k == 20_500).then_some(est));
+            }
+            let a = (w + 0.3 - b * omega) / j;
+            theta += omega * DT + 0.5 * a * DT * DT;
+            omega += a * DT;
+        }
+        let after = before.expect("estimated after the stall");
+        assert!((after.omega_rad_s - 6.0).abs() < 0.05, "θ̇̂ {} after the stall", after.omega_rad_s);
+        assert!((after.disturbance_v - 0.3).abs() < 0.03, "d̂ {} after the stall", after.disturbance_v);
+        let restarted = obs.update(&StateSample { seq: 0, ..quantised(0.5, 16384) }, &model);
+        assert_eq!((restarted.omega_rad_s, restarted.disturbance_v), (0.0, 0.0), "a restart starts afresh");
+        assert!(obs.kalman.inputs.iter().all(|&u| u == 0.0), "and forgets the old run's commands");
     }
 
     #[test]

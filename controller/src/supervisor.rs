@@ -7,7 +7,7 @@
 //! commands, bit for bit.
 
 use crate::recovery::Recovery;
-use crate::{diverged, respond, ControlLaw, Law, Observer};
+use crate::{diverged, respond_to, ControlLaw, Law, Observer};
 use common::config::Scenario;
 use common::gate::{StateGate, StateVerdict};
 use common::sample::{CommandSample, Flags, StateSample, NONE};
@@ -94,8 +94,13 @@ impl<L: ControlLaw> Supervisor<L> {
             StateVerdict::Answer => {}
         }
         self.counters.answered += 1;
-        let adapt = self.recovery.adapt(&self.trajectory, state);
-        let mut cmd = respond(&mut self.law, &mut self.observer, &self.trajectory, state, adapt);
+        let estimate = self.observer.update(state, &self.law.estimates());
+        // Whether to learn again is judged on what the law sees (a position-only drive's
+        // `omega_rad_s` means nothing, a differenced one jumps by whole counts per period).
+        let seen = StateSample { theta_rad: estimate.theta_rad, omega_rad_s: estimate.omega_rad_s, ..*state };
+        let adapt = self.recovery.adapt(&self.trajectory, &seen);
+        let mut cmd =
+            respond_to(&mut self.law, &mut self.observer, &self.trajectory, state, &estimate, adapt);
         if diverged(cmd.u_v, &self.law.estimates()) {
             // Neither send nor keep what a diverged law computed: zero volts for this state,
             // and the estimates start over — frozen until the error is back where the law is
@@ -161,6 +166,7 @@ pub const fn safe_command(seq: u64, t_sim_s: f64, why: Flags) -> CommandSample {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::respond;
 
     fn scenario() -> Scenario {
         Scenario::builtin("paper-adaptive").expect("a built-in")

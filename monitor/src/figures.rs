@@ -83,15 +83,19 @@ pub fn sensing(
     }
     speed.push(Series { label: "θ̇ the law used", points: &estimate, color: Color::Blue });
     speed.push(Series { label: "θ̇ true", points: &truth, color: Color::Red });
-    let error = points(rows, |r| (r.omega_hat_rad_s - r.omega_rad_s).abs());
+    // Zero errors (the exact speed, at rows the law saw it) have no place on a log axis.
+    let error: Vec<(f64, f64)> = points(rows, |r| (r.omega_hat_rad_s - r.omega_rad_s).abs())
+        .into_iter()
+        .filter(|&(_, e)| e.is_finite() && e > 0.0)
+        .collect();
     let error = [Series { label: "|θ̇ used − θ̇ true|", points: &error, color: Color::Blue }];
     let zoom_title = format!("{title}: speed, t = {from_s} … {} s", from_s + window_s);
     let error_title = format!("{title}: error of the speed the law used");
-    let charts = [
-        chart(&zoom_title, "θ̇ (rad/s)", &speed),
-        Chart { y_scale: Scale::Log10, ..chart(&error_title, "rad/s", &error) },
-    ];
-    write_png(path, WIDTH, 2 * HEIGHT, &charts)
+    let mut charts = vec![chart(&zoom_title, "θ̇ (rad/s)", &speed)];
+    if !error[0].points.is_empty() {
+        charts.push(Chart { y_scale: Scale::Log10, ..chart(&error_title, "rad/s", &error) });
+    }
+    write_png(path, WIDTH, charts.len() as u32 * HEIGHT, &charts)
 }
 
 /// The applied u against time.

@@ -282,7 +282,7 @@ impl Recorder {
         let theta_d = self.trajectory.at(s.t_sim_s).theta_rad;
         // The tracking error is the plant's, not the sensor's: where an emulator gives the
         // true state the figures are of it, and the measurement's own error is apart.
-        let (theta, omega) = s.true_state().unwrap_or((s.theta_rad, s.omega_rad_s));
+        let (theta, omega) = s.true_state().unwrap_or((s.theta_rad, s.measured_omega().unwrap_or(f64::NAN)));
         let measured_omega = s.measured_omega();
         self.counts_per_rev = s.counts_per_rev;
         self.velocity_measured = measured_omega.is_some();
@@ -296,7 +296,10 @@ impl Recorder {
             st.late_rows += 1;
             st.max_abs_e_late = nan_max(st.max_abs_e_late, abs_e);
             st.sum_e2_late += e * e;
-            if s.true_state().is_some() {
+            // Only a command of the law that answers this very state says what the law used
+            // for it (an unanswered state's row carries the command the driver held; a safe
+            // answer was not the law's).
+            if s.true_state().is_some() && c.seq == s.seq && !c.flags.contains(Flags::SAFE_OUTPUT) {
                 self.true_state_seen = true;
                 let se = &mut st.sensing;
                 se.rows += 1;

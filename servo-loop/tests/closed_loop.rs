@@ -114,8 +114,8 @@ fn the_kalman_observer_makes_the_paper_law_survive_a_real_encoder() {
     assert!(observer <= 1e-3, "encoder-16k-observer late max |e| = {observer}");
     assert!(bare / observer > 100.0, "{bare} without the observer, {observer} with");
     assert!(pd / observer > 300.0, "PD {pd}, {observer} with the observer");
-    // The quantisation floor: nothing reported through the encoder is below half a count of
-    // error for long, and the record's error is the plant's, not the measurement's.
+    // The measurement is within a count of the truth (a floored count), and the record's
+    // error is the plant's, not the measurement's.
     let (rec, report) = run("encoder-16k-observer");
     let sensing = report.sensing.expect("the emulator gives the true state");
     let count_rad = std::f64::consts::TAU / 16384.0;

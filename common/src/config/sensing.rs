@@ -15,7 +15,7 @@ pub const MAX_OBSERVER_DELAY_PERIODS: u32 = 64;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum VelocitySource {
-    /// The plant's exact θ̇ (with noise and delay as configured, never quantised).
+    /// The plant's exact θ̇ (delayed as configured; the noise and the counts are θ's only).
     Exact,
     /// Backward difference of the reported position over the period, as most drives do.
     Difference,

@@ -111,6 +111,36 @@ pub fn report(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("report.json is JSON")
 }
 
+/// A file of the repository, from its root.
+pub fn repo(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+}
+
+/// The Python of the venv with `pip install -r python/requirements.txt` (iceoryx2, mcap), or
+/// `None`: the test is skipped, and says so on stderr. Under CI a missing venv is a failure.
+pub fn python() -> Option<String> {
+    match std::env::var("SERVO_PYTHON") {
+        Ok(p) if !p.is_empty() => Some(p),
+        _ if std::env::var_os("CI").is_some() => {
+            panic!("CI is set but SERVO_PYTHON is not: .ci/run must install python/requirements.txt")
+        }
+        _ => {
+            // Straight to stderr, past the test harness's capture, so the skip is seen.
+            use std::io::Write as _;
+            let _ = writeln!(
+                std::io::stderr(),
+                "skipped: SERVO_PYTHON is not set (a python with `pip install -r python/requirements.txt`)"
+            );
+            None
+        }
+    }
+}
+
+/// The Python driver's command line, as one string for `--driver`.
+pub fn python_driver(python: &str) -> String {
+    format!("{python} {}", repo("python/servo_driver.py").display())
+}
+
 /// The generous deadline of one multi-process run on a loaded 2-core machine.
 pub const RUN_LIMIT: Duration = Duration::from_secs(120);
 

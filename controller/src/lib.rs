@@ -12,7 +12,7 @@
 //!
 //! let scenario = Scenario::builtin("paper-adaptive")?;
 //! let mut law = Law::new(scenario.controller(), scenario.dt_s());
-//! let mut observer = Observer::new(scenario.observer(), scenario.controller(), scenario.dt_s());
+//! let mut observer = Observer::of(&scenario);
 //! let state = StateSample::zeroed(); // θ = 0 at t = 0, θd = 2
 //! let cmd = respond(&mut law, &mut observer, scenario.reference(), &state, true);
 //! assert_eq!(cmd.e_rad, 2.0);

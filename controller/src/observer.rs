@@ -15,7 +15,7 @@
 //! filtering at the measurement's time and predicting forward through the commands sent since.
 
 use crate::Estimates;
-use common::config::{ControllerConfig, ObserverConfig, ObserverKind, MAX_OBSERVER_DELAY_PERIODS};
+use common::config::{ControllerConfig, ObserverConfig, ObserverKind, Scenario, MAX_OBSERVER_DELAY_PERIODS};
 use common::sample::StateSample;
 use nalgebra::{Matrix3, Vector3};
 
@@ -64,6 +64,11 @@ impl Observer {
             lowpass_rad_s: 0.0,
             kalman: Kalman::new(config, controller, dt_s),
         }
+    }
+
+    /// The observer of a scenario's `[observer]`, for its law and period.
+    pub fn of(scenario: &Scenario) -> Self {
+        Self::new(scenario.observer(), scenario.controller(), scenario.dt_s())
     }
 
     /// The estimate for `state` (valid, newer than the last one), with the law's current
@@ -289,7 +294,6 @@ impl Kalman {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::config::Scenario;
     use common::sample::Flags;
 
     const DT: f64 = 1e-4;

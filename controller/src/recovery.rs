@@ -7,8 +7,8 @@
 //! Only the controller process uses it, and only after a reset: the paper's law is otherwise
 //! stepped as written, and the offline runner never resets (a divergence is a result there).
 
+use crate::Estimate;
 use common::config::{ControllerConfig, LawKind};
-use common::sample::StateSample;
 use common::trajectory::Trajectory;
 
 /// See the module docs.
@@ -34,14 +34,16 @@ impl Recovery {
         self.frozen = true;
     }
 
-    /// Whether the law may adapt on `state`. No allocation, no syscall.
+    /// Whether the law may adapt at sim time `t_sim_s` on `seen`, the state as the law sees it
+    /// (the observer's estimate: a position-only drive's raw θ̇ means nothing, a differenced
+    /// one jumps by whole counts). No allocation, no syscall.
     #[inline]
-    pub fn adapt(&mut self, trajectory: &Trajectory, state: &StateSample) -> bool {
+    pub fn adapt(&mut self, trajectory: &Trajectory, t_sim_s: f64, seen: &Estimate) -> bool {
         if !self.frozen {
             return true;
         }
-        let r = trajectory.at(state.t_sim_s);
-        let s = (r.omega_rad_s - state.omega_rad_s) + self.lambda_per_s * (r.theta_rad - state.theta_rad);
+        let r = trajectory.at(t_sim_s);
+        let s = (r.omega_rad_s - seen.omega_rad_s) + self.lambda_per_s * (r.theta_rad - seen.theta_rad);
         // |s_Δ| = |s − Φ·sat(s/Φ)| = max(|s| − Φ, 0); with a margin of 2, not at the edge.
         let s_delta = (s.abs() - self.phi_rad_s).max(0.0);
         if self.limit_rad_s.is_none_or(|limit| s_delta < 0.5 * limit) {
@@ -60,6 +62,13 @@ impl Recovery {
 mod tests {
     use super::*;
     use common::config::Scenario;
+    use common::sample::StateSample;
+
+    /// [`Recovery::adapt`] on a state the law sees as it is.
+    fn adapt_on(rec: &mut Recovery, trajectory: &Trajectory, s: &StateSample) -> bool {
+        let seen = Estimate { theta_rad: s.theta_rad, omega_rad_s: s.omega_rad_s, disturbance_v: 0.0 };
+        rec.adapt(trajectory, s.t_sim_s, &seen)
+    }
 
     fn state_off_by(scenario: &Scenario, t: f64, off_rad: f64) -> StateSample {
         let r = scenario.reference().at(t);
@@ -78,14 +87,17 @@ mod tests {
         // Γ = 10, k = 50, dt = 1e-4: the limit is 40 rad/s, resumed below 20.
         assert!(rec.limit_rad_s.is_some_and(|l| (l - 40.0).abs() < 1e-9), "{:?}", rec.limit_rad_s);
         let traj = scenario.reference();
-        assert!(rec.adapt(traj, &state_off_by(&scenario, 0.1, 6.0)), "no reset, no freeze");
+        assert!(adapt_on(&mut rec, traj, &state_off_by(&scenario, 0.1, 6.0)), "no reset, no freeze");
         rec.on_reset();
         // λ = 10: 6 rad off is s = 60, 2.5 rad off is s = 25 (inside 40, not inside 20).
-        assert!(!rec.adapt(traj, &state_off_by(&scenario, 0.2, 6.0)));
-        assert!(!rec.adapt(traj, &state_off_by(&scenario, 0.3, 2.5)));
+        assert!(!adapt_on(&mut rec, traj, &state_off_by(&scenario, 0.2, 6.0)));
+        assert!(!adapt_on(&mut rec, traj, &state_off_by(&scenario, 0.3, 2.5)));
         assert!(rec.is_frozen());
-        assert!(rec.adapt(traj, &state_off_by(&scenario, 0.4, 1.0)), "s = 10: adapt again");
-        assert!(rec.adapt(traj, &state_off_by(&scenario, 0.5, 6.0)), "and stays so until the next reset");
+        assert!(adapt_on(&mut rec, traj, &state_off_by(&scenario, 0.4, 1.0)), "s = 10: adapt again");
+        assert!(
+            adapt_on(&mut rec, traj, &state_off_by(&scenario, 0.5, 6.0)),
+            "and stays so until the next reset"
+        );
     }
 
     #[test]
@@ -94,6 +106,6 @@ mod tests {
         let mut rec = Recovery::new(scenario.controller(), scenario.dt_s());
         assert_eq!(rec.limit_rad_s, None);
         rec.on_reset();
-        assert!(rec.adapt(scenario.reference(), &state_off_by(&scenario, 0.1, 6.0)));
+        assert!(adapt_on(&mut rec, scenario.reference(), &state_off_by(&scenario, 0.1, 6.0)));
     }
 }

@@ -66,7 +66,7 @@ impl<L: ControlLaw> Supervisor<L> {
         Self {
             gate: StateGate::new(*scenario.limits()),
             law,
-            observer: Observer::new(scenario.observer(), scenario.controller(), scenario.dt_s()),
+            observer: Observer::of(scenario),
             recovery: Recovery::new(scenario.controller(), scenario.dt_s()),
             trajectory: *scenario.reference(),
             counters: ControllerCounters::default(),
@@ -95,10 +95,7 @@ impl<L: ControlLaw> Supervisor<L> {
         }
         self.counters.answered += 1;
         let estimate = self.observer.update(state, &self.law.estimates());
-        // Whether to learn again is judged on what the law sees (a position-only drive's
-        // `omega_rad_s` means nothing, a differenced one jumps by whole counts per period).
-        let seen = StateSample { theta_rad: estimate.theta_rad, omega_rad_s: estimate.omega_rad_s, ..*state };
-        let adapt = self.recovery.adapt(&self.trajectory, &seen);
+        let adapt = self.recovery.adapt(&self.trajectory, state.t_sim_s, &estimate);
         let mut cmd =
             respond_to(&mut self.law, &mut self.observer, &self.trajectory, state, &estimate, adapt);
         if diverged(cmd.u_v, &self.law.estimates()) {
@@ -188,7 +185,7 @@ mod tests {
         let sc = scenario();
         let mut sup = Supervisor::new(&sc);
         let mut law = Law::new(sc.controller(), sc.dt_s());
-        let mut observer = Observer::new(sc.observer(), sc.controller(), sc.dt_s());
+        let mut observer = Observer::of(&sc);
         let s = state_at(&sc, 0);
         let want = respond(&mut law, &mut observer, sc.reference(), &s, true);
         assert_eq!(sent(sup.on_state(&s)), want);

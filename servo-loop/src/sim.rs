@@ -61,7 +61,7 @@ impl<L: ControlLaw> OfflineLoop<L> {
             scenario: scenario.clone(),
             plant: Emulator::new(scenario),
             law,
-            observer: observer_of(scenario),
+            observer: Observer::of(scenario),
             recorder: Recorder::new(scenario, trace_every),
         }
     }
@@ -99,11 +99,6 @@ impl<L: ControlLaw> OfflineLoop<L> {
     pub fn into_recorder(self) -> Recorder {
         self.recorder
     }
-}
-
-/// The scenario's `[observer]`, for its law.
-fn observer_of(scenario: &Scenario) -> Observer {
-    Observer::new(scenario.observer(), scenario.controller(), scenario.dt_s())
 }
 
 /// Why a scenario's delay could not be set up: its `latency.hlog` could not be used.
@@ -266,7 +261,7 @@ impl<L: ControlLaw> DelayedLoop<L> {
             scenario: scenario.clone(),
             driver: EmulatedDriver::new(scenario),
             law,
-            observer: observer_of(scenario),
+            observer: Observer::of(scenario),
             recorder: Recorder::new(scenario, trace_every),
             delay,
             queue: VecDeque::with_capacity(MAX_DELAY_PERIODS as usize + 2),

@@ -175,7 +175,7 @@ fn a_delay_of_one_period_is_the_command_applied_one_step_late() {
     // By hand: command k is held over [t_{k+1}, t_{k+2}); zero volts over the first period.
     let mut plant = Emulator::new(&s);
     let mut law = Law::new(s.controller(), s.dt_s());
-    let mut observer = Observer::new(s.observer(), s.controller(), s.dt_s());
+    let mut observer = Observer::of(&s);
     let mut rec = Recorder::new(&s, 1);
     let (mut held_u, mut held_seq) = (0.0, NONE);
     for k in 0..s.steps() {

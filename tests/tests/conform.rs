@@ -9,8 +9,9 @@
 //! where they must run.
 #![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
 
-use servo_tests::{bin, bin_dir, report, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
-use std::io::Write;
+use servo_tests::{
+    bin, bin_dir, python, python_driver, report, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT,
+};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::sync::Mutex;
@@ -27,33 +28,6 @@ fn example(name: &str) -> PathBuf {
     let path = bin_dir().join("examples").join(name);
     assert!(path.is_file(), "{} missing: `cargo test --workspace` builds it", path.display());
     path
-}
-
-fn repo(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-}
-
-/// The Python of the venv with iceoryx2, or `None` (test skipped, said on stderr).
-fn python() -> Option<String> {
-    match std::env::var("SERVO_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ if std::env::var_os("CI").is_some() => {
-            panic!("CI is set but SERVO_PYTHON is not: .ci/run must install the Python driver's venv")
-        }
-        _ => {
-            // Straight to stderr, past the test harness's capture, so the skip is seen.
-            let _ = writeln!(
-                std::io::stderr(),
-                "skipped: SERVO_PYTHON is not set (a python with `pip install -r python/requirements.txt`)"
-            );
-            None
-        }
-    }
-}
-
-/// The Python driver's command line, as one string for `--driver`.
-fn python_driver(python: &str) -> String {
-    format!("{python} {}", repo("python/servo_driver.py").display())
 }
 
 struct Outcome {

@@ -2,18 +2,9 @@
 //! orders, axes side by side, Ctrl-C, and bad input.
 #![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
 
+use common::config::BUILTIN_NAMES;
 use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
 use std::path::Path;
-
-const SCENARIOS: [&str; 7] = [
-    "paper-pd",
-    "paper-adaptive",
-    "paper-disturbance",
-    "paper-disturbance-neg",
-    "paper-saturated",
-    "encoder-16k",
-    "encoder-16k-observer",
-];
 
 fn servo_loop(args: &[&str], logs: &Path) -> String {
     let (status, err) = run("servo-loop", args, logs, RUN_LIMIT);
@@ -24,7 +15,7 @@ fn servo_loop(args: &[&str], logs: &Path) -> String {
 #[test]
 fn lockstep_is_bit_identical_to_the_offline_run_for_every_builtin_scenario() {
     let dir = temp_dir("lockstep-eq");
-    for name in SCENARIOS {
+    for name in BUILTIN_NAMES {
         let prefix = unique_prefix(name);
         let (ipc, sim) = (dir.join(format!("{name}-lockstep")), dir.join(format!("{name}-sim")));
         let (ipc_s, sim_s) = (ipc.to_str().unwrap(), sim.to_str().unwrap());

@@ -9,31 +9,8 @@
 //! message without it, except under CI.
 #![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
 
-use servo_tests::{report, run, temp_dir, unique_prefix, RUN_LIMIT};
-use std::io::Write;
+use servo_tests::{python, python_driver, report, run, temp_dir, unique_prefix, RUN_LIMIT};
 use std::path::{Path, PathBuf};
-
-/// The Python of the venv with iceoryx2, or `None` (test skipped, said on stderr).
-fn python() -> Option<String> {
-    match std::env::var("SERVO_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ if std::env::var_os("CI").is_some() => {
-            panic!("CI is set but SERVO_PYTHON is not: .ci/run must install the Python driver's venv")
-        }
-        _ => {
-            let _ = writeln!(
-                std::io::stderr(),
-                "skipped: SERVO_PYTHON is not set (a python with `pip install -r python/requirements.txt`)"
-            );
-            None
-        }
-    }
-}
-
-fn python_driver(python: &str) -> String {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../python/servo_driver.py");
-    format!("{python} {}", script.display())
-}
 
 fn servo_loop(args: &[&str], logs: &Path) {
     let (status, err) = run("servo-loop", args, logs, RUN_LIMIT);

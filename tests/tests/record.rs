@@ -6,31 +6,11 @@
 //! (CI sets it; elsewhere it is skipped, said on stderr).
 #![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
 
-use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
-use std::io::Write as _;
+use servo_tests::{
+    python, python_driver, repo, report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT,
+};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn repo(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-}
-
-/// The Python of the venv with `mcap`, or `None` (test skipped, said on stderr).
-fn python() -> Option<String> {
-    match std::env::var("SERVO_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ if std::env::var_os("CI").is_some() => {
-            panic!("CI is set but SERVO_PYTHON is not: .ci/run must install python/requirements.txt")
-        }
-        _ => {
-            let _ = writeln!(
-                std::io::stderr(),
-                "skipped: SERVO_PYTHON is not set (a python with `pip install -r python/requirements.txt`)"
-            );
-            None
-        }
-    }
-}
 
 /// `servo-loop run` of paper-adaptive for `duration` s, into `dir/name`; returns the folder.
 fn run_loop(dir: &Path, name: &str, mode: &str, duration: &str, extra: &[&str]) -> PathBuf {
@@ -207,7 +187,7 @@ fn a_sigkilled_monitor_leaves_a_record_that_replays_to_its_last_chunk() {
 fn replay_of_the_python_drivers_run_reproduces_every_command() {
     let Some(py) = python() else { return };
     let dir = temp_dir("replay-python");
-    let driver = format!("{py} {}", repo("python/servo_driver.py").display());
+    let driver = python_driver(&py);
     let out = run_loop(&dir, "python", "lockstep", "0.5", &["--driver", &driver]);
     let text = assert_replays(&out, "the Python driver");
     assert!(text.contains("compared 5000 commands"), "{text}");

@@ -74,15 +74,25 @@ fn conform_driver(driver: &str, prefix: &str, extra: &[&str]) -> Outcome {
 /// conform could not judge: every failed check "too few to judge", the periods lost to this
 /// VM's stalls (one CI run lost 1 148 of 3 461). A failed rule is returned at once.
 fn conform_judged(driver: &str, name: &str) -> (Outcome, String) {
+    let mut prefix = String::new();
+    let o = until_judged(|attempt| {
+        prefix = unique_prefix(&format!("{name}-{attempt}"));
+        conform_driver(driver, &prefix, &[])
+    });
+    (o, prefix)
+}
+
+/// Runs `check` (given the attempt number) up to three times while every check it failed is
+/// "too few to judge".
+fn until_judged(mut check: impl FnMut(u32) -> Outcome) -> Outcome {
     let mut attempt = 0;
     loop {
-        let prefix = unique_prefix(&format!("{name}-{attempt}"));
-        let o = conform_driver(driver, &prefix, &[]);
+        let o = check(attempt);
         let fails: Vec<&str> = o.stdout.lines().filter(|l| l.starts_with("FAIL")).collect();
         let unjudged = !fails.is_empty() && fails.iter().all(|l| l.contains("too few to judge"));
         attempt += 1;
         if !unjudged || attempt == 3 {
-            return (o, prefix);
+            return o;
         }
     }
 }
@@ -293,8 +303,9 @@ fn conform_attaches_to_a_running_driver() {
         &["--scenario", "paper-adaptive", "--mode", "realtime", "--duration", "60", "--prefix", &prefix],
         &dir,
     );
-    // conform waits for its services to appear, then plays the peers plant-sim waits for.
-    let retry = conform(&["--attach", "--prefix", &prefix, "--start-timeout", "60"]);
+    // conform waits for its services to appear, then plays the peers plant-sim waits for. The
+    // driver runs on, so a check this VM's stalls left unjudged attaches to it again.
+    let retry = until_judged(|_| conform(&["--attach", "--prefix", &prefix, "--start-timeout", "60"]));
     assert!(retry.status.success(), "{}{}", retry.stdout, retry.stderr);
     assert_eq!(retry.verdict("handshake"), "SKIP");
     assert_eq!(retry.verdict("shutdown"), "SKIP");

@@ -15,8 +15,8 @@ use crate::role::{self, Role, RoleHeld};
 use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
 use crate::sample::{CommandSample, Flags, StateSample, NONE};
 use crate::service::{
-    CommandSubscriber, EventNotifier, NodeCreateError, PeerCounts, PortCreateError, PortIoError,
-    ProgressSubscriber, PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode, StatePublisher,
+    CommandSubscriber, EventNotifier, LoanedPublisher, NodeCreateError, PeerCounts, PortCreateError,
+    PortIoError, ProgressSubscriber, PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode,
     CONTROLLER_BUFFER_SIZE,
 };
 use crate::status::StatusReporter;
@@ -287,7 +287,7 @@ impl crate::exit::Fault for DriverRunError {
 }
 
 struct Ports {
-    states: StatePublisher,
+    states: LoanedPublisher<StateSample>,
     state_event: EventNotifier,
     commands: CommandSubscriber,
     progress: ProgressSubscriber,
@@ -300,7 +300,7 @@ impl Ports {
     /// appears; under `mlockall` that took 10–15 ms here, a stall of 100+ periods if it came
     /// after state 0.
     fn connect_before_first_state(&self) -> Result<u64, DriverRunError> {
-        self.states.update_connections().map_err(DriverRunError::ConnectPorts)?;
+        self.states.publisher().update_connections().map_err(DriverRunError::ConnectPorts)?;
         self.state_event.update_connections().map_err(DriverRunError::ConnectPorts)?;
         self.commands.update_connections().map_err(DriverRunError::ConnectPorts)?;
         self.progress.update_connections().map_err(DriverRunError::ConnectPorts)?;
@@ -312,14 +312,14 @@ impl Ports {
         Ok(drained)
     }
 
+    /// Publishes `state`, stamped with the time of publication, in the sample loaned ahead;
+    /// then loans the next one, while the controller works on this state.
     #[inline]
-    fn publish(&self, state: StateSample) -> Result<(), DriverRunError> {
-        let mut state = state;
-        state.t_publish_ns = monotonic_ns();
-        crate::alloc_count::note_loan();
-        self.states.loan_uninit()?.write_payload(state).send()?;
+    fn publish(&mut self, state: StateSample) -> Result<(), DriverRunError> {
+        self.states.send(state, |state| state.t_publish_ns = monotonic_ns())?;
         // Wakes a controller using the `event` strategy; without listeners it costs nothing.
         self.state_event.notify()?;
+        self.states.prepare()?;
         Ok(())
     }
 }
@@ -352,7 +352,7 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
         })?;
     // Created after the handshake: a notifier made earlier could miss a listener (service/mod.rs).
     let state_event = services.state_notifier()?;
-    let ports = Ports { states, state_event, commands, progress };
+    let mut ports = Ports { states: LoanedPublisher::new(states), state_event, commands, progress };
     let status = StatusReporter::new(&services, &opts.node_name);
     let mut summary = DriverSummary { rt: apply_rt(&opts.rt), ..DriverSummary::default() };
     if let Some(line) = summary.rt.warning_line(&opts.node_name) {
@@ -364,8 +364,8 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     let result = ports.connect_before_first_state().and_then(|early| {
         summary.commands_rejected += early;
         match opts.mode {
-            Mode::Lockstep => lockstep(driver, opts, &ports, &mut summary),
-            Mode::Realtime => realtime(driver, opts, &ports, &mut summary),
+            Mode::Lockstep => lockstep(driver, opts, &mut ports, &mut summary),
+            Mode::Realtime => realtime(driver, opts, &mut ports, &mut summary),
         }
     });
     crate::alloc_count::loop_finished();
@@ -395,7 +395,7 @@ use crate::timeouts::{
 fn lockstep<D: Driver>(
     driver: &mut D,
     opts: &DriverOptions,
-    ports: &Ports,
+    ports: &mut Ports,
     summary: &mut DriverSummary,
 ) -> Result<(), DriverRunError> {
     let mut monitors = Monitors::default();
@@ -558,7 +558,7 @@ pub use crate::timeouts::LAST_LOOK_DIVISOR;
 fn realtime<D: Driver>(
     driver: &mut D,
     opts: &DriverOptions,
-    ports: &Ports,
+    ports: &mut Ports,
     summary: &mut DriverSummary,
 ) -> Result<(), DriverRunError> {
     let period_ns = ((opts.dt_s * 1e9).round() as u64).max(1);

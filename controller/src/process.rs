@@ -10,7 +10,7 @@ use common::role::{self, Role, RoleHeld};
 use common::rt::{apply_rt, monotonic_ns, sleep_until_ns, RtReport, RtSettings};
 use common::sample::{CommandSample, StateSample};
 use common::service::{
-    CommandPublisher, EventListener, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
+    EventListener, LoanedPublisher, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
     PortIoError, ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
 };
 use common::status::StatusReporter;
@@ -120,6 +120,8 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         }
     })?;
     let mut ports = Ports { states, listener };
+    // The next command's sample is loaned while the controller waits for the state it answers.
+    let mut commands = LoanedPublisher::new(commands);
     services.wait_for_peers(
         PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
         Instant::now() + opts.start_timeout,
@@ -142,6 +144,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     let mut next_due_ns: Option<u64> = None;
     let mut last_rx_ns = monotonic_ns();
     loop {
+        commands.prepare()?;
         if hybrid {
             if let Some(due) = next_due_ns {
                 let wake = due.saturating_sub(opts.spin_margin_ns);
@@ -162,7 +165,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
                 // The driver is gone or hung: say so once, with a safe command; nothing is
                 // learnt until states return.
                 if let Some(cmd) = supervisor.on_silence() {
-                    publish(&commands, cmd, monotonic_ns())?;
+                    publish(&mut commands, cmd, monotonic_ns())?;
                 }
                 // Look again once a period, sleeping in between (a FIFO thread must not spin).
                 next_due_ns = Some(monotonic_ns() + period_ns + opts.spin_margin_ns);
@@ -173,7 +176,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         let before = *supervisor.counters();
         match supervisor.on_state(&state) {
             Reply::Finish => break,
-            Reply::Send(cmd) => publish(&commands, cmd, rx_ns)?,
+            Reply::Send(cmd) => publish(&mut commands, cmd, rx_ns)?,
             Reply::Nothing => {}
         }
         last_rx_ns = rx_ns;
@@ -221,19 +224,16 @@ enum Next {
     Stop,
 }
 
-/// Publishes `cmd`, zero-copy, stamped with the state's arrival `rx_ns` and the time of
-/// publication.
+/// Publishes `cmd`, zero-copy, in the sample loaned ahead, stamped with the state's arrival
+/// `rx_ns` and the time of publication.
 #[inline]
 fn publish(
-    publisher: &CommandPublisher,
+    commands: &mut LoanedPublisher<CommandSample>,
     mut cmd: CommandSample,
     rx_ns: u64,
 ) -> Result<(), ControllerRunError> {
     cmd.t_state_rx_ns = rx_ns;
-    common::alloc_count::note_loan();
-    let sample = publisher.loan_uninit()?;
-    cmd.t_publish_ns = monotonic_ns();
-    sample.write_payload(cmd).send()?;
+    commands.send(cmd, |cmd| cmd.t_publish_ns = monotonic_ns())?;
     Ok(())
 }
 

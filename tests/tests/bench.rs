@@ -6,7 +6,7 @@ use serde_json::Value;
 use servo_tests::{run, temp_dir, RUN_LIMIT};
 use std::path::Path;
 
-const ROWS: [&str; 12] = [
+const ROWS: [&str; 13] = [
     "calibration_hybrid",
     "calibration_sleep",
     "cyclictest",
@@ -19,11 +19,15 @@ const ROWS: [&str; 12] = [
     "loop_ctrl_latency",
     "loop_compute",
     "loop_io_latency",
+    "offline_law_step",
 ];
 
-const RATIOS: [&str; 4] = [
+const RATIOS: [&str; 7] = [
     "wake_p99_over_calibration_p99",
     "io_p50_over_iceoryx2_busy_p50",
+    "compute_p50_over_law_step_p50",
+    "lockstep_per_step_over_iceoryx2_busy_mean",
+    "offline_loop_over_trajectory",
     "uds_busy_p50_over_iceoryx2_busy_p50",
     "uds_blocking_p50_over_iceoryx2_event_p50",
 ];
@@ -70,6 +74,15 @@ fn check_rows(doc: &Value) {
     assert_eq!(doc["failures"], 0);
     assert!(doc["machine"]["nproc"].as_u64().unwrap() >= 1);
     assert!(doc["loop_run"]["steps"].as_u64().unwrap() > 0);
+    let lockstep = &doc["lockstep"];
+    assert_eq!(lockstep["runs"].as_array().map(Vec::len), Some(1), "--quick: one lockstep run: {lockstep}");
+    assert!(lockstep["runs"][0]["steps"].as_u64().unwrap() > 0, "{lockstep}");
+    let offline = &doc["offline"];
+    assert!(
+        offline["closed_loop_s"].as_f64().unwrap() > offline["trajectory_s"].as_f64().unwrap(),
+        "{offline}"
+    );
+    assert_eq!(offline["steps"], doc["lockstep"]["runs"][0]["steps"], "the same scenario, the same steps");
 }
 
 /// One test, idle then stressed: run side by side they would load each other.

@@ -55,6 +55,7 @@
 mod handshake;
 mod io;
 mod layout;
+mod loaned;
 mod names;
 mod node;
 mod ports;
@@ -65,6 +66,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 pub use handshake::{PeerCounts, PeersWaitError, PublisherConnectError};
 pub use io::PortIoError;
 pub use layout::LAYOUT_VERSION_KEY;
+pub use loaned::LoanedPublisher;
 pub use names::{ServiceNames, ServiceNamesCreateError, DEFAULT_AXIS, DEFAULT_PREFIX};
 pub use node::{quiet_iceoryx2_logging, NodeCreateError, ServiceOpenError, ServoNode};
 pub use ports::{

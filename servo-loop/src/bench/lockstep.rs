@@ -1,11 +1,11 @@
-//! The cargo bench's lockstep runs of the whole scenario (`BenchOptions::lockstep_runs`): the
-//! real-time factor and the per-step cost against the raw iceoryx2 round trip, as medians.
+//! The lockstep runs of the whole scenario (`BenchOptions::lockstep_runs`): the real-time
+//! factor and the per-step cost against the raw iceoryx2 round trip, as medians.
 
-use super::ratios::{dist_of, Ratio, TARGET_LOCKSTEP_RTF, TARGET_LOCKSTEP_STEP_RATIO};
+use super::ratios::{dist_of, Ratio, TARGET_LOCKSTEP_RTF};
 use super::{loop_run, Bench, Row};
 use serde::Serialize;
 
-/// One lockstep run (cargo bench).
+/// One lockstep run.
 #[derive(Debug, Clone, Serialize)]
 pub struct LockstepRun {
     /// Wall time of the loop (s).
@@ -20,7 +20,8 @@ pub struct LockstepRun {
     pub io_p50_us: Option<f64>,
 }
 
-/// The lockstep runs (cargo bench), medians and targets.
+/// The lockstep runs, medians, and the real-time factor's target (the per-step ratio's is in
+/// the bench's ratios).
 #[derive(Debug, Clone, Serialize)]
 pub struct LockstepSummary {
     /// Every run that completed.
@@ -46,7 +47,7 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
 }
 
-/// The cargo bench's lockstep runs of the whole scenario: real-time factor and per-step cost.
+/// The lockstep runs of the whole scenario: real-time factor and per-step cost.
 pub(super) fn lockstep_runs(bench: &Bench<'_>, rows: &[Row]) -> LockstepSummary {
     let opts = bench.opts;
     let mut runs = Vec::new();
@@ -85,21 +86,12 @@ pub(super) fn lockstep_runs(bench: &Bench<'_>, rows: &[Row]) -> LockstepSummary 
         median_real_time_factor: rtf,
         median_per_step_us: step,
         per_step_over_raw_mean: step_ratio,
-        targets: vec![
-            Ratio::new(
-                "lockstep_real_time_factor",
-                "lockstep real-time factor (median)",
-                rtf,
-                ">=",
-                TARGET_LOCKSTEP_RTF,
-            ),
-            Ratio::new(
-                "lockstep_per_step_over_iceoryx2_busy_mean",
-                "lockstep per-step cost / iceoryx2 busy round trip mean",
-                step_ratio,
-                "<=",
-                TARGET_LOCKSTEP_STEP_RATIO,
-            ),
-        ],
+        targets: vec![Ratio::new(
+            "lockstep_real_time_factor",
+            "lockstep real-time factor (median)",
+            rtf,
+            ">=",
+            TARGET_LOCKSTEP_RTF,
+        )],
     }
 }

@@ -9,6 +9,9 @@
 //! 3. the same ping-pong over a Unix domain socket, busy-poll and blocking: the transport
 //!    baseline;
 //! 4. the full loop in `realtime` (`servo-loop run`), its five latency metrics;
+//! 5. lockstep runs of the whole scenario: the time per step against a raw round trip;
+//! 6. the maths alone ([`offline`]): the law's step, and the offline closed loop against the
+//!    reference trajectory alone;
 //!
 //! then one table (p50 … max per line) and the ratios the targets are set on, each with
 //! PASS/MISS — a miss is a finding, never a failing exit. `--stress` runs all of it with a CPU
@@ -22,13 +25,14 @@
 //! period and lockstep never uses FIFO.
 //!
 //! The files follow the steps of [`run`]: `plan.rs` (how long, which settings), `parts.rs` (the
-//! four parts), `lockstep.rs` (the cargo bench's lockstep runs), `ratios.rs` (targets) and
+//! parts), `lockstep.rs` (the lockstep runs), `offline.rs` (the maths), `ratios.rs` (targets) and
 //! `report.rs` (`bench.json`, the table).
 
 pub mod calibrate;
 mod lockstep;
 pub mod loop_run;
 pub mod machine;
+pub mod offline;
 mod parts;
 pub mod peer;
 pub mod pingpong;
@@ -43,8 +47,8 @@ pub mod stress;
 pub use lockstep::{LockstepRun, LockstepSummary};
 pub use plan::{Plan, Settings};
 pub use ratios::{
-    ratios, Ratio, TARGET_IO_RATIO, TARGET_LOCKSTEP_RTF, TARGET_LOCKSTEP_STEP_RATIO, TARGET_TRANSPORT_RATIO,
-    TARGET_WAKE_RATIO,
+    ratios, Ratio, TARGET_COMPUTE_RATIO, TARGET_IO_RATIO, TARGET_LOCKSTEP_RTF, TARGET_LOCKSTEP_STEP_RATIO,
+    TARGET_OFFLINE_RATIO, TARGET_TRANSPORT_RATIO, TARGET_WAKE_RATIO,
 };
 pub use report::{table, BenchReport, LoopSummary, Row};
 
@@ -71,7 +75,8 @@ pub struct BenchOptions {
     pub stress: bool,
     /// Length of each calibration loop and of the loop run (s), instead of the plan's.
     pub duration_s: Option<f64>,
-    /// Lockstep runs of the whole scenario after the rest (0: none; the cargo bench runs 5).
+    /// Lockstep runs of the whole scenario after the realtime loop (`servo-loop bench`: 3, 1
+    /// with `--quick`; the cargo bench 5).
     pub lockstep_runs: usize,
     /// The command line, as recorded in the results.
     pub command: String,
@@ -151,7 +156,7 @@ pub fn main(args: &BenchArgs, exe: PathBuf) -> Result<BenchReport, BenchMainErro
         quick: args.quick,
         stress: args.stress,
         duration_s: args.duration,
-        lockstep_runs: 0,
+        lockstep_runs: if args.quick { 1 } else { 3 },
         command,
     };
     Ok(run(&opts)?)
@@ -257,11 +262,15 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
     // 4. The loop.
     let (loop_rows, loop_summary) = parts::realtime_loop(&bench);
     rows.extend(loop_rows);
+    // 5. Lockstep.
     let lockstep = (opts.lockstep_runs > 0).then(|| lockstep::lockstep_runs(&bench, &rows));
+    // 6. The maths alone.
+    let (offline_row, offline) = parts::offline(&bench);
+    rows.push(offline_row);
     let stress_info = stress.as_ref().map(|s| s.info.clone());
     drop(stress);
 
-    let ratios = ratios(&rows);
+    let ratios = ratios(&rows, lockstep.as_ref(), offline.as_ref());
     let failures =
         rows.iter().filter(|r| r.error.is_some()).count() + lockstep.as_ref().map_or(0, |l| l.failures.len());
     let report = BenchReport {
@@ -277,6 +286,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
         ratios,
         loop_run: loop_summary,
         lockstep,
+        offline,
         failures,
         out: opts.out.display().to_string(),
     };

@@ -1,10 +1,11 @@
 //! The parts of a bench, in the order they run, each a function of the shared [`Bench`] that
 //! returns its rows (a part that fails is a row with an error, never an early exit):
 //! 1. the OS baseline ([`calibration`], [`cyclictest`]); 2./3. the ping-pongs ([`ping_pongs`]);
-//! 4. the realtime loop ([`realtime_loop`]).
+//! 4. the realtime loop ([`realtime_loop`]); 6. the maths alone ([`offline`]).
 
 use super::calibrate::{self, Cyclictest};
 use super::machine::{CpuSnap, Noise};
+use super::offline::{self, OfflineResult};
 use super::peer::{CalibrationWait, PeerResult, RtArgs, Transport};
 use super::proc::{MeasureError, Proc};
 use super::report::row;
@@ -100,7 +101,15 @@ pub(super) fn ping_pongs(bench: &Bench<'_>) -> Vec<Row> {
                 .display()
                 .to_string(),
         };
-        let mut r = row(id, label, "round trip, 96 B out, 136 B back");
+        let mut r = row(
+            id,
+            label,
+            &format!(
+                "round trip, {} B out, {} B back",
+                core::mem::size_of::<common::sample::StateSample>(),
+                core::mem::size_of::<common::sample::CommandSample>()
+            ),
+        );
         let before = CpuSnap::take();
         let sleeps = transport.sleeps();
         let (ping_rt, echo_rt) = (bench.plant(sleeps), bench.controller(sleeps));
@@ -195,6 +204,39 @@ pub(super) fn realtime_loop(bench: &Bench<'_>) -> (Vec<Row>, Option<LoopSummary>
         }
     };
     (rows, loop_summary)
+}
+
+/// The maths alone (part 6), on the controller's core with its settings: the law's step (a
+/// row), the offline closed loop and its baseline.
+pub(super) fn offline(bench: &Bench<'_>) -> (Row, Option<OfflineResult>) {
+    let repeats = if bench.opts.quick { 3 } else { 7 };
+    eprintln!("bench: the law's step and the offline loop, {repeats} runs of the whole scenario");
+    let mut r = row(
+        "offline_law_step",
+        "offline: the law's step",
+        "Supervisor::on_state, per step of a closed-loop run, timed as compute is",
+    );
+    let before = CpuSnap::take();
+    let result = match offline::measure(
+        &bench.opts.exe,
+        &bench.logs,
+        &bench.controller(false),
+        &bench.scenario_file,
+        repeats,
+    ) {
+        Ok(res) => {
+            r.dist_ns = res.law_step;
+            r.rt.clone_from(&res.rt);
+            r.note = "gate, observer, recovery, reference, law: what compute holds but IPC".into();
+            Some(res)
+        }
+        Err(e) => {
+            r.error = Some(e.to_string());
+            None
+        }
+    };
+    r.machine_meanwhile = Some(Noise::between(&before, &CpuSnap::take()));
+    (r, result)
 }
 
 /// Puts a peer's result into its row.

@@ -1,6 +1,7 @@
 //! The processes a bench measurement runs in, each started by the bench as
 //! `servo-loop bench-peer ROLE …` (a hidden subcommand): the calibration loop, the two sides of a
-//! ping-pong, and the built-in CPU + memory load of `--stress`.
+//! ping-pong, the offline loop ([`super::offline`]), and the built-in CPU + memory load of
+//! `--stress`.
 //!
 //! Each measuring process applies the real-time settings it is given exactly as the loop's
 //! processes do (`common::rt::apply_rt`: timer slack 1 ns, core, mlockall, SCHED_FIFO), in a
@@ -150,6 +151,19 @@ pub enum PeerRole {
         #[arg(long)]
         warmup: u64,
     },
+    /// The law's step and the offline closed loop against the trajectory alone
+    /// ([`super::offline`]).
+    Offline {
+        /// Real-time settings.
+        #[command(flatten)]
+        rt: RtArgs,
+        /// The scenario (a built-in name or a file).
+        #[arg(long)]
+        scenario: String,
+        /// Runs of each whole loop (the median is kept).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
     /// CPU and memory load on one core, until the bench ends it (or is gone).
     Load {
         /// The core.
@@ -257,6 +271,7 @@ pub fn run(role: &PeerRole) -> Result<(), PeerError> {
             let result = pingpong::ping(rt, *transport, endpoint, *round_trips, *warmup)?;
             print_result(&result)
         }
+        PeerRole::Offline { rt, scenario, repeats } => super::offline::peer(rt, scenario, *repeats),
         PeerRole::Load { core, mib } => load(*core, *mib),
     }
 }

@@ -1,9 +1,10 @@
-//! The raw ping-pong between two processes: `StateSample`-sized messages (96 B) out,
-//! `CommandSample`-sized ones (136 B) back, one in flight at a time, back to back.
+//! The raw ping-pong between two processes: `StateSample`-sized messages (128 B) out,
+//! `CommandSample`-sized ones (160 B) back, one in flight at a time, back to back.
 //!
 //! - iceoryx2: the loop's own services and QoS (`common::service`), zero-copy; busy-poll (as the
 //!   plant polls for its command) or an iceoryx2 event after each sample (as the controller's
-//!   `event` strategy sleeps on).
+//!   `event` strategy sleeps on). Each side loans its next sample while it waits
+//!   ([`LoanedPublisher`]), as the loop's processes do: the round trip is the transport's best.
 //! - Unix domain stream socket, the transport baseline: the same bytes copied through the
 //!   kernel; busy-poll (non-blocking reads) or blocking reads.
 //!
@@ -15,8 +16,9 @@ use super::stats::{histogram, record, Dist};
 use common::rt::{apply_rt, monotonic_ns};
 use common::sample::{CommandSample, Flags, StateSample};
 use common::service::{
-    NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, PublisherConnectError, ServiceNames,
-    ServiceNamesCreateError, ServiceOpenError, ServoNode, CONTROLLER_BUFFER_SIZE,
+    LoanedPublisher, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, PortIoError,
+    PublisherConnectError, ServiceNames, ServiceNamesCreateError, ServiceOpenError, ServoNode,
+    CONTROLLER_BUFFER_SIZE,
 };
 use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::notifier::NotifierNotifyError;
@@ -75,6 +77,9 @@ pub enum IoxError {
     /// Waiting on an event failed.
     #[error("cannot wait on an event: {0}")]
     Listen(#[from] ListenerWaitError),
+    /// A loan ahead or its send failed.
+    #[error(transparent)]
+    Io(#[from] PortIoError),
 }
 
 impl From<ServiceNamesCreateError> for PeerError {
@@ -102,7 +107,8 @@ iox_from!(
     SendError,
     ReceiveError,
     NotifierNotifyError,
-    ListenerWaitError
+    ListenerWaitError,
+    PortIoError
 );
 
 fn io(what: &'static str) -> impl FnOnce(std::io::Error) -> PeerError {
@@ -208,7 +214,8 @@ fn iox_ping(
     let listener = if event { Some(services.command_listener()?) } else { None };
     announce_ready(items)?;
     let need = PeerCounts { state_subscribers: 1, command_publishers: 1, ..PeerCounts::NONE };
-    let states = services.connect_state_publisher(need, Instant::now() + CONNECT_TIMEOUT)?;
+    let mut states =
+        LoanedPublisher::new(services.connect_state_publisher(need, Instant::now() + CONNECT_TIMEOUT)?);
     let notifier = if event { Some(services.state_notifier()?) } else { None };
     let timeout_ns = ROUND_TRIP_TIMEOUT.as_nanos() as u64;
     let mut seq = 0u64;
@@ -220,14 +227,17 @@ fn iox_ping(
         let mut state = StateSample::zeroed();
         state.seq = seq;
         state.t_sim_s = seq as f64 * 1e-4;
-        // Stamped before the loan, as the plant stamps `t_publish_ns`: the loop's io_latency
-        // and this round trip start at the same point.
-        let t0 = monotonic_ns();
-        state.t_publish_ns = t0;
-        states.loan_uninit()?.write_payload(state).send()?;
+        // Loaned ahead and stamped just before the write, as the plant's state: the loop's
+        // io_latency and this round trip start at the same point.
+        let mut t0 = 0;
+        states.send(state, |state| {
+            t0 = monotonic_ns();
+            state.t_publish_ns = t0;
+        })?;
         if let Some(n) = &notifier {
             n.notify()?;
         }
+        states.prepare()?;
         let mut polls = 0u32;
         let answer = loop {
             match commands.receive()? {
@@ -259,8 +269,7 @@ fn iox_ping(
     let mut end = StateSample::zeroed();
     end.seq = seq + 1;
     end.flags = Flags::END_OF_RUN;
-    if let Ok(sample) = states.loan_uninit() {
-        let _ = sample.write_payload(end).send();
+    if states.send(end, |_| {}).is_ok() {
         if let Some(n) = &notifier {
             let _ = n.notify();
         }
@@ -276,7 +285,7 @@ fn iox_echo(items: &[monitor::report::RtItem], prefix: &str, event: bool) -> Res
     // waits for (which proves the ports before it are registered).
     let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE)?;
     let listener = if event { Some(services.state_listener()?) } else { None };
-    let commands = services.command_publisher()?;
+    let mut commands = LoanedPublisher::new(services.command_publisher()?);
     announce_ready(items)?;
     services.wait_for_peers(
         PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
@@ -299,12 +308,11 @@ fn iox_echo(items: &[monitor::report::RtItem], prefix: &str, event: bool) -> Res
             cmd.seq = state.seq;
             cmd.t_sim_s = state.t_sim_s;
             cmd.t_state_rx_ns = rx_ns;
-            let loan = commands.loan_uninit()?;
-            cmd.t_publish_ns = monotonic_ns();
-            loan.write_payload(cmd).send()?;
+            commands.send(cmd, |cmd| cmd.t_publish_ns = monotonic_ns())?;
             if let Some(n) = &notifier {
                 n.notify()?;
             }
+            commands.prepare()?;
             answered = true;
         }
         if answered {

@@ -1,27 +1,38 @@
 //! The ratios the targets are set on: the loop's latencies over this machine's best (the
-//! calibration loop, the raw iceoryx2 round trip), and the transport baseline over iceoryx2.
-//! Each has its bound and a verdict; a miss is a finding, never a failing exit.
+//! calibration loop, the raw iceoryx2 round trip), the transport baseline over iceoryx2, and
+//! the loop's own cost over the transport and the maths (the controller's `compute` over the
+//! law's step offline, a lockstep step over a raw round trip, the offline loop over the
+//! trajectory alone). Each has its bound and a verdict; a miss is a finding, never a failing
+//! exit.
 
+use super::offline::OfflineResult;
 use super::stats::Dist;
-use super::Row;
+use super::{LockstepSummary, Row};
 use serde::Serialize;
 
 /// Loop `wake_latency` p99 over the calibration loop's p99: at most this.
 pub const TARGET_WAKE_RATIO: f64 = 1.25;
 /// Loop `io_latency` p50 over the raw iceoryx2 busy round trip p50: at most this.
-pub const TARGET_IO_RATIO: f64 = 1.5;
+pub const TARGET_IO_RATIO: f64 = 1.2;
+/// The controller's `compute` p50 over the law's step offline p50: at most this.
+pub const TARGET_COMPUTE_RATIO: f64 = 2.0;
+/// The offline closed loop over the trajectory alone: at most this.
+pub const TARGET_OFFLINE_RATIO: f64 = 3.0;
 /// UDS round trip p50 over the iceoryx2 one: at least this.
 pub const TARGET_TRANSPORT_RATIO: f64 = 1.5;
-/// Lockstep real-time factor (cargo bench only): at least this.
+/// Lockstep real-time factor: at least this.
 pub const TARGET_LOCKSTEP_RTF: f64 = 20.0;
-/// Lockstep per-step cost over the raw busy round trip mean (cargo bench only): at most this.
-pub const TARGET_LOCKSTEP_STEP_RATIO: f64 = 1.5;
+/// Lockstep per-step cost (median of the runs) over the raw busy round trip mean: at most this.
+pub const TARGET_LOCKSTEP_STEP_RATIO: f64 = 1.3;
 
 /// One ratio with its target.
 #[derive(Debug, Clone, Serialize)]
 pub struct Ratio {
     /// Stable key: `wake_p99_over_calibration_p99`, `io_p50_over_iceoryx2_busy_p50`,
-    /// `uds_busy_p50_over_iceoryx2_busy_p50`, `uds_blocking_p50_over_iceoryx2_event_p50`.
+    /// `compute_p50_over_law_step_p50`, `lockstep_per_step_over_iceoryx2_busy_mean`,
+    /// `offline_loop_over_trajectory`, `uds_busy_p50_over_iceoryx2_busy_p50`,
+    /// `uds_blocking_p50_over_iceoryx2_event_p50` (and in the lockstep summary
+    /// `lockstep_real_time_factor`).
     pub id: String,
     /// For people.
     pub label: String,
@@ -63,7 +74,11 @@ fn quotient(a: Option<u64>, b: Option<u64>) -> Option<f64> {
 }
 
 /// The ratios the targets are set on.
-pub fn ratios(rows: &[Row]) -> Vec<Ratio> {
+pub fn ratios(
+    rows: &[Row],
+    lockstep: Option<&LockstepSummary>,
+    offline: Option<&OfflineResult>,
+) -> Vec<Ratio> {
     let p50 = |id| dist_of(rows, id).map(|d| d.p50);
     let p99 = |id| dist_of(rows, id).map(|d| d.p99);
     vec![
@@ -80,6 +95,27 @@ pub fn ratios(rows: &[Row]) -> Vec<Ratio> {
             quotient(p50("loop_io_latency"), p50("iceoryx2_busy")),
             "<=",
             TARGET_IO_RATIO,
+        ),
+        Ratio::new(
+            "compute_p50_over_law_step_p50",
+            "loop compute p50 / the law's step offline p50",
+            quotient(p50("loop_compute"), p50("offline_law_step")),
+            "<=",
+            TARGET_COMPUTE_RATIO,
+        ),
+        Ratio::new(
+            "lockstep_per_step_over_iceoryx2_busy_mean",
+            "lockstep time per step / iceoryx2 busy round trip mean",
+            lockstep.and_then(|l| l.per_step_over_raw_mean),
+            "<=",
+            TARGET_LOCKSTEP_STEP_RATIO,
+        ),
+        Ratio::new(
+            "offline_loop_over_trajectory",
+            "offline closed loop / trajectory alone",
+            offline.and_then(|o| (o.trajectory_s > 0.0).then(|| o.closed_loop_s / o.trajectory_s)),
+            "<=",
+            TARGET_OFFLINE_RATIO,
         ),
         Ratio::new(
             "uds_busy_p50_over_iceoryx2_busy_p50",

@@ -2,6 +2,7 @@
 //! `bench.json`) and the table a person reads ([`table`], also `bench.txt`).
 
 use super::machine::{Machine, Noise};
+use super::offline::OfflineResult;
 use super::plan::{Plan, Settings};
 use super::ratios::Ratio;
 use super::stats::{us, Dist};
@@ -15,7 +16,7 @@ use std::path::Path;
 #[derive(Debug, Clone, Serialize)]
 pub struct Row {
     /// Stable key: `calibration_hybrid`, `calibration_sleep`, `cyclictest`, `iceoryx2_busy`,
-    /// `iceoryx2_event`, `uds_busy`, `uds_blocking`, `loop_<metric>`.
+    /// `iceoryx2_event`, `uds_busy`, `uds_blocking`, `loop_<metric>`, `offline_law_step`.
     pub id: String,
     /// For people.
     pub label: String,
@@ -73,8 +74,11 @@ pub struct BenchReport {
     pub ratios: Vec<Ratio>,
     /// The realtime loop run.
     pub loop_run: Option<LoopSummary>,
-    /// Lockstep runs (cargo bench).
+    /// The lockstep runs.
     pub lockstep: Option<LockstepSummary>,
+    /// The offline closed loop and its trajectory-only baseline (the law's step is the row
+    /// `offline_law_step`).
+    pub offline: Option<OfflineResult>,
     /// Parts that failed (cyclictest not being installed is not a failure).
     pub failures: usize,
     /// The output folder (the peers' logs are in `logs/` there).
@@ -215,6 +219,19 @@ pub fn table(r: &BenchReport) -> String {
         .collect();
     if !refused.is_empty() {
         let _ = writeln!(out, "real-time settings refused: {}", refused.join("; "));
+    }
+    if let Some(o) = &r.offline {
+        let _ = writeln!(
+            out,
+            "\noffline, the whole scenario ({} steps), median of {}: closed loop {:.2} ms ({:.1} ns/step), \
+             trajectory alone {:.2} ms ({:.1} ns/step)",
+            o.steps,
+            o.repeats,
+            o.closed_loop_s * 1e3,
+            o.closed_loop_s / o.steps.max(1) as f64 * 1e9,
+            o.trajectory_s * 1e3,
+            o.trajectory_s / o.steps.max(1) as f64 * 1e9
+        );
     }
     if let Some(l) = &r.lockstep {
         let _ = writeln!(out, "\nlockstep, {} runs of the whole scenario:", l.runs.len());

@@ -4,8 +4,8 @@
 //!
 //! The measurements are `servo-loop bench`'s — the code is `servo_loop::bench`, shared: the
 //! calibration loop (and cyclictest when installed), raw iceoryx2 and Unix-socket ping-pongs
-//! between two processes, the realtime loop, the target ratios — plus five lockstep runs of the
-//! whole scenario (real-time factor ≥ 20, per-step cost ≤ 1.5× the raw busy round trip mean).
+//! between two processes, the realtime loop, lockstep runs, the maths alone, the target ratios —
+//! with five lockstep runs each way (without and with the record) instead of three.
 //! Targets are printed with PASS/MISS; the bench never fails on them. Results in
 //! `target/bench-ipc/` (`bench.json`, `bench.txt`, the loop's report folder).
 //! `SERVO_BENCH_QUICK=1` runs the short version.

@@ -75,8 +75,11 @@ fn check_rows(doc: &Value) {
     assert!(doc["machine"]["nproc"].as_u64().unwrap() >= 1);
     assert!(doc["loop_run"]["steps"].as_u64().unwrap() > 0);
     let lockstep = &doc["lockstep"];
-    assert_eq!(lockstep["runs"].as_array().map(Vec::len), Some(1), "--quick: one lockstep run: {lockstep}");
-    assert!(lockstep["runs"][0]["steps"].as_u64().unwrap() > 0, "{lockstep}");
+    let runs = lockstep["runs"].as_array().unwrap();
+    let recorded: Vec<bool> = runs.iter().map(|r| r["record"].as_bool().unwrap()).collect();
+    assert_eq!(recorded, [false, true], "--quick: one lockstep run without the record, one with: {lockstep}");
+    assert!(runs.iter().all(|r| r["steps"].as_u64().unwrap() > 0), "{lockstep}");
+    assert!(lockstep["median_per_step_with_record_us"].as_f64().is_some(), "{lockstep}");
     let offline = &doc["offline"];
     assert!(
         offline["closed_loop_s"].as_f64().unwrap() > offline["trajectory_s"].as_f64().unwrap(),

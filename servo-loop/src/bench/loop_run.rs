@@ -6,6 +6,7 @@
 use super::machine::{children_of, proc_stat, ticks_per_s};
 use super::proc::{tail, MeasureError};
 use common::child::{describe, Child, Group};
+use monitor::record::RecordKind;
 use monitor::report::Report;
 use serde::Serialize;
 use std::fs::File;
@@ -38,8 +39,8 @@ pub struct LoopRun {
     pub out: PathBuf,
 }
 
-/// Runs `exe run --scenario FILE --mode MODE --out OUT --prefix PREFIX [--duration S]`, its
-/// output in `OUT.log`, and reads back `OUT/report.json`.
+/// Runs `exe run --scenario FILE --mode MODE --out OUT --prefix PREFIX --record RECORD
+/// [--duration S]`, its output in `OUT.log`, and reads back `OUT/report.json`.
 pub fn run(
     exe: &Path,
     scenario_file: &Path,
@@ -47,6 +48,7 @@ pub fn run(
     duration_s: Option<f64>,
     out: &Path,
     prefix: &str,
+    record: RecordKind,
 ) -> Result<LoopRun, MeasureError> {
     let log_path = out.with_extension("log");
     let io = |path: &Path| {
@@ -56,11 +58,12 @@ pub fn run(
     let log = File::create(&log_path).map_err(io(&log_path))?;
     let log2 = log.try_clone().map_err(io(&log_path))?;
     let mut cmd = Command::new(exe);
-    cmd.args(["run", "--mode", mode, "--scenario"])
-        .arg(scenario_file)
-        .arg("--out")
-        .arg(out)
-        .args(["--prefix", prefix]);
+    cmd.args(["run", "--mode", mode, "--scenario"]).arg(scenario_file).arg("--out").arg(out).args([
+        "--prefix",
+        prefix,
+        "--record",
+        record.name(),
+    ]);
     if let Some(d) = duration_s {
         cmd.args(["--duration", &d.to_string()]);
     }

@@ -12,6 +12,7 @@ use super::report::row;
 use super::stats::Dist;
 use super::{loop_run, Bench, BenchOptions, LoopSummary, Plan, Row};
 use monitor::latency::{Metric, METRICS};
+use monitor::record::RecordKind;
 use monitor::report::RtItem;
 use std::path::Path;
 use std::time::Duration;
@@ -150,6 +151,7 @@ pub(super) fn realtime_loop(bench: &Bench<'_>) -> (Vec<Row>, Option<LoopSummary>
         Some(plan.loop_s),
         &opts.out.join("loop"),
         &bench.prefix("loop"),
+        RecordKind::Mcap,
     );
     let noise = Noise::between(&before, &CpuSnap::take());
     let mut rows = Vec::new();

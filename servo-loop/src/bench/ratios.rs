@@ -105,7 +105,7 @@ pub fn ratios(
         ),
         Ratio::new(
             "lockstep_per_step_over_iceoryx2_busy_mean",
-            "lockstep time per step / iceoryx2 busy round trip mean",
+            "lockstep time per step (no record) / iceoryx2 busy mean",
             lockstep.and_then(|l| l.per_step_over_raw_mean),
             "<=",
             TARGET_LOCKSTEP_STEP_RATIO,

@@ -234,16 +234,31 @@ pub fn table(r: &BenchReport) -> String {
         );
     }
     if let Some(l) = &r.lockstep {
-        let _ = writeln!(out, "\nlockstep, {} runs of the whole scenario:", l.runs.len());
+        let _ = writeln!(
+            out,
+            "\nlockstep, {} runs of the whole scenario, without and with record.mcap:",
+            l.runs.len()
+        );
         for (i, run) in l.runs.iter().enumerate() {
             let _ = writeln!(
                 out,
-                "  run {}: loop {:.3} s, real-time factor {:.1}, {:.3} µs/step, io_latency p50 {}",
+                "  run {} ({}): loop {:.3} s, real-time factor {:.1}, {:.3} µs/step, io_latency p50 {}, monitor CPU {}",
                 i + 1,
+                if run.record { "record.mcap" } else { "no record" },
                 run.loop_s,
                 run.real_time_factor,
                 run.per_step_us,
-                run.io_p50_us.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.2} µs"))
+                run.io_p50_us.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.2} µs")),
+                run.monitor_cpu_s.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.3} s"))
+            );
+        }
+        if let (Some(with), Some(ratio)) =
+            (l.median_per_step_with_record_us, l.per_step_with_record_over_raw_mean)
+        {
+            let _ = writeln!(
+                out,
+                "  with record.mcap: {with:.3} µs/step, {ratio:.2}× the raw round trip mean (the record's writer \
+                 shares the loop's cores)"
             );
         }
         for f in &l.failures {

@@ -56,11 +56,29 @@ impl Trajectory {
                 - self.a2_rad * self.w2_rad_s * self.w2_rad_s * s2,
         }
     }
+
+    /// θd alone at `t_s`, equal bit for bit to `at(t_s).theta_rad` (std's `sin_cos` is
+    /// `(sin, cos)`), for who needs no derivative: it skips the two cosines.
+    #[inline]
+    pub fn theta_at(&self, t_s: f64) -> f64 {
+        self.offset_rad
+            + self.a1_rad * (self.w1_rad_s * t_s).sin()
+            + self.a2_rad * (self.w2_rad_s * t_s).sin()
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn theta_at_is_at_theta_bit_for_bit() {
+        let tr = Trajectory::default();
+        for i in 0..100_000 {
+            let t = f64::from(i) * 1e-4;
+            assert_eq!(tr.theta_at(t).to_bits(), tr.at(t).theta_rad.to_bits(), "t = {t}");
+        }
+    }
 
     #[test]
     fn derivatives_match_finite_differences() {

@@ -32,7 +32,7 @@ pub use law::{diverged, ControlLaw, Estimates, KnownInverse, Law, LawInput, LawO
 pub use observer::{Estimate, Observer};
 
 use common::sample::{CommandSample, Flags, StateSample, LAYOUT_VERSION};
-use common::trajectory::Trajectory;
+use common::trajectory::{Reference, Trajectory};
 
 /// One control step: the observer's estimate of the state, the reference at the state's own
 /// sim time, the law, and the command that answers it (timestamps left 0 for the caller to fill
@@ -60,11 +60,35 @@ pub fn respond_to<L: ControlLaw>(
     estimate: &Estimate,
     adapt: bool,
 ) -> CommandSample {
-    let input = LawInput {
-        theta_rad: estimate.theta_rad,
-        omega_rad_s: estimate.omega_rad_s,
-        reference: trajectory.at(state.t_sim_s),
-    };
+    respond_on(law, observer, &trajectory.at(state.t_sim_s), state, estimate, adapt)
+}
+
+/// [`respond`] on the reference at the state's sim time the caller already evaluated (the
+/// offline loop hands the same θd to its recorder, which would otherwise evaluate it again:
+/// the two sines are a sixth of an offline step).
+#[inline]
+pub fn respond_with_reference<L: ControlLaw>(
+    law: &mut L,
+    observer: &mut Observer,
+    reference: &Reference,
+    state: &StateSample,
+    adapt: bool,
+) -> CommandSample {
+    let estimate = observer.update(state, &law.estimates());
+    respond_on(law, observer, reference, state, &estimate, adapt)
+}
+
+#[inline]
+fn respond_on<L: ControlLaw>(
+    law: &mut L,
+    observer: &mut Observer,
+    reference: &Reference,
+    state: &StateSample,
+    estimate: &Estimate,
+    adapt: bool,
+) -> CommandSample {
+    let input =
+        LawInput { theta_rad: estimate.theta_rad, omega_rad_s: estimate.omega_rad_s, reference: *reference };
     let out = law.step(&input, adapt);
     observer.on_output(state.seq, out.w_v);
     CommandSample {

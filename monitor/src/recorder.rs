@@ -75,7 +75,9 @@ pub struct Recorder {
     velocity_measured: bool,
     true_state_seen: bool,
     current: Option<StateSample>,
-    pending: Option<(StateSample, CommandSample)>,
+    /// The answered (or held) state whose row waits for the next state, with θd at its time
+    /// when the feeder gave it.
+    pending: Option<(StateSample, CommandSample, Option<f64>)>,
     prev_state: Option<StateSample>,
     last_cmd: Option<CommandSample>,
     stats: Stats,
@@ -169,13 +171,13 @@ impl Recorder {
                 t_sim_s: unanswered.t_sim_s,
                 ..CommandSample::zeroed()
             });
-            self.pending = Some((unanswered, held));
+            self.pending = Some((unanswered, held, None));
         }
-        if let Some((ps, pc)) = self.pending.take() {
+        if let Some((ps, pc, theta_d)) = self.pending.take() {
             // What the amplifier put out over [t_k, t_k+1) — or across a gap of lost periods, in
             // which the driver did not run and so held its output — is what it reports now,
             // before this period applies anything.
-            self.record_row(&ps, &pc, state.u_applied_v, state.torque_v);
+            self.record_row(&ps, &pc, theta_d, state.u_applied_v, state.torque_v);
         }
         self.record_state_timing(state);
         self.record_time_to_safe(state);
@@ -193,6 +195,20 @@ impl Recorder {
     /// A command sample from the controller.
     #[inline]
     pub fn on_command(&mut self, cmd: &CommandSample) {
+        self.on_answer(cmd, None);
+    }
+
+    /// [`Self::on_command`] from a loop that evaluated the reference at the state's time
+    /// already (the offline runner, whose law did): `theta_d_rad` must be
+    /// `trajectory.at(state.t_sim_s).theta_rad` of the scenario's trajectory, which the
+    /// recorder would otherwise evaluate again for the row. The monitor evaluates its own.
+    #[inline]
+    pub fn on_command_with_reference(&mut self, cmd: &CommandSample, theta_d_rad: f64) {
+        self.on_answer(cmd, Some(theta_d_rad));
+    }
+
+    #[inline]
+    fn on_answer(&mut self, cmd: &CommandSample, theta_d_rad: Option<f64>) {
         if cmd.flags.contains(Flags::STALE_STATE) {
             self.counters.stale_state_commands += 1;
         }
@@ -211,7 +227,7 @@ impl Recorder {
                     self.latency.record(Metric::Compute, cmd.t_publish_ns.saturating_sub(rx), cmd.seq);
                 }
                 self.last_cmd = Some(*cmd);
-                self.pending = Some((state, *cmd));
+                self.pending = Some((state, *cmd, theta_d_rad));
             }
             // Answers no state by definition (counted above by its flag).
             _ if cmd.seq == NONE => {}
@@ -277,9 +293,16 @@ impl Recorder {
         }
     }
 
-    fn record_row(&mut self, s: &StateSample, c: &CommandSample, u_v: f64, torque_v: f64) {
+    fn record_row(
+        &mut self,
+        s: &StateSample,
+        c: &CommandSample,
+        theta_d: Option<f64>,
+        u_v: f64,
+        torque_v: f64,
+    ) {
         let k = s.seq;
-        let theta_d = self.trajectory.at(s.t_sim_s).theta_rad;
+        let theta_d = theta_d.unwrap_or_else(|| self.trajectory.theta_at(s.t_sim_s));
         // The tracking error is the plant's, not the sensor's: where an emulator gives the
         // true state the figures are of it, and the measurement's own error is apart.
         let (theta, omega) = s.true_state().unwrap_or((s.theta_rad, s.measured_omega().unwrap_or(f64::NAN)));
@@ -356,8 +379,8 @@ impl Recorder {
     /// Completes a row left waiting for its next state (the run stopped early) with the
     /// commanded voltage, since the applied one never arrived.
     pub fn finish(&mut self) {
-        if let Some((ps, pc)) = self.pending.take() {
-            self.record_row(&ps, &pc, pc.u_v, f64::NAN);
+        if let Some((ps, pc, theta_d)) = self.pending.take() {
+            self.record_row(&ps, &pc, theta_d, pc.u_v, f64::NAN);
         }
     }
 

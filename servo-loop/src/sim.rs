@@ -25,7 +25,7 @@ use common::config::{Scenario, MAX_DELAY_PERIODS};
 use common::driver::Driver;
 use common::gate::{CommandGate, CommandVerdict, GateMode};
 use common::sample::{CommandSample, Flags, NONE};
-use controller::{respond, ControlLaw, Law, Observer};
+use controller::{respond_with_reference, ControlLaw, Law, Observer};
 use hdrhistogram::Histogram;
 use monitor::hlog::{self, HlogReadError};
 use monitor::latency::Metric;
@@ -76,8 +76,9 @@ impl<L: ControlLaw> OfflineLoop<L> {
             let t_s = self.scenario.t_of_step(k);
             let state = self.plant.state(k, t_s);
             self.recorder.on_state(&state);
-            let cmd = respond(&mut self.law, &mut self.observer, &trajectory, &state, true);
-            self.recorder.on_command(&cmd);
+            let reference = trajectory.at(state.t_sim_s);
+            let cmd = respond_with_reference(&mut self.law, &mut self.observer, &reference, &state, true);
+            self.recorder.on_command_with_reference(&cmd, reference.theta_rad);
             self.plant.hold(cmd.u_v, cmd.seq, t_s, dt_s);
         }
         // The driver's end of run: the last period held to its end, then zero volts at once.
@@ -294,8 +295,9 @@ impl<L: ControlLaw> DelayedLoop<L> {
             }
             state.flags |= gate.state_flags(period);
             self.recorder.on_state(&state);
-            let cmd = respond(&mut self.law, &mut self.observer, &trajectory, &state, true);
-            self.recorder.on_command(&cmd);
+            let reference = trajectory.at(state.t_sim_s);
+            let cmd = respond_with_reference(&mut self.law, &mut self.observer, &reference, &state, true);
+            self.recorder.on_command_with_reference(&cmd, reference.theta_rad);
 
             let mut delay_ns = self.delay.next_ns();
             if delay_ns > self.max_delay_ns {

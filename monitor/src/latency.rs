@@ -126,6 +126,19 @@ impl LatencySet {
     /// A set for a run of `steps` steps of `dt_s`: the interval store and the timeline are
     /// reserved for that length, so recording such a run does not allocate.
     pub fn for_run(dt_s: f64, steps: u64) -> Self {
+        Self::with_histograms(dt_s, steps, histogram)
+    }
+
+    /// A set for a run whose samples carry no timestamps (the offline runner records no
+    /// latency): the same metrics and binning, but each histogram starts at 16 KB and grows
+    /// (allocating) only if a value ever arrives, instead of the ~2 ms of start-up that ten
+    /// histograms of [`MAX_TRACKABLE_NS`] range take — a tenth of a 10 s paper run offline.
+    pub fn untimed(dt_s: f64, steps: u64) -> Self {
+        // The resolution of histogram() (1 ns, 3 significant digits), auto-resizing from [1, 2].
+        Self::with_histograms(dt_s, steps, || Histogram::new(3).expect("constant histogram bounds are valid"))
+    }
+
+    fn with_histograms(dt_s: f64, steps: u64, histogram: impl Fn() -> Histogram<u64>) -> Self {
         let total: [Histogram<u64>; 5] = std::array::from_fn(|_| histogram());
         let intervals = IntervalStore::new(dt_s, steps, &total[0]);
         let per_bin = (TIMELINE_BIN_S / dt_s).round();
@@ -150,8 +163,13 @@ impl LatencySet {
     pub fn record(&mut self, metric: Metric, value_ns: u64, step: u64) {
         let i = metric.index();
         let v = value_ns.clamp(1, MAX_TRACKABLE_NS);
-        self.total[i].saturating_record(v);
-        self.interval[i].saturating_record(v);
+        for h in [&mut self.total[i], &mut self.interval[i]] {
+            // In range of a reserved histogram, so `record` cannot fail there; an untimed one
+            // grows (`saturating_record` would clamp it to its first size instead).
+            if h.record(v).is_err() {
+                h.saturating_record(v);
+            }
+        }
         if value_ns > self.max[i].0 || self.total[i].len() == 1 {
             self.max[i] = (value_ns, step);
         }
@@ -272,6 +290,33 @@ impl LatencySet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_untimed_set_grows_to_the_same_figures_as_a_reserved_one() {
+        let (mut reserved, mut untimed) =
+            (LatencySet::for_run(1e-4, 30_000), LatencySet::untimed(1e-4, 30_000));
+        for step in 0..30_000u64 {
+            // From 1 ns to past the histogram's range (clamped alike), across interval rolls.
+            let v = (step * step * 7919) % 90_000_000_000 + 1;
+            for set in [&mut reserved, &mut untimed] {
+                set.roll_interval(step);
+                set.record(Metric::IoLatency, v, step);
+            }
+        }
+        assert_eq!(reserved.summary(Metric::IoLatency), untimed.summary(Metric::IoLatency));
+        assert!(reserved.summary(Metric::IoLatency).is_some_and(|s| s.max > MAX_TRACKABLE_NS));
+        let encoded = |set: &LatencySet| {
+            set.log_intervals()
+                .map(|i| i.map(|(m, a, b, h)| (m.name(), a, b, h.len(), h.max())))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(encoded(&reserved).len(), 3 * METRICS.len(), "two stored intervals and the current one");
+        assert_eq!(
+            format!("{:?}", encoded(&reserved)),
+            format!("{:?}", encoded(&untimed)),
+            "the interval log's histograms"
+        );
+    }
 
     #[test]
     fn microseconds_keep_three_significant_digits_across_the_decades() {

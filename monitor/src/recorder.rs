@@ -95,6 +95,17 @@ impl Recorder {
     /// A recorder for `scenario`, keeping every `trace_every`-th row (≥ 1). Reserves the trace
     /// for the scenario's length, so recording a run of that length does not allocate.
     pub fn new(scenario: &Scenario, trace_every: u64) -> Self {
+        Self::with_latency(scenario, trace_every, LatencySet::for_run(scenario.dt_s(), scenario.steps()))
+    }
+
+    /// A recorder for a loop whose samples carry no timestamps (the offline runner): as
+    /// [`Self::new`], but its latency histograms start small ([`LatencySet::untimed`]) since
+    /// nothing will be recorded in them.
+    pub fn untimed(scenario: &Scenario, trace_every: u64) -> Self {
+        Self::with_latency(scenario, trace_every, LatencySet::untimed(scenario.dt_s(), scenario.steps()))
+    }
+
+    fn with_latency(scenario: &Scenario, trace_every: u64, latency: LatencySet) -> Self {
         let trace_every = trace_every.max(1);
         let steps = scenario.steps();
         // Beyond this (a run longer than its scenario) the trace grows as a Vec does.
@@ -125,7 +136,7 @@ impl Recorder {
             rows: Vec::with_capacity(rows),
             last_row: None,
             counters: Counters::default(),
-            latency: LatencySet::for_run(scenario.dt_s(), steps),
+            latency,
             end_of_run: false,
             realtime: false,
             periods_since_command: None,

@@ -62,7 +62,7 @@ impl<L: ControlLaw> OfflineLoop<L> {
             plant: Emulator::new(scenario),
             law,
             observer: Observer::of(scenario),
-            recorder: Recorder::new(scenario, trace_every),
+            recorder: Recorder::untimed(scenario, trace_every),
         }
     }
 
@@ -263,7 +263,7 @@ impl<L: ControlLaw> DelayedLoop<L> {
             driver: EmulatedDriver::new(scenario),
             law,
             observer: Observer::of(scenario),
-            recorder: Recorder::new(scenario, trace_every),
+            recorder: Recorder::untimed(scenario, trace_every),
             delay,
             queue: VecDeque::with_capacity(MAX_DELAY_PERIODS as usize + 2),
             max_delay_ns: (MAX_DELAY_PERIODS as u64) * scenario.period_ns(),
@@ -420,7 +420,7 @@ pub fn try_simulate(scenario: &Scenario, trace_every: u64) -> Result<(Recorder, 
 /// figures): call [`try_simulate`] to learn why. Every other scenario runs in full.
 pub fn simulate(scenario: &Scenario, trace_every: u64) -> (Recorder, Report) {
     try_simulate(scenario, trace_every).unwrap_or_else(|_| {
-        let recorder = Recorder::new(scenario, trace_every);
+        let recorder = Recorder::untimed(scenario, trace_every);
         let report = recorder.report("sim", 0.0);
         (recorder, report)
     })

@@ -59,30 +59,38 @@ fn nan_max(a: f64, b: f64) -> f64 {
     }
 }
 
+/// The rows: tracking statistics over every one, the decimated trace, the newest row.
+#[derive(Debug)]
+struct Rows {
+    trajectory: Trajectory,
+    late_from_step: u64,
+    settle_band_rad: f64,
+    trace_every: u64,
+    counts_per_rev: u32,
+    velocity_measured: bool,
+    true_state_seen: bool,
+    stats: Stats,
+    kept: Vec<TraceRow>,
+    last: Option<TraceRow>,
+}
+
 /// See the module docs.
 #[derive(Debug)]
 pub struct Recorder {
     scenario_name: String,
-    trajectory: Trajectory,
     dt_s: f64,
     period_ns: u64,
-    late_from_step: u64,
     scenario_steps: u64,
-    settle_band_rad: f64,
-    trace_every: u64,
     truth: Truth,
-    counts_per_rev: u32,
-    velocity_measured: bool,
-    true_state_seen: bool,
-    current: Option<StateSample>,
-    /// The answered (or held) state whose row waits for the next state, with θd at its time
-    /// when the feeder gave it.
-    pending: Option<(StateSample, CommandSample, Option<f64>)>,
+    /// The last state taken. Kept once: what waits on it (its answer, its row) is a flag.
     prev_state: Option<StateSample>,
+    /// `prev_state` waits for its command.
+    awaiting_answer: bool,
+    /// `prev_state` was answered by `last_cmd`, and its row waits for the next state (which
+    /// carries what the amplifier applied): θd at its time when the feeder gave it.
+    row_pending: Option<Option<f64>>,
     last_cmd: Option<CommandSample>,
-    stats: Stats,
-    rows: Vec<TraceRow>,
-    last_row: Option<TraceRow>,
+    rows: Rows,
     counters: Counters,
     latency: LatencySet,
     end_of_run: bool,
@@ -91,227 +99,10 @@ pub struct Recorder {
     in_safe_spell: bool,
 }
 
-impl Recorder {
-    /// A recorder for `scenario`, keeping every `trace_every`-th row (≥ 1). Reserves the trace
-    /// for the scenario's length, so recording a run of that length does not allocate.
-    pub fn new(scenario: &Scenario, trace_every: u64) -> Self {
-        Self::with_latency(scenario, trace_every, LatencySet::for_run(scenario.dt_s(), scenario.steps()))
-    }
-
-    /// A recorder for a loop whose samples carry no timestamps (the offline runner): as
-    /// [`Self::new`], but its latency histograms start small ([`LatencySet::untimed`]) since
-    /// nothing will be recorded in them.
-    pub fn untimed(scenario: &Scenario, trace_every: u64) -> Self {
-        Self::with_latency(scenario, trace_every, LatencySet::untimed(scenario.dt_s(), scenario.steps()))
-    }
-
-    fn with_latency(scenario: &Scenario, trace_every: u64, latency: LatencySet) -> Self {
-        let trace_every = trace_every.max(1);
-        let steps = scenario.steps();
-        // Beyond this (a run longer than its scenario) the trace grows as a Vec does.
-        let rows = (steps / trace_every + 1).min(50_000_000) as usize;
-        Self {
-            scenario_name: scenario.name().to_owned(),
-            trajectory: *scenario.reference(),
-            dt_s: scenario.dt_s(),
-            period_ns: scenario.period_ns(),
-            late_from_step: steps / 2,
-            scenario_steps: steps,
-            settle_band_rad: scenario.report().settle_band_rad,
-            trace_every,
-            truth: Truth {
-                j: scenario.plant().j,
-                b: scenario.plant().b,
-                d_plus: scenario.amplifier().d_plus_v,
-                d_minus: scenario.amplifier().d_minus_v,
-            },
-            counts_per_rev: 0,
-            velocity_measured: true,
-            true_state_seen: false,
-            current: None,
-            pending: None,
-            prev_state: None,
-            last_cmd: None,
-            stats: Stats::default(),
-            rows: Vec::with_capacity(rows),
-            last_row: None,
-            counters: Counters::default(),
-            latency,
-            end_of_run: false,
-            realtime: false,
-            periods_since_command: None,
-            in_safe_spell: false,
-        }
-    }
-
-    /// Records the periodic metrics too (period jitter, deadline misses): only a free-running
-    /// loop has a period to miss. Lockstep and offline runs leave this off.
-    pub fn set_realtime(&mut self, realtime: bool) {
-        self.realtime = realtime;
-    }
-
-    /// A state sample from the driver.
+impl Rows {
+    /// Row `s.seq`: `s` answered by `c`, and what the amplifier applied over its period.
     #[inline]
-    pub fn on_state(&mut self, state: &StateSample) {
-        if let Some(prev) = self.prev_state {
-            if state.seq == 0 && prev.seq >= 2 {
-                // A restarted driver begins again at 0: close what was open, record on.
-                self.counters.driver_restarts += 1;
-                self.finish();
-                self.current = None;
-                self.prev_state = None;
-                self.periods_since_command = None;
-            } else if state.seq <= prev.seq {
-                self.counters.rejected_samples += 1;
-                return;
-            } else {
-                self.counters.lost_samples += state.seq - prev.seq - 1;
-                if prev.seq < STARTUP_PERIODS {
-                    self.counters.startup_lost_periods += state.seq.min(STARTUP_PERIODS) - prev.seq - 1;
-                }
-            }
-        }
-        // Every 1 s of sim time: the interval log's snapshot (no allocation).
-        self.latency.roll_interval(state.seq);
-        // The previous state never got its command: the plant held the last one.
-        if let Some(unanswered) = self.current.take() {
-            self.counters.unanswered_states += 1;
-            // Before any command, the driver held zero volts.
-            let held = self.last_cmd.unwrap_or(CommandSample {
-                seq: unanswered.seq,
-                t_sim_s: unanswered.t_sim_s,
-                ..CommandSample::zeroed()
-            });
-            self.pending = Some((unanswered, held, None));
-        }
-        if let Some((ps, pc, theta_d)) = self.pending.take() {
-            // What the amplifier put out over [t_k, t_k+1) — or across a gap of lost periods, in
-            // which the driver did not run and so held its output — is what it reports now,
-            // before this period applies anything.
-            self.record_row(&ps, &pc, theta_d, state.u_applied_v, state.torque_v);
-        }
-        self.record_state_timing(state);
-        self.record_time_to_safe(state);
-        if state.flags.contains(Flags::OVERRUN) {
-            self.counters.overruns += 1;
-        }
-        self.prev_state = Some(*state);
-        if state.is_end_of_run() {
-            self.end_of_run = true;
-        } else {
-            self.current = Some(*state);
-        }
-    }
-
-    /// A command sample from the controller.
-    #[inline]
-    pub fn on_command(&mut self, cmd: &CommandSample) {
-        self.on_answer(cmd, None);
-    }
-
-    /// [`Self::on_command`] from a loop that evaluated the reference at the state's time
-    /// already (the offline runner, whose law did): `theta_d_rad` must be
-    /// `trajectory.at(state.t_sim_s).theta_rad` of the scenario's trajectory, which the
-    /// recorder would otherwise evaluate again for the row. The monitor evaluates its own.
-    #[inline]
-    pub fn on_command_with_reference(&mut self, cmd: &CommandSample, theta_d_rad: f64) {
-        self.on_answer(cmd, Some(theta_d_rad));
-    }
-
-    #[inline]
-    fn on_answer(&mut self, cmd: &CommandSample, theta_d_rad: Option<f64>) {
-        if cmd.flags.contains(Flags::STALE_STATE) {
-            self.counters.stale_state_commands += 1;
-        }
-        if cmd.flags.contains(Flags::INVALID_STATE) {
-            self.counters.invalid_state_commands += 1;
-        }
-        if cmd.flags.contains(Flags::LAW_RESET) {
-            self.counters.law_resets += 1;
-        }
-        match self.current {
-            Some(state) if state.seq == cmd.seq => {
-                self.current = None;
-                if cmd.t_state_rx_ns != 0 && state.t_publish_ns != 0 && cmd.seq != 0 {
-                    let rx = cmd.t_state_rx_ns;
-                    self.latency.record(Metric::CtrlLatency, rx.saturating_sub(state.t_publish_ns), cmd.seq);
-                    self.latency.record(Metric::Compute, cmd.t_publish_ns.saturating_sub(rx), cmd.seq);
-                }
-                self.last_cmd = Some(*cmd);
-                self.pending = Some((state, *cmd, theta_d_rad));
-            }
-            // Answers no state by definition (counted above by its flag).
-            _ if cmd.seq == NONE => {}
-            // A command for a state this recorder never saw (or a duplicate): not a row.
-            _ => self.counters.unmatched_commands += 1,
-        }
-    }
-
-    /// The driver watchdog's figures: how many periods after the last command arrived the
-    /// output went to zero, and whether every stale-flagged state really shows zero volts.
-    /// Periods are those the driver ran (states it published): a period lost to an overrun is
-    /// one in which nothing was put out at all.
-    fn record_time_to_safe(&mut self, s: &StateSample) {
-        let prev_cmd = self.prev_state.map(|p| p.cmd_seq_applied);
-        if s.cmd_seq_applied != NONE && prev_cmd != Some(s.cmd_seq_applied) {
-            // A new command arrived during the period before this state: count from here.
-            self.periods_since_command = Some(0);
-        }
-        if let Some(n) = self.periods_since_command.as_mut() {
-            *n += 1;
-        }
-        if !s.flags.contains(Flags::STALE_COMMAND) {
-            self.in_safe_spell = false;
-            return;
-        }
-        self.counters.stale_command_states += 1;
-        if s.u_applied_v != 0.0 {
-            self.counters.stale_states_with_output += 1;
-        }
-        if !self.in_safe_spell {
-            self.in_safe_spell = true;
-            self.counters.watchdog_trips += 1;
-            if let Some(periods) = self.periods_since_command {
-                self.counters.worst_time_to_safe_periods =
-                    self.counters.worst_time_to_safe_periods.max(periods);
-            }
-        }
-    }
-
-    fn record_state_timing(&mut self, s: &StateSample) {
-        if s.t_deadline_ns != 0 && s.t_wake_ns != 0 {
-            self.latency.record(Metric::WakeLatency, s.t_wake_ns.saturating_sub(s.t_deadline_ns), s.seq);
-        }
-        let Some(prev) = self.prev_state else { return };
-        if self.realtime && s.t_publish_ns != 0 && prev.t_publish_ns != 0 && s.seq == prev.seq + 1 {
-            let gap = s.t_publish_ns.saturating_sub(prev.t_publish_ns);
-            self.latency.record(Metric::PeriodJitter, gap.abs_diff(self.period_ns), s.seq);
-        }
-        // Step 0 is start-up (first touch of every page and cache line of the IPC path): its
-        // round trip says nothing about the loop.
-        if prev.t_publish_ns == 0 || prev.seq == 0 {
-            return;
-        }
-        if s.t_cmd_rx_ns != NONE && s.cmd_seq_applied == prev.seq {
-            let io = s.t_cmd_rx_ns.saturating_sub(prev.t_publish_ns);
-            self.latency.record(Metric::IoLatency, io, prev.seq);
-            if self.realtime && io > self.period_ns {
-                self.counters.deadline_misses += 1;
-            }
-        } else if self.realtime && !s.is_end_of_run() {
-            // The previous state's command did not reach the plant within its period.
-            self.counters.deadline_misses += 1;
-        }
-    }
-
-    fn record_row(
-        &mut self,
-        s: &StateSample,
-        c: &CommandSample,
-        theta_d: Option<f64>,
-        u_v: f64,
-        torque_v: f64,
-    ) {
+    fn record(&mut self, s: &StateSample, c: &CommandSample, theta_d: Option<f64>, u_v: f64, torque_v: f64) {
         let k = s.seq;
         let theta_d = theta_d.unwrap_or_else(|| self.trajectory.theta_at(s.t_sim_s));
         // The tracking error is the plant's, not the sensor's: where an emulator gives the
@@ -381,17 +172,236 @@ impl Recorder {
             omega_hat_rad_s: c.omega_hat_rad_s,
             disturbance_hat_v: c.disturbance_hat_v,
         };
-        self.last_row = Some(row);
+        self.last = Some(row);
         if k.is_multiple_of(self.trace_every) {
-            self.rows.push(row);
+            self.kept.push(row);
+        }
+    }
+}
+
+impl Recorder {
+    /// A recorder for `scenario`, keeping every `trace_every`-th row (≥ 1). Reserves the trace
+    /// for the scenario's length, so recording a run of that length does not allocate.
+    pub fn new(scenario: &Scenario, trace_every: u64) -> Self {
+        Self::with_latency(scenario, trace_every, LatencySet::for_run(scenario.dt_s(), scenario.steps()))
+    }
+
+    /// A recorder for a loop whose samples carry no timestamps (the offline runner): as
+    /// [`Self::new`], but its latency histograms start small ([`LatencySet::untimed`]) since
+    /// nothing will be recorded in them.
+    pub fn untimed(scenario: &Scenario, trace_every: u64) -> Self {
+        Self::with_latency(scenario, trace_every, LatencySet::untimed(scenario.dt_s(), scenario.steps()))
+    }
+
+    fn with_latency(scenario: &Scenario, trace_every: u64, latency: LatencySet) -> Self {
+        let trace_every = trace_every.max(1);
+        let steps = scenario.steps();
+        // Beyond this (a run longer than its scenario) the trace grows as a Vec does.
+        let rows = (steps / trace_every + 1).min(50_000_000) as usize;
+        Self {
+            scenario_name: scenario.name().to_owned(),
+            dt_s: scenario.dt_s(),
+            period_ns: scenario.period_ns(),
+            scenario_steps: steps,
+            truth: Truth {
+                j: scenario.plant().j,
+                b: scenario.plant().b,
+                d_plus: scenario.amplifier().d_plus_v,
+                d_minus: scenario.amplifier().d_minus_v,
+            },
+            prev_state: None,
+            awaiting_answer: false,
+            row_pending: None,
+            last_cmd: None,
+            rows: Rows {
+                trajectory: *scenario.reference(),
+                late_from_step: steps / 2,
+                settle_band_rad: scenario.report().settle_band_rad,
+                trace_every,
+                counts_per_rev: 0,
+                velocity_measured: true,
+                true_state_seen: false,
+                stats: Stats::default(),
+                kept: Vec::with_capacity(rows),
+                last: None,
+            },
+            counters: Counters::default(),
+            latency,
+            end_of_run: false,
+            realtime: false,
+            periods_since_command: None,
+            in_safe_spell: false,
+        }
+    }
+
+    /// Records the periodic metrics too (period jitter, deadline misses): only a free-running
+    /// loop has a period to miss. Lockstep and offline runs leave this off.
+    pub fn set_realtime(&mut self, realtime: bool) {
+        self.realtime = realtime;
+    }
+
+    /// A state sample from the driver.
+    #[inline]
+    pub fn on_state(&mut self, state: &StateSample) {
+        if let Some(prev) = &self.prev_state {
+            if state.seq == 0 && prev.seq >= 2 {
+                // A restarted driver begins again at 0: close what was open, record on.
+                self.counters.driver_restarts += 1;
+                self.finish();
+                self.awaiting_answer = false;
+                self.prev_state = None;
+                self.periods_since_command = None;
+            } else if state.seq <= prev.seq {
+                self.counters.rejected_samples += 1;
+                return;
+            } else {
+                self.counters.lost_samples += state.seq - prev.seq - 1;
+                if prev.seq < STARTUP_PERIODS {
+                    self.counters.startup_lost_periods += state.seq.min(STARTUP_PERIODS) - prev.seq - 1;
+                }
+            }
+        }
+        // Every 1 s of sim time: the interval log's snapshot (no allocation).
+        self.latency.roll_interval(state.seq);
+        // What the amplifier put out over [t_k, t_k+1) — or across a gap of lost periods, in
+        // which the driver did not run and so held its output — is what it reports now, before
+        // this period applies anything.
+        if let Some(prev) = &self.prev_state {
+            if std::mem::take(&mut self.awaiting_answer) {
+                // The previous state never got its command: the plant held the last one.
+                self.counters.unanswered_states += 1;
+                // Before any command, the driver held zero volts.
+                let held = self.last_cmd.unwrap_or(CommandSample {
+                    seq: prev.seq,
+                    t_sim_s: prev.t_sim_s,
+                    ..CommandSample::zeroed()
+                });
+                self.rows.record(prev, &held, None, state.u_applied_v, state.torque_v);
+            } else if let (Some(theta_d), Some(cmd)) = (self.row_pending.take(), &self.last_cmd) {
+                self.rows.record(prev, cmd, theta_d, state.u_applied_v, state.torque_v);
+            }
+        }
+        self.record_state_timing(state);
+        self.record_time_to_safe(state);
+        if state.flags.contains(Flags::OVERRUN) {
+            self.counters.overruns += 1;
+        }
+        self.prev_state = Some(*state);
+        if state.is_end_of_run() {
+            self.end_of_run = true;
+        } else {
+            self.awaiting_answer = true;
+        }
+    }
+
+    /// A command sample from the controller.
+    #[inline]
+    pub fn on_command(&mut self, cmd: &CommandSample) {
+        self.on_answer(cmd, None);
+    }
+
+    /// [`Self::on_command`] from a loop that evaluated the reference at the state's time
+    /// already (the offline runner, whose law did): `theta_d_rad` must be
+    /// `trajectory.at(state.t_sim_s).theta_rad` of the scenario's trajectory, which the
+    /// recorder would otherwise evaluate again for the row. The monitor evaluates its own.
+    #[inline]
+    pub fn on_command_with_reference(&mut self, cmd: &CommandSample, theta_d_rad: f64) {
+        self.on_answer(cmd, Some(theta_d_rad));
+    }
+
+    #[inline]
+    fn on_answer(&mut self, cmd: &CommandSample, theta_d_rad: Option<f64>) {
+        if cmd.flags.contains(Flags::STALE_STATE) {
+            self.counters.stale_state_commands += 1;
+        }
+        if cmd.flags.contains(Flags::INVALID_STATE) {
+            self.counters.invalid_state_commands += 1;
+        }
+        if cmd.flags.contains(Flags::LAW_RESET) {
+            self.counters.law_resets += 1;
+        }
+        match &self.prev_state {
+            Some(state) if self.awaiting_answer && state.seq == cmd.seq => {
+                self.awaiting_answer = false;
+                if cmd.t_state_rx_ns != 0 && state.t_publish_ns != 0 && cmd.seq != 0 {
+                    let rx = cmd.t_state_rx_ns;
+                    self.latency.record(Metric::CtrlLatency, rx.saturating_sub(state.t_publish_ns), cmd.seq);
+                    self.latency.record(Metric::Compute, cmd.t_publish_ns.saturating_sub(rx), cmd.seq);
+                }
+                self.last_cmd = Some(*cmd);
+                self.row_pending = Some(theta_d_rad);
+            }
+            // Answers no state by definition (counted above by its flag).
+            _ if cmd.seq == NONE => {}
+            // A command for a state this recorder never saw (or a duplicate): not a row.
+            _ => self.counters.unmatched_commands += 1,
+        }
+    }
+
+    /// The driver watchdog's figures: how many periods after the last command arrived the
+    /// output went to zero, and whether every stale-flagged state really shows zero volts.
+    /// Periods are those the driver ran (states it published): a period lost to an overrun is
+    /// one in which nothing was put out at all.
+    fn record_time_to_safe(&mut self, s: &StateSample) {
+        let prev_cmd = self.prev_state.as_ref().map(|p| p.cmd_seq_applied);
+        if s.cmd_seq_applied != NONE && prev_cmd != Some(s.cmd_seq_applied) {
+            // A new command arrived during the period before this state: count from here.
+            self.periods_since_command = Some(0);
+        }
+        if let Some(n) = self.periods_since_command.as_mut() {
+            *n += 1;
+        }
+        if !s.flags.contains(Flags::STALE_COMMAND) {
+            self.in_safe_spell = false;
+            return;
+        }
+        self.counters.stale_command_states += 1;
+        if s.u_applied_v != 0.0 {
+            self.counters.stale_states_with_output += 1;
+        }
+        if !self.in_safe_spell {
+            self.in_safe_spell = true;
+            self.counters.watchdog_trips += 1;
+            if let Some(periods) = self.periods_since_command {
+                self.counters.worst_time_to_safe_periods =
+                    self.counters.worst_time_to_safe_periods.max(periods);
+            }
+        }
+    }
+
+    fn record_state_timing(&mut self, s: &StateSample) {
+        if s.t_deadline_ns != 0 && s.t_wake_ns != 0 {
+            self.latency.record(Metric::WakeLatency, s.t_wake_ns.saturating_sub(s.t_deadline_ns), s.seq);
+        }
+        let Some(prev) = &self.prev_state else { return };
+        if self.realtime && s.t_publish_ns != 0 && prev.t_publish_ns != 0 && s.seq == prev.seq + 1 {
+            let gap = s.t_publish_ns.saturating_sub(prev.t_publish_ns);
+            self.latency.record(Metric::PeriodJitter, gap.abs_diff(self.period_ns), s.seq);
+        }
+        // Step 0 is start-up (first touch of every page and cache line of the IPC path): its
+        // round trip says nothing about the loop.
+        if prev.t_publish_ns == 0 || prev.seq == 0 {
+            return;
+        }
+        if s.t_cmd_rx_ns != NONE && s.cmd_seq_applied == prev.seq {
+            let io = s.t_cmd_rx_ns.saturating_sub(prev.t_publish_ns);
+            self.latency.record(Metric::IoLatency, io, prev.seq);
+            if self.realtime && io > self.period_ns {
+                self.counters.deadline_misses += 1;
+            }
+        } else if self.realtime && !s.is_end_of_run() {
+            // The previous state's command did not reach the plant within its period.
+            self.counters.deadline_misses += 1;
         }
     }
 
     /// Completes a row left waiting for its next state (the run stopped early) with the
     /// commanded voltage, since the applied one never arrived.
     pub fn finish(&mut self) {
-        if let Some((ps, pc, theta_d)) = self.pending.take() {
-            self.record_row(&ps, &pc, theta_d, pc.u_v, f64::NAN);
+        if let (Some(theta_d), Some(ps), Some(pc)) =
+            (self.row_pending.take(), &self.prev_state, &self.last_cmd)
+        {
+            self.rows.record(ps, pc, theta_d, pc.u_v, f64::NAN);
         }
     }
 
@@ -402,12 +412,12 @@ impl Recorder {
 
     /// Rows recorded so far.
     pub fn rows(&self) -> &[TraceRow] {
-        &self.rows
+        &self.rows.kept
     }
 
     /// The newest row, whether or not the trace kept it (the live view's "now").
     pub fn last_row(&self) -> Option<&TraceRow> {
-        self.last_row.as_ref()
+        self.rows.last.as_ref()
     }
 
     /// The run's length in sim time as its scenario sets it (s).
@@ -417,7 +427,7 @@ impl Recorder {
 
     /// Steps recorded so far.
     pub fn steps(&self) -> u64 {
-        self.stats.rows
+        self.rows.stats.rows
     }
 
     /// The latency histograms.
@@ -442,14 +452,15 @@ impl Recorder {
 
     /// The sensing figures, when the true state was known over the late rows.
     fn sensing_report(&self) -> Option<SensingReport> {
-        let se = &self.stats.sensing;
-        if !self.true_state_seen || se.rows == 0 {
+        let rows = &self.rows;
+        let se = &rows.stats.sensing;
+        if !rows.true_state_seen || se.rows == 0 {
             return None;
         }
         let rms = |sum: f64, n: u64| (n > 0).then(|| (sum / n as f64).sqrt());
         Some(SensingReport {
-            counts_per_rev: self.counts_per_rev,
-            velocity_measured: self.velocity_measured,
+            counts_per_rev: rows.counts_per_rev,
+            velocity_measured: rows.velocity_measured,
             max_abs_theta_meas_err_late: se.max_abs_theta_meas_err,
             max_abs_omega_meas_err_late: (se.omega_meas_rows > 0).then_some(se.max_abs_omega_meas_err),
             rms_omega_meas_err_late: rms(se.sum_omega_meas_err2, se.omega_meas_rows),
@@ -462,7 +473,7 @@ impl Recorder {
 
     /// The report of what was recorded. `mode` is `sim`, `lockstep` or `realtime`.
     pub fn report(&self, mode: &str, loop_s: f64) -> Report {
-        let st = &self.stats;
+        let st = &self.rows.stats;
         let rms = |sum: f64, n: u64| if n == 0 { None } else { Some((sum / n as f64).sqrt()) };
         let settle_time_s = match st.last_outside_band {
             None if st.rows > 0 => Some(0.0),
@@ -496,8 +507,8 @@ impl Recorder {
                 rms_e: rms(st.sum_e2, st.rows),
                 max_abs_e_late: (st.late_rows > 0).then_some(st.max_abs_e_late),
                 rms_e_late: rms(st.sum_e2_late, st.late_rows),
-                late_from_s: self.late_from_step as f64 * self.dt_s,
-                settle_band: self.settle_band_rad,
+                late_from_s: self.rows.late_from_step as f64 * self.dt_s,
+                settle_band: self.rows.settle_band_rad,
                 settle_time_s,
             },
             estimates: est,

@@ -45,8 +45,7 @@ pub fn respond<L: ControlLaw>(
     state: &StateSample,
     adapt: bool,
 ) -> CommandSample {
-    let estimate = observer.update(state, &law.estimates());
-    respond_to(law, observer, trajectory, state, &estimate, adapt)
+    respond_with_reference(law, observer, &trajectory.at(state.t_sim_s), state, adapt)
 }
 
 /// [`respond`] on an estimate the caller already made of `state` (the supervisor decides

@@ -42,10 +42,14 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> LoanedPublisher<T> {
     #[inline]
     pub fn prepare(&mut self) -> Result<(), PortIoError> {
         if self.next.is_none() {
-            crate::alloc_count::note_loan();
-            self.next = Some(self.publisher.loan_uninit()?);
+            self.next = Some(self.loan()?);
         }
         Ok(())
+    }
+
+    fn loan(&self) -> Result<SampleMutUninit<ipc::Service, MaybeUninit<T>, ()>, PortIoError> {
+        crate::alloc_count::note_loan();
+        Ok(self.publisher.loan_uninit()?)
     }
 
     /// Sends `value` after `stamp` has filled in its last fields (a publish time), in the
@@ -54,10 +58,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> LoanedPublisher<T> {
     pub fn send(&mut self, mut value: T, stamp: impl FnOnce(&mut T)) -> Result<(), PortIoError> {
         let sample = match self.next.take() {
             Some(sample) => sample,
-            None => {
-                crate::alloc_count::note_loan();
-                self.publisher.loan_uninit()?
-            }
+            None => self.loan()?,
         };
         stamp(&mut value);
         sample.write_payload(value).send()?;

@@ -8,6 +8,7 @@
 //! idle part of each period (`bench --record-cost`).
 
 use super::ratios::{dist_of, Ratio, TARGET_LOCKSTEP_RTF};
+use super::stats::median;
 use super::{loop_run, Bench, Row};
 use monitor::record::RecordKind;
 use serde::Serialize;
@@ -51,15 +52,6 @@ pub struct LockstepSummary {
     pub per_step_with_record_over_raw_mean: Option<f64>,
     /// Targets.
     pub targets: Vec<Ratio>,
-}
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
 }
 
 /// The lockstep runs of the whole scenario, each count without and with the record,

@@ -14,7 +14,7 @@
 
 use super::peer::{announce_ready, rt_items, PeerError, RtArgs};
 use super::proc::{MeasureError, Proc};
-use super::stats::{histogram, record, Dist};
+use super::stats::{histogram, median, record, Dist};
 use crate::sim::OfflineLoop;
 use common::config::Scenario;
 use common::rt::{apply_rt, monotonic_ns};
@@ -46,11 +46,6 @@ pub struct OfflineResult {
 
 /// The trace stride of the closed loop, as `cargo bench --bench offline` and `sim` keep it.
 const TRACE_EVERY: u64 = 10;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 /// The reference alone, every step: the floor of any closed loop that follows it.
 pub fn trajectory_only(scenario: &Scenario) -> f64 {
@@ -105,8 +100,9 @@ pub fn peer(rt: &RtArgs, scenario: &str, repeats: usize) -> Result<(), PeerError
     let result = OfflineResult {
         rt: items,
         law_step: law_steps(&scenario),
-        closed_loop_s: median(closed),
-        trajectory_s: median(baseline),
+        // `repeats` ≥ 1: never empty.
+        closed_loop_s: median(closed).unwrap_or(f64::NAN),
+        trajectory_s: median(baseline).unwrap_or(f64::NAN),
         steps: scenario.steps(),
         repeats,
     };

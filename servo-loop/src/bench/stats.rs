@@ -9,6 +9,17 @@ pub const MAX_TRACKABLE_NS: u64 = monitor::latency::MAX_TRACKABLE_NS;
 
 pub use monitor::latency::{histogram, us_3sig as us};
 
+/// The median of a few repeated figures (the mean of the middle two for an even count), `None`
+/// when there are none.
+pub fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
+}
+
 /// Records `ns` (clamped into the histogram's range). No allocation.
 #[inline]
 pub fn record(h: &mut Histogram<u64>, ns: u64) {

@@ -177,6 +177,16 @@ pub enum StateVerdict {
     Ignore,
 }
 
+/// The contract's restart rule, in one place (the controller's [`StateGate`] and the monitor's
+/// recorder both judge by it): a state whose `seq` is not above the last one's is a restarted
+/// driver, numbering its states from 0 again, when it comes after a spell of silence (no state
+/// for the stale limit: `loop.watchdog_periods` periods in realtime,
+/// [`crate::timeouts::LOCKSTEP_STATE_TIMEOUT`] in lockstep); without the silence it is a replay.
+#[inline]
+pub const fn is_restart(last_seq: u64, seq: u64, after_silence: bool) -> bool {
+    seq <= last_seq && after_silence
+}
+
 /// The controller side of the contract. See the module docs.
 #[derive(Debug, Clone)]
 pub struct StateGate {
@@ -204,8 +214,9 @@ impl StateGate {
                 self.accept(state);
                 StateVerdict::Answer
             }
-            Some(StateFault::SeqNotIncreasing) if was_stale => {
-                // After a stale spell a lower seq is a restarted driver, not a replay.
+            Some(StateFault::SeqNotIncreasing)
+                if is_restart(self.last_seq.unwrap_or(0), state.seq, was_stale) =>
+            {
                 // `check_state` tests the seq last: the state is otherwise valid.
                 let previous_seq = self.last_seq.unwrap_or(0);
                 self.accept(state);

@@ -1,20 +1,19 @@
 //! servo-loop's control laws: the PD baseline of the paper's Fig. 3 and the robust adaptive
-//! deadzone compensator of eq. (13)–(21), plus the one function that turns a received state
-//! into a command ([`respond`]) — shared by the offline runner and the controller process, so
-//! both compute the very same numbers.
+//! deadzone compensator of eq. (13)–(21), and the [`Supervisor`] that decides, state by state,
+//! what the controller answers — the one decision path of the controller process, the offline
+//! runner and replay, so all compute the very same numbers.
 //!
 //! The laws are pure: no IPC, no clock, no allocation, no logging.
 //!
 //! ```
 //! use common::config::Scenario;
 //! use common::sample::StateSample;
-//! use controller::{respond, Law, Observer};
+//! use controller::{Reply, Supervisor};
 //!
 //! let scenario = Scenario::builtin("paper-adaptive")?;
-//! let mut law = Law::new(scenario.controller(), scenario.dt_s());
-//! let mut observer = Observer::of(&scenario);
+//! let mut supervisor = Supervisor::new(&scenario);
 //! let state = StateSample::zeroed(); // θ = 0 at t = 0, θd = 2
-//! let cmd = respond(&mut law, &mut observer, scenario.reference(), &state, true);
+//! let Reply::Send(cmd) = supervisor.on_state(&state) else { panic!("a first state is answered") };
 //! assert_eq!(cmd.e_rad, 2.0);
 //! assert!(cmd.u_v > 0.0);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -30,55 +29,20 @@ pub mod supervisor;
 
 pub use law::{diverged, ControlLaw, Estimates, KnownInverse, Law, LawInput, LawOutput, Pd, RobustAdaptive};
 pub use observer::{Estimate, Observer};
+pub use supervisor::{ControllerCounters, Reply, Supervisor};
 
 use common::sample::{CommandSample, Flags, StateSample, LAYOUT_VERSION};
-use common::trajectory::{Reference, Trajectory};
+use common::trajectory::Reference;
 
-/// One control step: the observer's estimate of the state, the reference at the state's own
-/// sim time, the law, and the command that answers it (timestamps left 0 for the caller to fill
-/// in). `adapt = false` freezes the estimates for this step (stale or doubtful data).
+/// One step of the law on what it sees: the observer's `estimate` of `state`, the `reference`
+/// at the state's own sim time, and the command that answers it (timestamps left 0 for the
+/// caller to fill in). `adapt = false` freezes the estimates for this step.
+///
+/// The one place a state becomes a command; [`Supervisor::on_state`] is the one caller that
+/// decides around it (the gate, the estimate, divergence and recovery), in the controller
+/// process, the offline loop and replay alike.
 #[inline]
 pub fn respond<L: ControlLaw>(
-    law: &mut L,
-    observer: &mut Observer,
-    trajectory: &Trajectory,
-    state: &StateSample,
-    adapt: bool,
-) -> CommandSample {
-    respond_with_reference(law, observer, &trajectory.at(state.t_sim_s), state, adapt)
-}
-
-/// [`respond`] on an estimate the caller already made of `state` (the supervisor decides
-/// whether the law may adapt on what the law will see, not on the raw measurement).
-#[inline]
-pub fn respond_to<L: ControlLaw>(
-    law: &mut L,
-    observer: &mut Observer,
-    trajectory: &Trajectory,
-    state: &StateSample,
-    estimate: &Estimate,
-    adapt: bool,
-) -> CommandSample {
-    respond_on(law, observer, &trajectory.at(state.t_sim_s), state, estimate, adapt)
-}
-
-/// [`respond`] on the reference at the state's sim time the caller already evaluated (the
-/// offline loop hands the same θd to its recorder, which would otherwise evaluate it again:
-/// the two sines are a sixth of an offline step).
-#[inline]
-pub fn respond_with_reference<L: ControlLaw>(
-    law: &mut L,
-    observer: &mut Observer,
-    reference: &Reference,
-    state: &StateSample,
-    adapt: bool,
-) -> CommandSample {
-    let estimate = observer.update(state, &law.estimates());
-    respond_on(law, observer, reference, state, &estimate, adapt)
-}
-
-#[inline]
-fn respond_on<L: ControlLaw>(
     law: &mut L,
     observer: &mut Observer,
     reference: &Reference,

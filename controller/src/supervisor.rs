@@ -7,7 +7,7 @@
 //! commands, bit for bit.
 
 use crate::recovery::Recovery;
-use crate::{diverged, respond_to, ControlLaw, Law, Observer};
+use crate::{diverged, respond, ControlLaw, Law, Observer};
 use common::config::Scenario;
 use common::gate::{StateGate, StateVerdict};
 use common::sample::{CommandSample, Flags, StateSample, NONE};
@@ -50,6 +50,9 @@ pub struct Supervisor<L = Law> {
     observer: Observer,
     recovery: Recovery,
     trajectory: Trajectory,
+    /// θd at the last state the law was stepped on, `None` if the last answer was not the
+    /// law's (an invalid state): an offline recorder takes it instead of evaluating it again.
+    theta_d_rad: Option<f64>,
     counters: ControllerCounters,
 }
 
@@ -69,6 +72,7 @@ impl<L: ControlLaw> Supervisor<L> {
             observer: Observer::of(scenario),
             recovery: Recovery::new(scenario.controller(), scenario.dt_s()),
             trajectory: *scenario.reference(),
+            theta_d_rad: None,
             counters: ControllerCounters::default(),
         }
     }
@@ -76,6 +80,7 @@ impl<L: ControlLaw> Supervisor<L> {
     /// The answer to `state`, the newest received. No allocation, no system call.
     #[inline]
     pub fn on_state(&mut self, state: &StateSample) -> Reply {
+        self.theta_d_rad = None;
         let verdict = self.gate.on_state(state);
         match verdict {
             StateVerdict::EndOfRun => return Reply::Finish,
@@ -96,8 +101,9 @@ impl<L: ControlLaw> Supervisor<L> {
         self.counters.answered += 1;
         let estimate = self.observer.update(state, &self.law.estimates());
         let adapt = self.recovery.adapt(&self.trajectory, state.t_sim_s, &estimate);
-        let mut cmd =
-            respond_to(&mut self.law, &mut self.observer, &self.trajectory, state, &estimate, adapt);
+        let reference = self.trajectory.at(state.t_sim_s);
+        self.theta_d_rad = Some(reference.theta_rad);
+        let mut cmd = respond(&mut self.law, &mut self.observer, &reference, state, &estimate, adapt);
         if diverged(cmd.u_v, &self.law.estimates()) {
             // Neither send nor keep what a diverged law computed: zero volts for this state,
             // and the estimates start over — frozen until the error is back where the law is
@@ -139,6 +145,12 @@ impl<L: ControlLaw> Supervisor<L> {
         self.gate.is_stale()
     }
 
+    /// θd (rad) at the last state's sim time, when [`Self::on_state`] stepped the law on it:
+    /// bit for bit what `Trajectory::theta_at` gives a recorder for the same state.
+    pub const fn theta_d_rad(&self) -> Option<f64> {
+        self.theta_d_rad
+    }
+
     /// What was counted so far.
     pub const fn counters(&self) -> &ControllerCounters {
         &self.counters
@@ -163,7 +175,6 @@ pub const fn safe_command(seq: u64, t_sim_s: f64, why: Flags) -> CommandSample {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::respond;
 
     fn scenario() -> Scenario {
         Scenario::builtin("paper-adaptive").expect("a built-in")
@@ -187,9 +198,12 @@ mod tests {
         let mut law = Law::new(sc.controller(), sc.dt_s());
         let mut observer = Observer::of(&sc);
         let s = state_at(&sc, 0);
-        let want = respond(&mut law, &mut observer, sc.reference(), &s, true);
+        let estimate = observer.update(&s, &law.estimates());
+        let reference = sc.reference().at(s.t_sim_s);
+        let want = respond(&mut law, &mut observer, &reference, &s, &estimate, true);
         assert_eq!(sent(sup.on_state(&s)), want);
         assert_eq!(sup.counters().answered, 1);
+        assert_eq!(sup.theta_d_rad(), Some(reference.theta_rad));
     }
 
     #[test]

@@ -10,7 +10,9 @@ use crate::latency::{LatencySet, Metric};
 use crate::report::{Counters, EstimatesReport, InputReport, Report, SensingReport, Tracking, Truth, Wall};
 use crate::trace::TraceRow;
 use common::config::Scenario;
+use common::gate::is_restart;
 use common::sample::{CommandSample, Flags, StateSample, NONE};
+use common::timeouts::LOCKSTEP_STATE_TIMEOUT;
 use common::trajectory::Trajectory;
 use std::collections::BTreeMap;
 
@@ -95,6 +97,10 @@ pub struct Recorder {
     latency: LatencySet,
     end_of_run: bool,
     realtime: bool,
+    /// The stale limit of [`is_restart`]'s silence (ns): the controller's, for the mode.
+    stale_after_ns: u64,
+    /// `loop.watchdog_periods` periods (ns): the realtime stale limit.
+    watchdog_ns: u64,
     periods_since_command: Option<u64>,
     in_safe_spell: bool,
 }
@@ -229,6 +235,8 @@ impl Recorder {
             latency,
             end_of_run: false,
             realtime: false,
+            stale_after_ns: LOCKSTEP_STATE_TIMEOUT.as_nanos() as u64,
+            watchdog_ns: u64::from(scenario.loop_config().watchdog_periods) * scenario.period_ns(),
             periods_since_command: None,
             in_safe_spell: false,
         }
@@ -236,16 +244,24 @@ impl Recorder {
 
     /// Records the periodic metrics too (period jitter, deadline misses): only a free-running
     /// loop has a period to miss. Lockstep and offline runs leave this off.
+    /// It also sets the stale limit of the restart rule to the controller's for the mode.
     pub fn set_realtime(&mut self, realtime: bool) {
         self.realtime = realtime;
+        self.stale_after_ns =
+            if realtime { self.watchdog_ns } else { LOCKSTEP_STATE_TIMEOUT.as_nanos() as u64 };
     }
 
     /// A state sample from the driver.
     #[inline]
     pub fn on_state(&mut self, state: &StateSample) {
         if let Some(prev) = &self.prev_state {
-            if state.seq == 0 && prev.seq >= 2 {
-                // A restarted driver begins again at 0: close what was open, record on.
+            let silence_ns = match (prev.t_publish_ns, state.t_publish_ns) {
+                (0, _) | (_, 0) => 0,
+                (before, now) => now.saturating_sub(before),
+            };
+            if is_restart(prev.seq, state.seq, silence_ns >= self.stale_after_ns) {
+                // A restarted driver (the gate's rule, judged on the driver's own publication
+                // times): close what was open, record on.
                 self.counters.driver_restarts += 1;
                 self.finish();
                 self.awaiting_answer = false;
@@ -285,6 +301,9 @@ impl Recorder {
         self.record_time_to_safe(state);
         if state.flags.contains(Flags::OVERRUN) {
             self.counters.overruns += 1;
+        }
+        if state.flags.contains(Flags::INVALID_COMMAND) {
+            self.counters.invalid_command_states += 1;
         }
         self.prev_state = Some(*state);
         if state.is_end_of_run() {

@@ -110,6 +110,10 @@ pub struct Counters {
     pub stale_state_commands: u64,
     /// Commands flagged `invalid_state` (the controller rejected the state).
     pub invalid_state_commands: u64,
+    /// States flagged `invalid_command`: the driver rejected the command before (non-finite,
+    /// beyond `limits.u_max_cmd_v`, wrong layout) and put out zero volts instead.
+    #[serde(default)]
+    pub invalid_command_states: u64,
     /// Commands with `LAW_RESET`: the law diverged and its estimates started over.
     #[serde(default)]
     pub law_resets: u64,

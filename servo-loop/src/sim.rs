@@ -1,6 +1,8 @@
 //! The offline runner: the closed loop in one process, feeding the same [`Recorder`] the
-//! monitor feeds, with the same functions the plant and controller processes call, so `run
-//! --mode lockstep` can be checked bit for bit against it.
+//! monitor feeds, through the processes' own decision path — the controller's [`Supervisor`]
+//! (state gate, divergence reset, recovery) and the driver's [`CommandGate`] (a rejected command
+//! is zero volts, flagged on the next state) — so `run --mode lockstep` equals it bit for bit,
+//! rejected commands and law resets included.
 //!
 //! Without a `[delay]` the loop is [`OfflineLoop`]: each command acts from the instant its state
 //! was sampled (INTERPRETATION #5). With one it is [`DelayedLoop`]: each command reaches the
@@ -24,8 +26,8 @@
 use common::config::{Scenario, MAX_DELAY_PERIODS};
 use common::driver::Driver;
 use common::gate::{CommandGate, CommandVerdict, GateMode};
-use common::sample::{CommandSample, Flags, NONE};
-use controller::{respond_with_reference, ControlLaw, Law, Observer};
+use common::sample::{CommandSample, Flags, StateSample, NONE};
+use controller::{ControlLaw, Law, Reply, Supervisor};
 use hdrhistogram::Histogram;
 use monitor::hlog::{self, HlogReadError};
 use monitor::latency::Metric;
@@ -42,8 +44,8 @@ use std::time::Instant;
 pub struct OfflineLoop<L = Law> {
     scenario: Scenario,
     plant: Emulator,
-    law: L,
-    observer: Observer,
+    supervisor: Supervisor<L>,
+    gate: CommandGate,
     recorder: Recorder,
 }
 
@@ -60,8 +62,8 @@ impl<L: ControlLaw> OfflineLoop<L> {
         Self {
             scenario: scenario.clone(),
             plant: Emulator::new(scenario),
-            law,
-            observer: Observer::of(scenario),
+            supervisor: Supervisor::with_law(scenario, law),
+            gate: CommandGate::new(GateMode::Lockstep, scenario.limits().u_max_cmd_v),
             recorder: Recorder::untimed(scenario, trace_every),
         }
     }
@@ -70,16 +72,25 @@ impl<L: ControlLaw> OfflineLoop<L> {
     pub fn run(&mut self) -> f64 {
         let steps = self.scenario.steps();
         let dt_s = self.scenario.dt_s();
-        let trajectory = *self.scenario.reference();
         let start = Instant::now();
         for k in 0..steps {
             let t_s = self.scenario.t_of_step(k);
-            let state = self.plant.state(k, t_s);
+            let mut state = self.plant.state(k, t_s);
+            // The lockstep driver's rules: no watchdog; what the last period earned (an
+            // invalid command) is flagged on this state.
+            let period = self.gate.start_period(k);
+            state.flags |= self.gate.state_flags(period);
             self.recorder.on_state(&state);
-            let reference = trajectory.at(state.t_sim_s);
-            let cmd = respond_with_reference(&mut self.law, &mut self.observer, &reference, &state, true);
-            self.recorder.on_command_with_reference(&cmd, reference.theta_rad);
-            self.plant.hold(cmd.u_v, cmd.seq, t_s, dt_s);
+            let (u_v, seq) = match answer(&mut self.supervisor, &mut self.recorder, &state) {
+                Some(cmd) => match self.gate.on_command(&cmd, k) {
+                    CommandVerdict::Apply { .. } => (cmd.u_v, cmd.seq),
+                    // The lockstep driver's answer to an unusable command: zero volts for
+                    // this period. (Stale cannot happen: the supervisor answers state k.)
+                    CommandVerdict::Invalid { .. } | CommandVerdict::Stale => (0.0, NONE),
+                },
+                None => (0.0, NONE),
+            };
+            self.plant.hold(u_v, seq, t_s, dt_s);
         }
         // The driver's end of run: the last period held to its end, then zero volts at once.
         let t_end = self.scenario.t_of_step(steps);
@@ -96,9 +107,32 @@ impl<L: ControlLaw> OfflineLoop<L> {
         &self.recorder
     }
 
-    /// The recorder, given up.
-    pub fn into_recorder(self) -> Recorder {
-        self.recorder
+    /// The controller's supervisor, as it ended the run (its counters: resets, rejections).
+    pub fn supervisor(&self) -> &Supervisor<L> {
+        &self.supervisor
+    }
+}
+
+/// The controller's side of one step, as the controller process takes it: the supervisor's
+/// answer to `state`, recorded as the monitor records a published command. `None` when it
+/// answers nothing — never for a plant's own states, which are new and not the end of the run
+/// (a driver given no answer would wait, then go safe: zero volts here).
+#[inline]
+fn answer<L: ControlLaw>(
+    supervisor: &mut Supervisor<L>,
+    recorder: &mut Recorder,
+    state: &StateSample,
+) -> Option<CommandSample> {
+    match supervisor.on_state(state) {
+        Reply::Send(cmd) => {
+            match supervisor.theta_d_rad() {
+                // The law's θd, which the recorder would evaluate again for the row.
+                Some(theta_d) => recorder.on_command_with_reference(&cmd, theta_d),
+                None => recorder.on_command(&cmd),
+            }
+            Some(cmd)
+        }
+        Reply::Nothing | Reply::Finish => None,
     }
 }
 
@@ -203,8 +237,7 @@ pub struct DelayStats {
     /// (DESIGN.md's deadline miss).
     pub deadline_misses: u64,
     /// Commands the driver's gate rejected (non-finite, or beyond `limits.u_max_cmd_v`): 0 V
-    /// from their arrival, as a realtime driver does. The undelayed `OfflineLoop` applies every
-    /// command as the law computed it.
+    /// from their arrival, as a realtime driver does.
     pub rejected: u64,
     /// Times the driver's watchdog set the output to zero (no fresh command for more than
     /// `loop.watchdog_periods` periods).
@@ -239,8 +272,7 @@ struct Pending {
 pub struct DelayedLoop<L = Law> {
     scenario: Scenario,
     driver: EmulatedDriver,
-    law: L,
-    observer: Observer,
+    supervisor: Supervisor<L>,
     recorder: Recorder,
     delay: DelaySource,
     queue: VecDeque<Pending>,
@@ -261,8 +293,7 @@ impl<L: ControlLaw> DelayedLoop<L> {
         Self {
             scenario: scenario.clone(),
             driver: EmulatedDriver::new(scenario),
-            law,
-            observer: Observer::of(scenario),
+            supervisor: Supervisor::with_law(scenario, law),
             recorder: Recorder::untimed(scenario, trace_every),
             delay,
             queue: VecDeque::with_capacity(MAX_DELAY_PERIODS as usize + 2),
@@ -278,7 +309,6 @@ impl<L: ControlLaw> DelayedLoop<L> {
         let watchdog_periods = self.scenario.loop_config().watchdog_periods;
         let mut gate =
             CommandGate::new(GateMode::Realtime { watchdog_periods }, self.scenario.limits().u_max_cmd_v);
-        let trajectory = *self.scenario.reference();
         let mut sum_delay_ns = 0.0;
         let start = Instant::now();
         for k in 0..steps {
@@ -295,27 +325,27 @@ impl<L: ControlLaw> DelayedLoop<L> {
             }
             state.flags |= gate.state_flags(period);
             self.recorder.on_state(&state);
-            let reference = trajectory.at(state.t_sim_s);
-            let cmd = respond_with_reference(&mut self.law, &mut self.observer, &reference, &state, true);
-            self.recorder.on_command_with_reference(&cmd, reference.theta_rad);
-
-            let mut delay_ns = self.delay.next_ns();
-            if delay_ns > self.max_delay_ns {
-                delay_ns = self.max_delay_ns;
-                self.stats.clamped += 1;
-            }
-            sum_delay_ns += delay_ns as f64;
-            self.stats.max_ns = self.stats.max_ns.max(delay_ns);
             let period_start_ns = k * period_ns;
-            let arrival_ns = period_start_ns + delay_ns;
-            // A command in flight that would arrive no earlier than this one is overtaken: the
-            // driver keeps only the newest, so it will never act. The queue stays ordered by
-            // arrival and by seq, and holds at most MAX_DELAY_PERIODS + 2 entries.
-            while self.queue.back().is_some_and(|p| p.arrival_ns >= arrival_ns) {
-                self.queue.pop_back();
-                self.stats.superseded += 1;
+            // A state the supervisor answers nothing (never a plant's own) sends nothing: the
+            // commands in flight still arrive.
+            if let Some(cmd) = answer(&mut self.supervisor, &mut self.recorder, &state) {
+                let mut delay_ns = self.delay.next_ns();
+                if delay_ns > self.max_delay_ns {
+                    delay_ns = self.max_delay_ns;
+                    self.stats.clamped += 1;
+                }
+                sum_delay_ns += delay_ns as f64;
+                self.stats.max_ns = self.stats.max_ns.max(delay_ns);
+                let arrival_ns = period_start_ns + delay_ns;
+                // A command in flight that would arrive no earlier than this one is overtaken:
+                // the driver keeps only the newest, so it will never act. The queue stays
+                // ordered by arrival and by seq, and holds at most MAX_DELAY_PERIODS + 2 entries.
+                while self.queue.back().is_some_and(|p| p.arrival_ns >= arrival_ns) {
+                    self.queue.pop_back();
+                    self.stats.superseded += 1;
+                }
+                self.queue.push_back(Pending { arrival_ns, seq: cmd.seq, u_v: cmd.u_v });
             }
-            self.queue.push_back(Pending { arrival_ns, seq: cmd.seq, u_v: cmd.u_v });
             let period_end_ns = period_start_ns + period_ns;
             while let Some(p) = self.queue.front().copied().filter(|p| p.arrival_ns < period_end_ns) {
                 self.queue.pop_front();

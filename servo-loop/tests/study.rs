@@ -5,7 +5,7 @@
 
 use common::config::{Scenario, ScenarioFile};
 use common::sample::{Flags, NONE};
-use controller::{respond, Law, Observer};
+use controller::{Reply, Supervisor};
 use monitor::latency::{LatencySet, Metric};
 use monitor::Recorder;
 use plant_sim::delay::{DelaySource, SplitMix64};
@@ -174,15 +174,14 @@ fn a_delay_of_one_period_is_the_command_applied_one_step_late() {
 
     // By hand: command k is held over [t_{k+1}, t_{k+2}); zero volts over the first period.
     let mut plant = Emulator::new(&s);
-    let mut law = Law::new(s.controller(), s.dt_s());
-    let mut observer = Observer::of(&s);
+    let mut supervisor = Supervisor::new(&s);
     let mut rec = Recorder::new(&s, 1);
     let (mut held_u, mut held_seq) = (0.0, NONE);
     for k in 0..s.steps() {
         let t = s.t_of_step(k);
         let state = plant.state(k, t);
         rec.on_state(&state);
-        let cmd = respond(&mut law, &mut observer, s.reference(), &state, true);
+        let Reply::Send(cmd) = supervisor.on_state(&state) else { panic!("state {k} unanswered") };
         rec.on_command(&cmd);
         plant.hold(held_u, held_seq, t, s.dt_s());
         (held_u, held_seq) = (cmd.u_v, cmd.seq);

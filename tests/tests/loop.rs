@@ -12,32 +12,58 @@ fn servo_loop(args: &[&str], logs: &Path) -> String {
     err
 }
 
+/// `run --mode lockstep` and `sim` of `scenario` (a built-in name or a file): the same
+/// trace.csv, sensing.csv and figures, byte for byte. Returns the lockstep run's report.
+fn lockstep_equals_sim(dir: &Path, label: &str, scenario: &str) -> serde_json::Value {
+    let prefix = unique_prefix(label);
+    let (ipc, sim) = (dir.join(format!("{label}-lockstep")), dir.join(format!("{label}-sim")));
+    let (ipc_s, sim_s) = (ipc.to_str().unwrap(), sim.to_str().unwrap());
+    servo_loop(
+        &["run", "--scenario", scenario, "--mode", "lockstep", "--out", ipc_s, "--prefix", &prefix],
+        dir,
+    );
+    servo_loop(&["sim", "--scenario", scenario, "--out", sim_s], dir);
+    for file in ["trace.csv", "sensing.csv"] {
+        let (a, b) = (std::fs::read(ipc.join(file)).unwrap(), std::fs::read(sim.join(file)).unwrap());
+        assert!(a.len() > 1_000, "{label}: a real {file}");
+        assert!(a == b, "{label}: lockstep {file} differs from sim");
+    }
+    let (ra, rb) = (report(&ipc), report(&sim));
+    for key in ["tracking", "estimates", "sensing", "steps"] {
+        assert_eq!(ra[key], rb[key], "{label}: {key}");
+    }
+    for counter in ["law_resets", "invalid_command_states", "invalid_state_commands"] {
+        assert_eq!(ra["counters"][counter], rb["counters"][counter], "{label}: {counter}");
+    }
+    assert_eq!(ra["mode"], "lockstep");
+    assert_eq!(ra["counters"]["lost_samples"], 0, "{label}");
+    ra
+}
+
 #[test]
 fn lockstep_is_bit_identical_to_the_offline_run_for_every_builtin_scenario() {
     let dir = temp_dir("lockstep-eq");
     for name in BUILTIN_NAMES {
-        let prefix = unique_prefix(name);
-        let (ipc, sim) = (dir.join(format!("{name}-lockstep")), dir.join(format!("{name}-sim")));
-        let (ipc_s, sim_s) = (ipc.to_str().unwrap(), sim.to_str().unwrap());
-        servo_loop(
-            &["run", "--scenario", name, "--mode", "lockstep", "--out", ipc_s, "--prefix", &prefix],
-            &dir,
-        );
-        servo_loop(&["sim", "--scenario", name, "--out", sim_s], &dir);
-        let a = std::fs::read(ipc.join("trace.csv")).unwrap();
-        let b = std::fs::read(sim.join("trace.csv")).unwrap();
-        assert!(a.len() > 100_000, "{name}: a real trace");
-        assert!(a == b, "{name}: lockstep trace.csv differs from sim");
-        let a = std::fs::read(ipc.join("sensing.csv")).unwrap();
-        let b = std::fs::read(sim.join("sensing.csv")).unwrap();
-        assert!(a == b, "{name}: lockstep sensing.csv differs from sim");
-        let (ra, rb) = (report(&ipc), report(&sim));
-        assert_eq!(ra["tracking"], rb["tracking"], "{name}");
-        assert_eq!(ra["estimates"], rb["estimates"], "{name}");
-        assert_eq!(ra["sensing"], rb["sensing"], "{name}");
-        assert_eq!(ra["steps"], 100_000, "{name}");
-        assert_eq!(ra["mode"], "lockstep");
-        assert_eq!(ra["counters"]["lost_samples"], 0, "{name}");
+        let r = lockstep_equals_sim(&dir, name, name);
+        assert_eq!(r["steps"], 100_000, "{name}");
+    }
+}
+
+/// The paper's law at periods it was not tuned for: its early transient asks for more than
+/// the amplifier takes. The driver rejects those commands (0 V, flagged), the law diverges and
+/// is reset once — and `sim`, stepping the processes' own Supervisor and CommandGate, does the
+/// very same, to the byte.
+#[test]
+fn lockstep_is_bit_identical_to_the_offline_run_when_commands_are_rejected_and_the_law_resets() {
+    let dir = temp_dir("lockstep-reject");
+    for fixture in ["rejects-dt-250us", "rejects-dt-200us"] {
+        let file = servo_tests::repo(&format!("tests/fixtures/{fixture}.toml"));
+        let r = lockstep_equals_sim(&dir, fixture, file.to_str().unwrap());
+        let c = &r["counters"];
+        assert_eq!(c["law_resets"], 1, "{fixture}: {c}");
+        assert!(c["invalid_command_states"].as_u64().unwrap() > 0, "{fixture}: {c}");
+        let plant = &r["processes"]["plant-sim"];
+        assert_eq!(plant["commands_rejected"], c["invalid_command_states"], "{fixture}: {plant}");
     }
 }
 

@@ -5,6 +5,7 @@
 use super::peer::{CalibrationWait, PeerResult, RtArgs};
 use super::proc::{MeasureError, Proc};
 use super::stats::{histogram, Dist};
+use monitor::report::RtItem;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -49,6 +50,8 @@ pub struct Cyclictest {
     pub overflows: u64,
     /// The command that ran.
     pub command: String,
+    /// The real-time settings it ran with.
+    pub rt: Vec<RtItem>,
 }
 
 /// Histogram range given to cyclictest (µs): beyond it, samples count as overflows.
@@ -92,7 +95,35 @@ pub fn cyclictest(rt: &RtArgs, period_ns: u64, duration_s: f64) -> Result<Option
         });
     }
     let (dist, overflows) = parse_cyclictest(&String::from_utf8_lossy(&out.stdout));
-    Ok(Some(Cyclictest { dist, overflows, command }))
+    Ok(Some(Cyclictest { dist, overflows, command, rt: cyclictest_rt(rt) }))
+}
+
+/// The real-time settings cyclictest was told to apply. It applies them itself and exits
+/// non-zero when one is refused (`--affinity`, `--policy=fifo`, `--mlockall` fail loudly), so a
+/// run that succeeded had every one of them.
+fn cyclictest_rt(rt: &RtArgs) -> Vec<RtItem> {
+    let item = |setting: &str, detail: String| RtItem {
+        process: "cyclictest".to_owned(),
+        setting: setting.to_owned(),
+        applied: true,
+        detail,
+    };
+    let mut items = Vec::new();
+    if let Some(core) = rt.core {
+        items.push(item("core", format!("--affinity={core}")));
+    }
+    items.push(if rt.priority > 0 {
+        item("sched_fifo", format!("--policy=fifo --priority={}", rt.priority))
+    } else {
+        RtItem {
+            applied: false,
+            ..item("sched_fifo", "not asked: --priority=0, normal scheduling".to_owned())
+        }
+    });
+    if rt.lock_memory {
+        items.push(item("mlockall", "--mlockall".to_owned()));
+    }
+    items
 }
 
 /// Parses cyclictest's `--histogram` output: `NNNNNN count` lines per µs, `# Max Latencies:`,

@@ -69,8 +69,9 @@ pub(super) fn cyclictest(bench: &Bench<'_>) -> Row {
     let before = CpuSnap::take();
     eprintln!("bench: cyclictest, {} s (if installed)", plan.calibration_s);
     match calibrate::cyclictest(&bench.plant(true), settings.period_ns, plan.calibration_s) {
-        Ok(Some(Cyclictest { dist, overflows, command })) => {
+        Ok(Some(Cyclictest { dist, overflows, command, rt })) => {
             r.dist_ns = dist;
+            r.rt = rt;
             r.note = format!(
                 "{command}{}",
                 if overflows > 0 { format!("; {overflows} overflows") } else { String::new() }

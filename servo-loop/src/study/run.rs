@@ -7,8 +7,10 @@ use controller::{KnownInverse, Law};
 use monitor::Report;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// Whether a run stayed bounded: every figure finite, and max |e| within
-/// `limits.theta_max_rad` (the range the controller process accepts a state in).
+/// Whether a run stayed bounded: every figure finite, max |e| within `limits.theta_max_rad`
+/// (the range the controller process accepts a state in), and the law never diverged (the
+/// supervisor resets a diverged law and the loop goes on, as the controller process does; the
+/// run's figures are then those of a recovery, not of the law).
 pub fn classify(report: &Report, theta_max_rad: f64) -> Status {
     let t = &report.tracking;
     let finite = |v: Option<f64>| v.is_none_or(f64::is_finite);
@@ -24,6 +26,8 @@ pub fn classify(report: &Report, theta_max_rad: f64) -> Status {
         Status::Diverged("NaN or Inf in the error or the estimates")
     } else if t.max_abs_e.is_some_and(|e| e > theta_max_rad) {
         Status::Diverged("runaway: max |e| beyond limits.theta_max_rad")
+    } else if report.counters.law_resets > 0 {
+        Status::Diverged("the law diverged and was reset (LAW_RESET)")
     } else {
         Status::Ok
     }

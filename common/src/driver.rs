@@ -3,7 +3,7 @@
 //! command reception, the watchdog and the start-up handshake. A real driver is one `impl` of
 //! three methods plus a `main` that calls [`run_driver`].
 //!
-//! Timing model (DESIGN.md): the driver is the clock master. In `realtime` it wakes on an
+//! Timing model (docs/design.md): the driver is the clock master. In `realtime` it wakes on an
 //! absolute-deadline grid every period, reads the sensors, publishes the state, then polls for
 //! the answering command and applies it the moment it arrives. In `lockstep` it publishes a
 //! state, waits for the command answering it, applies it at the start of the period, and only

@@ -3,7 +3,7 @@
 //! mlockall, timer slack), each reported as applied or refused rather than assumed, and the
 //! cores this process may run on ([`allowed_cores`]).
 //!
-//! Platform facts these are built around (measured on the 2-core VM, see `DESIGN.md`):
+//! Platform facts these are built around (measured on the 2-core VM, see `docs/design.md`):
 //! - without SCHED_FIFO every sleep wakes ≈ 50 µs late unless the timer slack is 1 ns, hence
 //!   [`apply_rt`] always sets it;
 //! - a SCHED_FIFO thread that spins 100 % is throttled by the kernel (parked ≈ 50 ms per second):

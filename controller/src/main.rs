@@ -36,7 +36,7 @@ fn main() -> ExitCode {
     let rt = scenario.rt();
     let lc = scenario.loop_config();
     // Sleeping part of every period is what makes SCHED_FIFO safe; lockstep and `spin` never
-    // sleep, so they run under normal scheduling (DESIGN.md: RT throttling).
+    // sleep, so they run under normal scheduling (docs/design.md, "RT throttling").
     let sleeps = args.common.mode == Mode::Realtime && lc.wait != common::config::WaitKind::Spin;
     let opts = ControllerOptions {
         names,

@@ -1,6 +1,6 @@
 //! What the controller process does after it had to reset a diverged law: keep adaptation
 //! frozen until the error metric is back inside the range where the forward-Euler d̂ law is
-//! stable, |s_Δ| < 2/(dt·Γ·k) (INTERPRETATION #1). Without that, a law reset while the plant
+//! stable, |s_Δ| < 2/(dt·Γ·k) (docs/paper-notes.md #1). Without that, a law reset while the plant
 //! is far off diverges again at once; with it, the PD, model and robust terms (with the
 //! initial estimates) bring the error back first, and learning resumes from there.
 //!

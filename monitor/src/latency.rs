@@ -1,4 +1,4 @@
-//! Latency histograms of the IPC loop (DESIGN.md, "Jitter metrics"): HdrHistogram, ns, three
+//! Latency histograms of the IPC loop (docs/design.md, "Jitter metrics"): HdrHistogram, ns, three
 //! significant digits, with the step of the worst sample kept beside each.
 
 use crate::hlog::{write_log, HlogWriteError, Interval, IntervalDecodeError, IntervalStore, LogHeader};

@@ -1,5 +1,5 @@
 //! servo-loop's recorder and report writers: tracking statistics, the decimated trace, estimator
-//! convergence, latency histograms, and the files of DESIGN.md's "Output folder". The offline
+//! convergence, latency histograms, and the files of docs/design.md's "Output folder". The offline
 //! runner and the monitor process feed the same [`Recorder`], so both write the same files.
 
 #![forbid(unsafe_code)]

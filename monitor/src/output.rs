@@ -1,4 +1,4 @@
-//! The output folder of one run (**contract**, DESIGN.md "Output folder"): `trace.csv`,
+//! The output folder of one run (**contract**, docs/design.md "Output folder"): `trace.csv`,
 //! `report.json`, the PNG plots, and for `lockstep` and `realtime` runs the latency files
 //! (`latency.hlog`, `latency.txt`, `latency.png`, `timeline.png`). Files servo-loop did not write
 //! are never touched.

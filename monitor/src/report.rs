@@ -1,4 +1,4 @@
-//! `report.json` (**contract**, DESIGN.md "Output folder") and the short human summary.
+//! `report.json` (**contract**, docs/design.md "Output folder") and the short human summary.
 
 use crate::latency::LatencySummary;
 use serde::{Deserialize, Serialize};

@@ -1,6 +1,6 @@
 //! `trace.csv` (**contract**): one row per recorded step, SI units, full precision; and beside it
 //! `sensing.csv`, the same rows' sensor and observer columns (the measured, estimated and true θ,
-//! θ̇), so that `trace.csv` keeps DESIGN.md's columns exactly.
+//! θ̇), so that `trace.csv` keeps docs/design.md's columns exactly.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};

@@ -1,4 +1,4 @@
-//! IPC figures for the README, each beside a baseline measured in the same run.
+//! IPC figures for docs/performance.md, each beside a baseline measured in the same run.
 //!
 //! Run: `cargo build --release --workspace && cargo bench -p servo-loop --bench ipc`.
 //!

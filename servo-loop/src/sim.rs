@@ -3,7 +3,7 @@
 //! --mode lockstep` can be checked bit for bit against it.
 //!
 //! Without a `[delay]` the loop is [`OfflineLoop`]: each command acts from the instant its state
-//! was sampled (INTERPRETATION #5). With one it is [`DelayedLoop`]: each command reaches the
+//! was sampled (docs/paper-notes.md #5). With one it is [`DelayedLoop`]: each command reaches the
 //! amplifier a sensor-to-actuator delay after its state was sampled — fixed, or drawn from the
 //! `io_latency` histograms of a recorded `latency.hlog` ([`read_delay_table`]; the draw is
 //! `plant_sim::delay`'s) — and the plant is integrated exactly over every piece of a period the
@@ -147,8 +147,8 @@ pub enum DelayLoadError {
     },
 }
 
-/// The tag of the sensor-to-actuator latency in a monitor's `latency.hlog` (DESIGN.md, "Jitter
-/// metrics"): state published → its command received by the plant.
+/// The tag of the sensor-to-actuator latency in a monitor's `latency.hlog` (docs/design.md,
+/// "Jitter metrics"): state published → its command received by the plant.
 pub const IO_LATENCY_TAG: &str = Metric::IoLatency.name();
 
 /// Reads every interval tagged `io_latency` of an HdrHistogram interval log (as written by the
@@ -200,7 +200,7 @@ pub struct DelayStats {
     /// as `run_driver` does): never applied.
     pub superseded: u64,
     /// Commands applied more than one period after their state, plus those never applied
-    /// (DESIGN.md's deadline miss).
+    /// (docs/design.md's deadline miss, "Jitter metrics").
     pub deadline_misses: u64,
     /// Commands the driver's gate rejected (non-finite, or beyond `limits.u_max_cmd_v`): 0 V
     /// from their arrival, as a realtime driver does. The undelayed `OfflineLoop` applies every

@@ -92,7 +92,7 @@ fn a_run_is_deterministic_to_the_bit() {
 
 #[test]
 fn a_diverging_setting_shows_in_the_figures_not_as_a_crash() {
-    // INTERPRETATION #1: the Euler d^ law is unstable while |s_D| > 2/(dt*G*k) = 40; with
+    // docs/paper-notes.md #1: the Euler d^ law is unstable while |s_D| > 2/(dt*G*k) = 40; with
     // lambda = 100, s(0) = 3.5 + 2*lambda starts far beyond it. (The boundary in lambda is not a
     // clean threshold: some values between 25 and 100 recover.)
     let mut f = ScenarioFile::builtin("paper-adaptive").unwrap();

@@ -115,10 +115,10 @@ fn a_small_grid_gives_one_row_per_combination_equal_to_individual_runs() {
 
 #[test]
 fn a_diverging_grid_point_is_a_row_and_leaves_the_others_untouched() {
-    // INTERPRETATION #1: the Euler d̂ law is unstable while |s_Δ| > 2/(dt·Γ·k) = 40, and
+    // docs/paper-notes.md #1: the Euler d̂ law is unstable while |s_Δ| > 2/(dt·Γ·k) = 40, and
     // s(0) = 3.5 + 2λ. At λ = 100 the d̂ step multiplies by |1 − dt·Γ·k·|s_Δ|| ≈ 9 at start.
     // (λ = 40 is *not* a reliable divergence in this discretisation: it recovers; the sweep in
-    // the README shows which λ blow up.)
+    // docs/paper-notes.md #1 shows which λ blow up.)
     let base = short("paper-adaptive", 1.0);
     let outcome = study(&base, &["lambda=10,100,15"]);
     let status: Vec<Status> = outcome.results.iter().map(|r| r.status).collect();

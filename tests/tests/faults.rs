@@ -197,7 +197,7 @@ fn a_stopped_controller_is_a_dead_one_until_it_continues() {
 
 /// With PD: a 300 ms hang on a loaded machine can leave the plant radians off its reference,
 /// and the paper's forward-Euler d̂ law is numerically unstable while |s_Δ| > 2/(dt·Γ·k) =
-/// 40 rad/s (INTERPRETATION.md, point 1), so how the adaptive law comes back is the law's
+/// 40 rad/s (docs/paper-notes.md #1), so how the adaptive law comes back is the law's
 /// matter, tested deterministically by `a_diverging_law_is_reset_…` below. Here the loop's
 /// recovery is under test.
 #[test]

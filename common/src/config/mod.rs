@@ -327,7 +327,7 @@ pub const MAX_DELAY_PERIODS: f64 = 1000.0;
 #[serde(deny_unknown_fields, default)]
 pub struct DelayConfig {
     /// A fixed delay (µs), resolved to 1 ns; 0 = the command acts from the instant its state was
-    /// sampled (INTERPRETATION #5, and the very same loop as without this section).
+    /// sampled (docs/paper-notes.md #5, and the very same loop as without this section).
     pub fixed_us: f64,
     /// Draw each command's delay from the `io_latency` histograms of a recorded `latency.hlog`
     /// (HdrHistogram interval log, the output of a realtime run); relative to the working

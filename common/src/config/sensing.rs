@@ -128,8 +128,8 @@ impl Default for ObserverConfig {
             kind: ObserverKind::None,
             tau_s: 1e-3,
             position_sigma_rad: 0.0,
-            // Chosen by a sweep of encoder-16k (README, "Real sensors"): the best late max |e|
-            // of paper-adaptive, and under 1e-3 rad with Fig. 7's 0.4 V step too.
+            // Chosen by a sweep of encoder-16k (docs/sensing.md, "The observer's tuning"): the
+            // best late max |e| of paper-adaptive, and under 1e-3 rad with Fig. 7's 0.4 V step too.
             accel_sigma: 0.03,
             disturbance_sigma: 0.1,
             delay_periods: 0,

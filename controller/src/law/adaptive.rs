@@ -29,7 +29,7 @@ pub struct RobustAdaptive {
     initial: Estimates,
 }
 
-/// One forward-Euler step of a projected estimate (INTERPRETATION #6): the rate is zeroed at (or
+/// One forward-Euler step of a projected estimate (docs/paper-notes.md #6): the rate is zeroed at (or
 /// beyond) a bound when it points outward; after the step the estimate is clamped on the side it
 /// moved toward. Starting inside the interval, it never leaves it; starting outside (`onesided`),
 /// it never moves further out and never overshoots the far bound.
@@ -251,7 +251,7 @@ mod tests {
     #[test]
     fn beyond_the_euler_limit_the_d_law_diverges_and_reset_starts_over() {
         // |s_Δ| held at ~60 rad/s > 2/(dt·Γ·k) = 40: the forward-Euler d̂ law is unstable
-        // (INTERPRETATION #1); it grows by |1 − dt·Γ·k·|s_Δ|| ≈ 2 per step until not finite.
+        // (docs/paper-notes.md #1); it grows by |1 − dt·Γ·k·|s_Δ|| ≈ 2 per step until not finite.
         let mut law = RobustAdaptive::new(&paper(), 1e-4);
         let initial = law.estimates();
         let input = LawInput {

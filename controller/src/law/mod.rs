@@ -1,4 +1,4 @@
-//! The control laws. One step, in the order of INTERPRETATION.md: error metric, boundary layer,
+//! The control laws. One step, in the order of docs/paper-notes.md: error metric, boundary layer,
 //! control output with the estimates of this step, then the forward-Euler update of the
 //! estimates, first used at the next step.
 
@@ -69,7 +69,7 @@ pub trait ControlLaw {
 }
 
 /// Whether a step's command or the estimates it leaves are not finite: the law has diverged
-/// (the paper's forward-Euler d̂ law does while |s_Δ| > 2/(dt·Γ·k), INTERPRETATION #1), and a
+/// (the paper's forward-Euler d̂ law does while |s_Δ| > 2/(dt·Γ·k), docs/paper-notes.md #1), and a
 /// controller must neither send nor keep them.
 #[inline]
 pub fn diverged(u_v: f64, next: &Estimates) -> bool {

@@ -3,7 +3,7 @@
 use super::{ControlLaw, Estimates, LawInput, LawOutput};
 use common::config::ControllerConfig;
 
-/// `u = k_d·(ė + λe)`: no precompensator, no robust term, no adaptation (INTERPRETATION #8).
+/// `u = k_d·(ė + λe)`: no precompensator, no robust term, no adaptation (docs/paper-notes.md #8).
 #[derive(Debug, Clone)]
 pub struct Pd {
     lambda_per_s: f64,

@@ -21,8 +21,8 @@
 //! Every measurement runs in processes of its own (`servo-loop bench-peer`, [`peer`]) that
 //! apply the real-time settings the loop's processes apply. Those that busy-poll run under
 //! normal scheduling, those that sleep under SCHED_FIFO: a FIFO thread that spins 100 % is
-//! throttled by the kernel (DESIGN.md), which is also why the loop's plant sleeps part of every
-//! period and lockstep never uses FIFO.
+//! throttled by the kernel (docs/design.md, "RT throttling"), which is also why the loop's plant
+//! sleeps part of every period and lockstep never uses FIFO.
 //!
 //! The files follow the steps of [`run`]: `plan.rs` (how long, which settings), `parts.rs` (the
 //! parts), `lockstep.rs` (the lockstep runs), `offline.rs` (the maths), `ratios.rs` (targets) and

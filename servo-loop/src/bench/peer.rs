@@ -77,7 +77,7 @@ impl Transport {
     pub const ALL: [Self; 4] = [Self::IoxBusy, Self::IoxEvent, Self::UdsBusy, Self::UdsBlocking];
 
     /// Whether both sides sleep between samples: only then may they run under SCHED_FIFO (a
-    /// FIFO thread that spins 100 % is throttled by the kernel, DESIGN.md).
+    /// FIFO thread that spins 100 % is throttled by the kernel: docs/design.md, "RT throttling").
     pub const fn sleeps(self) -> bool {
         matches!(self, Self::IoxEvent | Self::UdsBlocking)
     }

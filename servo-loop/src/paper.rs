@@ -129,7 +129,7 @@ pub fn summary_markdown(runs: &[PaperRun]) -> String {
     row("loop wall time (ms)", &|r| format!("{:.1}", r.wall.loop_s * 1e3));
     md += "\nPD keeps its estimates at zero (it has none). The adaptive estimates are not expected to reach ";
     md += "the truth: the σ-modification caps d̂ near ±1/k and Ĵ, B̂ freeze once s stays inside the ";
-    md += "boundary layer (see INTERPRETATION.md).\n";
+    md += "boundary layer (see docs/paper-notes.md in the repository).\n";
     md += &encoder_markdown(runs);
     md
 }

@@ -3,7 +3,7 @@
 //! that synchronise, never wall-clock maxima asserted).
 #![allow(unsafe_code, reason = "openpty and setsid for the child processes of the tests")]
 
-use common::child::{Child, Group};
+use servo_loop::child::{Child, Group};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -33,7 +33,7 @@ pub fn temp_dir(test: &str) -> PathBuf {
 }
 
 /// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing behind
-/// (a [`common::child::Child`], which also ends with the test's thread).
+/// (a [`servo_loop::child::Child`], which also ends with the test's thread).
 #[derive(Debug)]
 pub struct Proc {
     /// The child.

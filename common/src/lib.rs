@@ -4,28 +4,23 @@
 //!
 //! Nothing here knows a control law or plant physics; those live in `controller` and `plant-sim`.
 //!
-//! The runtime (services, driver kit, RT helpers, CLI, roles, child processes, signals) is the
-//! default feature `runtime`; without it the model and the plain-data contract build alone,
-//! with no iceoryx2, clap or libc.
+//! This is the crate a driver links, ours or a vendor's: what the launcher alone needs (the
+//! conformance judge, the pre-flight check, the child-process guard) lives in the launcher.
+//!
+//! The runtime (services, driver kit, RT helpers, CLI, roles, signals) is the default feature
+//! `runtime`; without it the model and the plain-data contract build alone, with no iceoryx2,
+//! clap or libc.
 
 #[cfg(feature = "runtime")]
 pub mod alloc_count;
 #[cfg(feature = "runtime")]
-pub mod child;
-#[cfg(feature = "runtime")]
 pub mod cli;
 pub mod config;
-#[cfg(feature = "runtime")]
-pub mod conform;
 pub mod deadzone;
 #[cfg(feature = "runtime")]
 pub mod driver;
 pub mod exit;
 pub mod gate;
-#[cfg(feature = "runtime")]
-pub mod orphan;
-#[cfg(feature = "runtime")]
-pub mod preflight;
 #[cfg(feature = "runtime")]
 pub mod role;
 #[cfg(feature = "runtime")]

@@ -3,7 +3,7 @@
 //! against injected, samples lost. Each run uses its own service prefix and output folder.
 #![allow(unsafe_code, reason = "kill: the loop processes that outlived their launcher are stopped")]
 
-use common::child::{Child, Group};
+use crate::child::{Child, Group};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

@@ -1,9 +1,9 @@
 //! `servo-loop run`: spawns `plant-sim` (or the user's `--driver` command), `controller` and
 //! `monitor` for one scenario, forwards a stop, waits for them with a deadline and reports a
-//! child that died. Each child is a [`common::child::Child`]: killed if the launcher is done
+//! child that died. Each child is a [`crate::child::Child`]: killed if the launcher is done
 //! with it before it ends, and sent SIGTERM by the kernel if the launcher dies.
 
-use common::child::{describe, Child, Group};
+use crate::child::{describe, Child, Group};
 use common::cli::Mode;
 use common::config::Scenario;
 use std::io::IsTerminal;

@@ -3,10 +3,13 @@
 
 pub mod bench;
 pub mod check_rt;
+pub mod child;
 pub mod conform;
 pub mod driver_command;
 pub mod faults;
 pub mod launch;
+pub mod orphan;
+pub mod preflight;
 pub mod paper;
 pub mod replay;
 pub mod sim;

@@ -53,7 +53,7 @@ impl Outcome {
 /// Runs `servo-loop conform ARGS` to the end.
 fn conform(args: &[&str]) -> Outcome {
     let mut cmd = Command::new(bin("servo-loop"));
-    let out = common::orphan::end_with_parent(&mut cmd)
+    let out = servo_loop::orphan::end_with_parent(&mut cmd)
         .arg("conform")
         .args(args)
         .stdin(Stdio::null())

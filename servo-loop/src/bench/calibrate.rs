@@ -83,14 +83,14 @@ pub fn cyclictest(rt: &RtArgs, period_ns: u64, duration_s: f64) -> Result<Option
     }
     let command = format!("cyclictest {}", args.join(" "));
     let mut cmd = Command::new(&program);
-    let out = common::orphan::end_with_parent(&mut cmd)
+    let out = crate::orphan::end_with_parent(&mut cmd)
         .args(&args)
         .output()
         .map_err(|source| MeasureError::Spawn { what: command.clone(), source })?;
     if !out.status.success() {
         return Err(MeasureError::Failed {
             what: command,
-            status: common::child::describe(out.status),
+            status: crate::child::describe(out.status),
             stderr: String::from_utf8_lossy(&out.stderr).lines().take(4).collect::<Vec<_>>().join("; "),
         });
     }

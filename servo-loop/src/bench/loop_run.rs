@@ -5,7 +5,7 @@
 
 use super::machine::{children_of, proc_stat, ticks_per_s};
 use super::proc::{tail, MeasureError};
-use common::child::{describe, Child, Group};
+use crate::child::{describe, Child, Group};
 use monitor::record::RecordKind;
 use monitor::report::Report;
 use serde::Serialize;

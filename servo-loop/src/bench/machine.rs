@@ -34,7 +34,7 @@ impl Machine {
         Self {
             cpu,
             nproc: std::thread::available_parallelism().map_or(0, |n| n.get()),
-            virtual_machine: common::preflight::is_virtual_machine(),
+            virtual_machine: crate::preflight::is_virtual_machine(),
             kernel: kernel_release(),
         }
     }

@@ -1,8 +1,8 @@
 //! Child processes of the bench: started with their stderr in a log file, their stdout read
 //! line by line with deadlines, killed (by their own pid) if the bench is done with them
-//! before they end (a [`common::child::Child`] each).
+//! before they end (a [`crate::child::Child`] each).
 
-use common::child::{describe, Child, Group};
+use crate::child::{describe, Child, Group};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -10,7 +10,7 @@
 //!    monitor beside it. The monitor is a passive subscriber, so a difference can only come
 //!    from the CPU it takes from the loop's cores.
 
-use common::child::{describe, Child, Group};
+use crate::child::{describe, Child, Group};
 use monitor::report::Report;
 use serde::Serialize;
 use std::fmt::Write as _;

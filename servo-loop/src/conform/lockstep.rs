@@ -1,14 +1,14 @@
 //! `conform --mode lockstep`, the drive: conform answers every state at once, except the
 //! answers it holds back (a driver that does not wait shows itself by publishing meanwhile),
 //! then stops answering altogether and waits for the driver to give up. The lockstep rules and
-//! their verdicts are `common::conform::lockstep`.
+//! their verdicts are `crate::conform::judge::lockstep`.
 
 use super::plan::ConformPlan;
 use super::process::DriverProcess;
 use super::run::{answer, note, Idle, Ports};
 use super::ConformRunError;
-use common::conform::lockstep::{Ending, Hold, LockstepRecord, HOLD_AT, HOLD_BACK};
-use common::conform::record::{Record, Seen};
+use crate::conform::judge::lockstep::{Ending, Hold, LockstepRecord, HOLD_AT, HOLD_BACK};
+use crate::conform::judge::record::{Record, Seen};
 use common::rt::monotonic_ns;
 use std::time::{Duration, Instant};
 

@@ -22,7 +22,7 @@
 //! give up after its lockstep timeout (5 s) with zero volts and exit code 1 (`lockstep.rs`).
 //!
 //! The driver process runs in a process group of its own, gets SIGTERM (its ordinary stop: zero
-//! volts) if conform dies (`common::orphan`), and its whole group is killed when conform is done
+//! volts) if conform dies (`crate::orphan`), and its whole group is killed when conform is done
 //! with it: conform never leaves a process behind.
 //!
 //! The parts: `plan.rs` (arguments), `process.rs` (the driver process), `run.rs` (conform's
@@ -30,20 +30,21 @@
 //! profile, the record, the verdicts of both modes, the report's lines) is contract logic and
 //! lives in `common::conform`. This file is the start-up and the order of it all ([`conform`]).
 
+pub mod judge;
 mod lockstep;
 mod plan;
 mod process;
 mod run;
 
-pub use common::conform::judge::analyse;
-pub use common::conform::profile::{Phase, PhaseKind, Profile, FOLLOW_V, RESUME_V};
-pub use common::conform::record::{Record, Seen, Sent};
-pub use common::conform::report::{CheckResult, ConformReport, Verdict, CHECKS};
+pub use crate::conform::judge::realtime::analyse;
+pub use crate::conform::judge::profile::{Phase, PhaseKind, Profile, FOLLOW_V, RESUME_V};
+pub use crate::conform::judge::record::{Record, Seen, Sent};
+pub use crate::conform::judge::report::{CheckResult, ConformReport, Verdict, CHECKS};
 pub use plan::{ConformArgs, ConformArgsError, ConformPlan, DEFAULT_SCENARIO};
 
 use common::cli::Mode;
-use common::conform::judge;
-use common::conform::report::fmt_ns;
+use crate::conform::judge::realtime;
+use crate::conform::judge::report::fmt_ns;
 use common::rt::monotonic_ns;
 use common::service::{NodeCreateError, PortCreateError, ServiceOpenError, Services, ServoNode};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
@@ -158,12 +159,12 @@ fn check(plan: &ConformPlan, report: &mut ConformReport) -> Result<(), Halt> {
     match plan.mode {
         Mode::Lockstep => {
             let lockstep = lockstep::drive(plan, &ports, first, &mut session.driver, &mut record)?;
-            judge::layout_and_handshake(&record.states, session.driver.is_some(), report);
-            common::conform::lockstep::analyse(&plan.judge(), &record, &lockstep, report);
+            realtime::layout_and_handshake(&record.states, session.driver.is_some(), report);
+            crate::conform::judge::lockstep::analyse(&plan.judge(), &record, &lockstep, report);
             report.set(
                 "shutdown",
                 Verdict::Skip,
-                common::conform::lockstep::shutdown_detail(&record, &lockstep),
+                crate::conform::judge::lockstep::shutdown_detail(&record, &lockstep),
             );
             report.skip_rest("not reached");
         }

@@ -1,12 +1,12 @@
 //! What conform will do: its arguments resolved against the driver command (`ConformArgs::resolve`
 //! → `ConformPlan`). The command profile it drives (`Profile`) is contract test data, in
-//! `common::conform::profile`.
+//! `crate::conform::judge::profile`.
 
 use crate::driver_command::{option_value, resolve_program, split_command, SplitError};
 use common::cli::Mode;
 use common::config::{Scenario, ScenarioLoadError};
-use common::conform::judge::Judge;
-use common::conform::profile::Profile;
+use crate::conform::judge::realtime::Judge;
+use crate::conform::judge::profile::Profile;
 use common::service::{ServiceNames, ServiceNamesCreateError, DEFAULT_AXIS, DEFAULT_PREFIX};
 use std::path::Path;
 use std::time::Duration;
@@ -221,7 +221,7 @@ impl ConformArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::conform::profile::PhaseKind;
+    use crate::conform::judge::profile::PhaseKind;
 
     fn words(v: &[&str]) -> Vec<String> {
         v.iter().map(|s| (*s).to_owned()).collect()

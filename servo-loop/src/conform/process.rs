@@ -1,8 +1,8 @@
 //! The driver process conform started: its output kept for failure messages, and never left
-//! behind (a [`common::child::Child`] of its own process group, killed as a group).
+//! behind (a [`crate::child::Child`] of its own process group, killed as a group).
 
-pub(super) use common::child::describe;
-use common::child::{Child, Group};
+pub(super) use crate::child::describe;
+use crate::child::{Child, Group};
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, Read};
 use std::process::{Command, ExitStatus, Stdio};

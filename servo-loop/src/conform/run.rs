@@ -1,13 +1,13 @@
 //! Driving the driver: conform's ports, the realtime profile (answer each newest state as the
 //! profile says), and the shutdown. What was seen and sent goes into a [`Record`] for the judge
-//! (`common::conform::judge`).
+//! (`crate::conform::judge::realtime`).
 
 use super::plan::ConformPlan;
 use super::process::{self, describe, DriverProcess};
 use super::ConformRunError;
-use common::conform::judge::close;
-use common::conform::record::{Record, Seen, Sent};
-use common::conform::report::Verdict;
+use crate::conform::judge::realtime::close;
+use crate::conform::judge::record::{Record, Seen, Sent};
+use crate::conform::judge::report::Verdict;
 use common::rt::{monotonic_ns, sleep_until_ns};
 use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION};
 use common::service::{

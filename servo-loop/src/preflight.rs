@@ -1,6 +1,6 @@
 //! The real-time preflight's probes: what this machine grants of the real-time settings a
 //! scenario asks for — which take effect, which the OS refuses, and how to fix each refused one.
-//! `servo-loop check-rt` prints them; they live here, with the settings they try ([`crate::rt`]).
+//! `servo-loop check-rt` prints them; they live here, with the settings they try ([`common::rt`]).
 //!
 //! Every setting that can be tried is tried for real, on a throwaway thread (core pinning,
 //! SCHED_FIFO at the scenario's priority, timer slack) or undone at once (`mlockall`), so the
@@ -12,8 +12,8 @@
 //! `report.json` says so). The preflight itself always succeeds.
 #![allow(unsafe_code, reason = "the real-time settings tried one by one (sched, mlockall, prctl, rlimits)")]
 
-use crate::config::Scenario;
-use crate::rt::{allowed_cores, apply_rt, RtReport, RtSettings};
+use common::config::Scenario;
+use common::rt::{allowed_cores, apply_rt, RtReport, RtSettings};
 use core::fmt;
 
 /// The verdict on one item.

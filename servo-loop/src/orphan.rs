@@ -3,9 +3,9 @@
 //! launcher can do nothing.
 //!
 //! The kernel does it: `PR_SET_PDEATHSIG` sends the child SIGTERM the moment its parent dies,
-//! and SIGTERM is every loop process's ordinary stop (`crate::stop`): the driver puts out zero
+//! and SIGTERM is every loop process's ordinary stop (`common::stop`): the driver puts out zero
 //! volts and publishes its `END_OF_RUN` state, the controller and the monitor finish on it and
-//! the monitor writes its report — within [`crate::timeouts::ORPHAN_EXIT_LIMIT`].
+//! the monitor writes its report — within [`common::timeouts::ORPHAN_EXIT_LIMIT`].
 //! Launchers call it through [`crate::child::Child`], which also kills a child it is done with.
 //!
 //! One caveat of the kernel's: "parent" is the *thread* that spawned the child. Spawn loop

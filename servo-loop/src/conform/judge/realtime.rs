@@ -2,16 +2,16 @@
 //! check, each resting on what the states report (`cmd_seq_applied`, `u_applied_v`, `flags`).
 //! Where a check rests on a contract rule it asks the rule's one definition: the watchdog
 //! deadline is [`first_stale_period`], the [`CommandGate`]'s rule, command validity was decided by
-//! [`crate::validate::is_valid_command`] when the command was sent ([`Sent::valid`]).
+//! [`common::validate::is_valid_command`] when the command was sent ([`Sent::valid`]).
 //!
-//! [`CommandGate`]: crate::gate::CommandGate
+//! [`CommandGate`]: common::gate::CommandGate
 
 use super::profile::{Phase, PhaseKind, Profile, FOLLOW_V, RESUME_V};
 use super::record::{Record, Seen, Sent};
 use super::report::{fmt_ns, ordinal, ConformReport, Verdict};
-use crate::config::Scenario;
-use crate::gate::first_stale_period;
-use crate::sample::{Flags, LAYOUT_VERSION, NONE};
+use common::config::Scenario;
+use common::gate::first_stale_period;
+use common::sample::{Flags, LAYOUT_VERSION, NONE};
 
 /// What the judge knows of a run besides its [`Record`]: the scenario the driver ran, the
 /// profile it was driven through and how close a reported voltage must be.
@@ -27,7 +27,7 @@ pub struct Judge<'a> {
 
 /// The voltage an amplifier reports for a command of `u_v`: the scenario's saturation.
 pub fn expected_v(scenario: &Scenario, u_v: f64) -> f64 {
-    crate::deadzone::saturate(u_v, scenario.amplifier().u_max_v)
+    common::deadzone::saturate(u_v, scenario.amplifier().u_max_v)
 }
 
 /// Whether a reported voltage is the expected one: within the tolerance, or 2 % of it.
@@ -325,7 +325,7 @@ fn follow_segment(
 }
 
 /// The first period whose state must report 0 V when the last valid command took effect in
-/// period `f`: the contract's watchdog rule, the one [`CommandGate`](crate::gate::CommandGate) applies
+/// period `f`: the contract's watchdog rule, the one [`CommandGate`](common::gate::CommandGate) applies
 /// ([`first_stale_period`]). The judge cannot see when the driver received the command, so it
 /// grants the latest: fed in period `f`.
 pub fn watchdog_zero_from(judge: &Judge<'_>, f: u64) -> u64 {
@@ -435,9 +435,9 @@ fn invalid_check(
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
-    use crate::cli::Mode;
-    use crate::sample::{CommandSample, StateSample};
-    use crate::validate::is_valid_command;
+    use common::cli::Mode;
+    use common::sample::{CommandSample, StateSample};
+    use common::validate::is_valid_command;
 
     /// A run as `servo-loop conform --driver drv` plans it: the default scenario
     /// (paper-adaptive), its watchdog limit, the default tolerance (0.01 V).

@@ -1,10 +1,10 @@
 //! The command profile conform drives a driver through, in driver periods (**contract** test
 //! data): which command answers the state at each offset from the first, phase by phase. The
-//! launcher sends it ([`Profile::command_at`]); the judge ([`super::judge`]) knows from it what
+//! launcher sends it ([`Profile::command_at`]); the judge ([`super::realtime`]) knows from it what
 //! each state should report.
 
-use crate::cli::Mode;
-use crate::sample::LAYOUT_VERSION;
+use common::cli::Mode;
+use common::sample::LAYOUT_VERSION;
 
 /// The phases of the command profile, in driver periods.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -1,5 +1,5 @@
 //! The report: one `PASS`/`FAIL`/`SKIP` line per check, in [`CHECKS`] order, and the number
-//! formats its details use. The judge ([`super::judge`], [`super::lockstep`]) fills it; the
+//! formats its details use. The judge ([`super::realtime`], [`super::lockstep`]) fills it; the
 //! launcher fills the checks it judges while driving (`start`, `shutdown`) and prints it.
 
 use std::fmt;

@@ -8,13 +8,13 @@
 //! back [`HOLD_BACK`] (a driver that does not wait shows itself by publishing meanwhile), then
 //! stops answering altogether; what it saw is a [`Record`] and a [`LockstepRecord`].
 
-use super::judge::{close, expected_v, Judge};
+use super::realtime::{close, expected_v, Judge};
 use super::profile::{PhaseKind, FOLLOW_V};
 use super::record::{Record, Sent};
 use super::report::{fmt_ns, ConformReport, Verdict, CHECKS};
 use crate::child::describe;
-use crate::sample::{Flags, LAYOUT_VERSION, NONE};
-use crate::timeouts::LOCKSTEP_ANSWER_TIMEOUT;
+use common::sample::{Flags, LAYOUT_VERSION, NONE};
+use common::timeouts::LOCKSTEP_ANSWER_TIMEOUT;
 use std::process::ExitStatus;
 use std::time::Duration;
 
@@ -266,12 +266,12 @@ fn seq_text(seq: u64) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::super::judge::layout_and_handshake;
-    use super::super::judge::tests::Fixture;
+    use super::super::realtime::layout_and_handshake;
+    use super::super::realtime::tests::Fixture;
     use super::super::record::Seen;
     use super::*;
-    use crate::cli::Mode;
-    use crate::sample::StateSample;
+    use common::cli::Mode;
+    use common::sample::StateSample;
     use std::os::unix::process::ExitStatusExt;
 
     /// How a synthetic lockstep driver goes wrong.

@@ -1,9 +1,9 @@
 //! What a conform run recorded, for the judge: every state as conform saw it, every command it
 //! sent (valid or not by the contract's rule), the END_OF_RUN state and why the run was cut
-//! short. The launcher fills it while driving; [`super::judge`] and [`super::lockstep`] read it.
+//! short. The launcher fills it while driving; [`super::realtime`] and [`super::lockstep`] read it.
 
 use super::profile::Profile;
-use crate::sample::StateSample;
+use common::sample::StateSample;
 
 /// A state as conform saw it.
 #[derive(Debug, Clone, Copy, PartialEq)]

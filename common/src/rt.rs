@@ -226,6 +226,20 @@ pub struct RtSettings {
     pub lock_memory: bool,
 }
 
+impl RtSettings {
+    /// A loop process's settings from the scenario's `[rt]`: its `core`, mlockall, and
+    /// SCHED_FIFO only where the loop `sleeps` part of every period. A FIFO thread that never
+    /// sleeps is throttled by the kernel (RT throttling: 50 ms lost in each second) and starves
+    /// its core, so lockstep (which spins) and the `spin` wait run under normal scheduling.
+    pub const fn for_loop(rt: &crate::config::RtConfig, core: Option<usize>, sleeps: bool) -> Self {
+        Self {
+            core,
+            fifo_priority: if sleeps && rt.fifo_priority > 0 { Some(rt.fifo_priority) } else { None },
+            lock_memory: rt.lock_memory,
+        }
+    }
+}
+
 /// One setting [`apply_rt`] tried.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RtItem {

@@ -35,8 +35,7 @@ fn main() -> ExitCode {
     common::stop::install();
     let rt = scenario.rt();
     let lc = scenario.loop_config();
-    // Sleeping part of every period is what makes SCHED_FIFO safe; lockstep and `spin` never
-    // sleep, so they run under normal scheduling (docs/design.md, "RT throttling").
+    // Lockstep and `spin` never sleep (docs/design.md, "RT throttling").
     let sleeps = args.common.mode == Mode::Realtime && lc.wait != common::config::WaitKind::Spin;
     let opts = ControllerOptions {
         names,
@@ -44,11 +43,7 @@ fn main() -> ExitCode {
         wait: lc.wait,
         spin_margin_ns: (lc.spin_margin_us * 1e3).round() as u64,
         start_timeout: args.common.start_timeout(),
-        rt: RtSettings {
-            core: rt.controller_core,
-            fifo_priority: (sleeps && rt.fifo_priority > 0).then_some(rt.fifo_priority),
-            lock_memory: rt.lock_memory,
-        },
+        rt: RtSettings::for_loop(rt, rt.controller_core, sleeps),
     };
     let code = match run(&scenario, &opts) {
         Ok(summary) => {

@@ -6,12 +6,12 @@
 use crate::supervisor::{ControllerCounters, Reply, Supervisor};
 use common::cli::Mode;
 use common::config::{Scenario, WaitKind};
-use common::role::{self, Role, RoleHeld};
+use common::role::{self, Role};
 use common::rt::{apply_rt, monotonic_ns, sleep_until_ns, RtReport, RtSettings};
 use common::sample::{CommandSample, StateSample};
 use common::service::{
-    EventListener, LoanedPublisher, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
-    PortIoError, ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
+    self, EventListener, LoanedPublisher, PeerCounts, PortIoError, ServiceNames, Services, ServoNode,
+    SetupError, StateSubscriber, CONTROLLER_BUFFER_SIZE,
 };
 use common::status::StatusReporter;
 use std::time::{Duration, Instant};
@@ -63,32 +63,18 @@ impl ControllerSummary {
 /// Why a controller run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum ControllerRunError {
-    /// The node could not be created.
+    /// Start-up failed: node, services, role, ports or the wait for the driver.
     #[error(transparent)]
-    Node(#[from] NodeCreateError),
-    /// The services could not be opened (a layout version mismatch lands here).
-    #[error(transparent)]
-    Open(#[from] ServiceOpenError),
-    /// A port could not be created.
-    #[error(transparent)]
-    Port(#[from] PortCreateError),
-    /// No driver appeared in time.
-    #[error(transparent)]
-    Wait(#[from] PeersWaitError),
+    Setup(#[from] SetupError),
     /// An iceoryx2 call of the loop failed.
-    #[error("{0}")]
-    Io(PortIoError),
-    /// The controller role on this axis is held by another live process.
     #[error(transparent)]
-    RoleHeld(#[from] RoleHeld),
+    Io(#[from] PortIoError),
 }
-
-common::port_io_errors_into!(ControllerRunError);
 
 impl common::exit::Fault for ControllerRunError {
     /// A peer of another layout version, or the role already held: the user must act first.
     fn is_input(&self) -> bool {
-        matches!(self, Self::Open(e) if e.is_layout()) || matches!(self, Self::RoleHeld(_))
+        matches!(self, Self::Setup(e) if e.is_input())
     }
 }
 
@@ -97,15 +83,14 @@ struct Ports {
     listener: Option<EventListener>,
 }
 
-/// Runs the controller until the driver's end of run or a stop request.
-pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSummary, ControllerRunError> {
-    let node = ServoNode::create("controller")?;
-    let services = node.open_services(&opts.names)?;
-    // Before any port: a refused controller must leave a running loop untouched.
-    role::check_free(&services, Role::Controller, &node)?;
-    // Order matters (service/mod.rs): state subscriber, then listener, then the command publisher
-    // the driver's handshake waits for, which proves the ports before it are registered. A
-    // monitor that joins later is connected by the publisher's next send.
+/// Start-up: the controller's place on the axis and its ports, in the order the driver's
+/// handshake relies on (service/mod.rs): state subscriber, then listener, then the command
+/// publisher the driver waits for, which proves the ports before it are registered. A monitor
+/// that joins later is connected by the publisher's next send.
+fn start(
+    opts: &ControllerOptions,
+) -> Result<(ServoNode, Services, Ports, LoanedPublisher<CommandSample>), SetupError> {
+    let (node, services) = service::join("controller", &opts.names, Some(Role::Controller))?;
     let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE)?;
     let listener = match opts.wait {
         WaitKind::Event => Some(services.state_listener()?),
@@ -114,18 +99,23 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     // The command service takes one publisher: of two controllers racing, exactly one gets it.
     let commands = services.command_publisher().map_err(|e| {
         if e.is_publisher_limit() {
-            ControllerRunError::from(role::held(&services, Role::Controller, &node))
+            SetupError::from(role::held(&services, Role::Controller, &node))
         } else {
             e.into()
         }
     })?;
-    let mut ports = Ports { states, listener };
-    // The next command's sample is loaned while the controller waits for the state it answers.
-    let mut commands = LoanedPublisher::new(commands);
     services.wait_for_peers(
         PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
         Instant::now() + opts.start_timeout,
     )?;
+    // The next command's sample is loaned while the controller waits for the state it answers.
+    Ok((node, services, Ports { states, listener }, LoanedPublisher::new(commands)))
+}
+
+/// Runs the controller until the driver's end of run or a stop request.
+pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSummary, ControllerRunError> {
+    // The node lives as long as its ports.
+    let (_node, services, mut ports, mut commands) = start(opts)?;
     let status = StatusReporter::new(&services, "controller");
     let mut summary = ControllerSummary { rt: apply_rt(&opts.rt), ..Default::default() };
     if let Some(line) = summary.rt.warning_line("controller") {
@@ -259,7 +249,7 @@ fn next_state(
         }
         if let Some(listener) = &ports.listener {
             let left = stale_at_ns.saturating_sub(monotonic_ns()).max(1_000);
-            listener.timed_wait(|_| {}, Duration::from_nanos(left))?;
+            listener.timed_wait(Duration::from_nanos(left))?;
         } else {
             polls = polls.wrapping_add(1);
             if !polls.is_multiple_of(256) {

@@ -18,9 +18,8 @@ use common::config::{LimitsConfig, Scenario};
 use common::rt::{monotonic_ns, sleep_until_ns};
 use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION, NONE};
 use common::service::{
-    CommandSubscriber, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, PortIoError,
-    ProgressPublisher, ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, StatusSubscriber,
-    MONITOR_BUFFER_SIZE,
+    self, CommandSubscriber, LoanedPublisher, PeerCounts, PortIoError, ServiceNames, Services, ServoNode,
+    SetupError, StateSubscriber, StatusSubscriber, MONITOR_BUFFER_SIZE,
 };
 use common::timeouts::MONITOR_STOP_GRACE;
 use common::validate::check_state;
@@ -50,21 +49,12 @@ pub struct MonitorOptions {
 /// Why a monitor run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum MonitorRunError {
-    /// The node could not be created.
+    /// Start-up failed: node, services, ports or the wait for the driver.
     #[error(transparent)]
-    Node(#[from] NodeCreateError),
-    /// The services could not be opened (a layout version mismatch lands here).
-    #[error(transparent)]
-    Open(#[from] ServiceOpenError),
-    /// A port could not be created.
-    #[error(transparent)]
-    Port(#[from] PortCreateError),
-    /// No driver appeared in time.
-    #[error(transparent)]
-    Wait(#[from] PeersWaitError),
+    Setup(#[from] SetupError),
     /// An iceoryx2 call of the loop failed.
-    #[error("{0}")]
-    Io(PortIoError),
+    #[error(transparent)]
+    Io(#[from] PortIoError),
     /// The output could not be written.
     #[error(transparent)]
     Output(#[from] OutputWriteError),
@@ -76,13 +66,11 @@ pub enum MonitorRunError {
     Record(#[from] RecordWriteError),
 }
 
-common::port_io_errors_into!(MonitorRunError);
-
 impl common::exit::Fault for MonitorRunError {
     /// A peer of another layout version, or `--live` without a terminal: the user must act
     /// first.
     fn is_input(&self) -> bool {
-        matches!(self, Self::Open(e) if e.is_layout())
+        matches!(self, Self::Setup(e) if e.is_input())
             || matches!(self, Self::Live(LiveStartError::NotATerminal))
     }
 }
@@ -100,7 +88,7 @@ struct Ports {
     commands: CommandSubscriber,
     /// Lockstep only: a realtime driver never reads it, and the progress service has room for
     /// only `MAX_PROGRESS_PUBLISHERS` publishers, which would cap the number of realtime monitors.
-    progress: Option<ProgressPublisher>,
+    progress: Option<LoanedPublisher<MonitorProgress>>,
     status: StatusSubscriber,
 }
 
@@ -199,30 +187,74 @@ impl Queues {
     }
 }
 
+/// The monitor between start-up and the end of its run: its ports, what it has taken out of
+/// them, and the files it writes as it goes.
+struct Monitor {
+    /// The node lives as long as its ports.
+    _node: ServoNode,
+    services: Services,
+    ports: Ports,
+    status: StatusBook,
+    queues: Queues,
+    recorder: Recorder,
+    trace: TraceWriter,
+    trace_path: PathBuf,
+    flushed_rows: usize,
+    last_flush: Instant,
+    record: Option<RecordWriter>,
+    live: Option<LiveView>,
+    last_frame: Instant,
+    mode: &'static str,
+    /// When a stop was asked for (SIGINT/SIGTERM: Ctrl-C, or a launcher that died): the driver,
+    /// stopped by the same signal, is about to publish its 0 V END_OF_RUN state; record it too,
+    /// unless the driver is gone or the grace is over.
+    stop_asked: Option<Instant>,
+}
+
 /// Runs the monitor until the driver's end of run or a stop request, then writes the report.
 /// Whatever was recorded is written even when the run ends early.
 pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Report), MonitorRunError> {
-    let node = ServoNode::create("monitor")?;
-    let services = node.open_services(&opts.names)?;
-    // The status subscriber first: it exists before the handshake lets the driver and the
-    // controller start, so their start-up reports reach it directly.
-    let status_subscriber = services.status_subscriber()?;
+    let mut monitor = start(scenario, opts)?;
+    let mut next_drain_ns = monotonic_ns();
+    while !monitor.step()? {
+        next_drain_ns += DRAIN_INTERVAL_NS;
+        let now = monotonic_ns();
+        if next_drain_ns < now {
+            next_drain_ns = now;
+        }
+        sleep_until_ns(next_drain_ns);
+    }
+    monitor.finish(&opts.out)
+}
+
+/// The monitor's place on the axis and its ports. The status subscriber first: it exists before
+/// the handshake lets the driver and the controller start, so their start-up reports reach it
+/// directly.
+fn join(opts: &MonitorOptions) -> Result<(ServoNode, Services, Ports), SetupError> {
+    let (node, services) = service::join("monitor", &opts.names, None)?;
+    let status = services.status_subscriber()?;
     let ports = Ports {
         states: services.state_subscriber(MONITOR_BUFFER_SIZE)?,
         commands: services.command_subscriber(MONITOR_BUFFER_SIZE)?,
         progress: match opts.mode {
-            Mode::Lockstep => Some(services.progress_publisher()?),
+            Mode::Lockstep => Some(LoanedPublisher::new(services.progress_publisher()?)),
             Mode::Realtime => None,
         },
-        status: status_subscriber,
+        status,
     };
-    let mut status = StatusBook::default();
+    Ok((node, services, ports))
+}
+
+/// Start-up: the ports, the output folder with the trace and the record begun, the live view,
+/// and the wait for the driver.
+fn start(scenario: &Scenario, opts: &MonitorOptions) -> Result<Monitor, MonitorRunError> {
+    let (node, services, ports) = join(opts)?;
     std::fs::create_dir_all(&opts.out)
         .map_err(|source| OutputWriteError::Io { path: opts.out.clone(), source })?;
     let trace_path = opts.out.join("trace.csv");
-    let io = |source| OutputWriteError::Io { path: trace_path.clone(), source };
-    let mut trace = TraceWriter::create(&trace_path).map_err(io)?;
-    let mut record = match opts.record {
+    let trace = TraceWriter::create(&trace_path)
+        .map_err(|source| OutputWriteError::Io { path: trace_path.clone(), source })?;
+    let record = match opts.record {
         RecordKind::Mcap => Some(RecordWriter::start(
             &opts.out.join(RECORD_FILE),
             &RecordInfo {
@@ -237,18 +269,20 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
     };
     let mut recorder = Recorder::new(scenario, opts.trace_every);
     recorder.set_realtime(opts.mode == Mode::Realtime);
-    // Dropped on every way out of this function: the terminal is always given back.
+    // Dropped on every way out: the terminal is always given back.
     let live = if opts.live { Some(LiveView::start()?) } else { None };
     let mode = opts.mode.name();
     if let Some(view) = &live {
         view.offer(LiveFrame::of(&recorder, mode, 0.0, Phase::Waiting));
     }
-    services.wait_for_peers(
-        PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
-        Instant::now() + opts.start_timeout,
-    )?;
+    services
+        .wait_for_peers(
+            PeerCounts { state_publishers: 1, ..PeerCounts::NONE },
+            Instant::now() + opts.start_timeout,
+        )
+        .map_err(SetupError::from)?;
     let capacity = 2 * MONITOR_BUFFER_SIZE;
-    let mut queues = Queues {
+    let queues = Queues {
         states: VecDeque::with_capacity(capacity),
         commands: VecDeque::with_capacity(capacity),
         highest_state_seq: 0,
@@ -257,101 +291,123 @@ pub fn run(scenario: &Scenario, opts: &MonitorOptions) -> Result<(Recorder, Repo
         end_seen: false,
         limits: *scenario.limits(),
     };
-    let mut flushed_rows = 0usize;
-    let mut last_flush = Instant::now();
-    let mut last_frame = Instant::now();
-    let mut next_drain_ns = monotonic_ns();
-    // When a stop was asked for (SIGINT/SIGTERM: Ctrl-C, or a launcher that died): the driver,
-    // stopped by the same signal, is about to publish its 0 V END_OF_RUN state; record it too,
-    // unless the driver is gone or the grace is over.
-    let mut stop_asked: Option<Instant> = None;
-    loop {
-        queues.drain(&ports, &mut recorder, record.as_mut())?;
-        status.drain(&ports.status);
-        if stop_asked.is_none() && common::stop::requested() {
-            stop_asked = Some(Instant::now());
+    Ok(Monitor {
+        _node: node,
+        services,
+        ports,
+        status: StatusBook::default(),
+        queues,
+        recorder,
+        trace,
+        trace_path,
+        flushed_rows: 0,
+        last_flush: Instant::now(),
+        record,
+        live,
+        last_frame: Instant::now(),
+        mode,
+        stop_asked: None,
+    })
+}
+
+impl Monitor {
+    fn trace_error(&self, source: std::io::Error) -> OutputWriteError {
+        OutputWriteError::Io { path: self.trace_path.clone(), source }
+    }
+
+    /// Writes the rows recorded since the last flush to trace.csv.
+    fn flush_trace(&mut self) -> Result<(), OutputWriteError> {
+        let rows = self.recorder.rows();
+        let written = self.trace.write_rows(&rows[self.flushed_rows..]).and_then(|()| self.trace.flush());
+        written.map_err(|e| self.trace_error(e))?;
+        self.flushed_rows = self.recorder.rows().len();
+        self.last_flush = Instant::now();
+        Ok(())
+    }
+
+    /// One drain: every sample waiting, fed to the recorder in stream order; the progress a
+    /// lockstep driver reads; the trace flushed once a second; a live frame offered. Returns
+    /// whether the run is over (the driver's end of run, or a stop and its grace).
+    fn step(&mut self) -> Result<bool, MonitorRunError> {
+        self.queues.drain(&self.ports, &mut self.recorder, self.record.as_mut())?;
+        self.status.drain(&self.ports.status);
+        if self.stop_asked.is_none() && common::stop::requested() {
+            self.stop_asked = Some(Instant::now());
         }
-        let done = queues.end_seen
-            || stop_asked.is_some_and(|t| {
-                t.elapsed() >= MONITOR_STOP_GRACE || services.peer_counts().state_publishers == 0
+        let done = self.queues.end_seen
+            || self.stop_asked.is_some_and(|t| {
+                t.elapsed() >= MONITOR_STOP_GRACE || self.services.peer_counts().state_publishers == 0
             });
-        let queued = queues.states.len();
-        queues.feed(&mut recorder, done);
-        if queues.states.len() < queued {
+        let queued = self.queues.states.len();
+        self.queues.feed(&mut self.recorder, done);
+        if self.queues.states.len() < queued {
             // A drain fed a state: start-up is over (only the first call counts).
             common::alloc_count::loop_started();
         }
-        if let Some(publisher) = &ports.progress {
+        if let Some(publisher) = &mut self.ports.progress {
             // Only a lockstep driver reads it (to stay within the monitor's buffer).
             let progress = MonitorProgress {
-                state_seq: queues.highest_state_seq,
+                state_seq: self.queues.highest_state_seq,
                 layout_version: LAYOUT_VERSION,
                 _reserved: 0,
             };
-            common::alloc_count::note_loan();
-            publisher.loan_uninit()?.write_payload(progress).send()?;
+            publisher.send(progress, |_| {})?;
         }
-        if done || last_flush.elapsed() >= FLUSH_INTERVAL {
-            let rows = recorder.rows();
-            trace.write_rows(&rows[flushed_rows..]).map_err(io)?;
-            trace.flush().map_err(io)?;
-            flushed_rows = rows.len();
-            last_flush = Instant::now();
+        if done || self.last_flush.elapsed() >= FLUSH_INTERVAL {
+            self.flush_trace()?;
         }
         if done {
-            break;
+            return Ok(true);
         }
-        if let Some(view) = live.as_ref().filter(|_| last_frame.elapsed() >= LIVE_INTERVAL) {
-            let phase = if recorder.steps() == 0 { Phase::Waiting } else { Phase::Running };
-            view.offer(LiveFrame::of(&recorder, mode, queues.loop_s(), phase));
-            last_frame = Instant::now();
+        if let Some(view) = self.live.as_ref().filter(|_| self.last_frame.elapsed() >= LIVE_INTERVAL) {
+            let phase = if self.recorder.steps() == 0 { Phase::Waiting } else { Phase::Running };
+            view.offer(LiveFrame::of(&self.recorder, self.mode, self.queues.loop_s(), phase));
+            self.last_frame = Instant::now();
         }
-        next_drain_ns += DRAIN_INTERVAL_NS;
-        let now = monotonic_ns();
-        if next_drain_ns < now {
-            next_drain_ns = now;
+        Ok(false)
+    }
+
+    /// The end of the run: the last rows, the processes' counters (within the stop's grace),
+    /// the report, the record's end and every report file in `out`.
+    fn finish(mut self, out: &std::path::Path) -> Result<(Recorder, Report), MonitorRunError> {
+        common::alloc_count::loop_finished();
+        self.recorder.finish();
+        self.flush_trace()?;
+        let loop_s = self.queues.loop_s();
+        if let Some(view) = &self.live {
+            view.show(LiveFrame::of(&self.recorder, self.mode, loop_s, Phase::Ended));
         }
-        sleep_until_ns(next_drain_ns);
-    }
-    common::alloc_count::loop_finished();
-    recorder.finish();
-    let rows = recorder.rows();
-    trace.write_rows(&rows[flushed_rows..]).map_err(io)?;
-    trace.flush().map_err(io)?;
-    let loop_s = queues.loop_s();
-    if let Some(view) = &live {
-        view.show(LiveFrame::of(&recorder, mode, loop_s, Phase::Ended));
-    }
-    // The controller sends its counters after the END_OF_RUN state: wait a little for them,
-    // within the same grace as a stop (the whole exit stays within ORPHAN_EXIT_LIMIT).
-    let until = stop_asked.unwrap_or_else(Instant::now) + MONITOR_STOP_GRACE;
-    while !status.counters_complete() && Instant::now() < until {
-        std::thread::sleep(Duration::from_millis(2));
-        status.drain(&ports.status);
-    }
-    let mut report = recorder.report(mode, loop_s);
-    status.fill(&mut report);
-    if let Some(writer) = record {
-        let end = RecordEnd {
-            statuses: status.texts(),
-            report_json: serde_json::to_string(&report).unwrap_or_default(),
-            ..RecordEnd::default()
-        };
-        // A record that cannot be finished does not cost the run its other files.
-        match writer.finish(end) {
-            Ok(counts) => {
-                if counts.dropped_states + counts.dropped_commands > 0 {
-                    eprintln!(
-                        "monitor: {RECORD_FILE} misses {} states and {} commands: its writer fell behind",
-                        counts.dropped_states, counts.dropped_commands
-                    );
+        // The controller sends its counters after the END_OF_RUN state: wait a little for them,
+        // within the same grace as a stop (the whole exit stays within ORPHAN_EXIT_LIMIT).
+        let until = self.stop_asked.unwrap_or_else(Instant::now) + MONITOR_STOP_GRACE;
+        while !self.status.counters_complete() && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(2));
+            self.status.drain(&self.ports.status);
+        }
+        let mut report = self.recorder.report(self.mode, loop_s);
+        self.status.fill(&mut report);
+        if let Some(writer) = self.record.take() {
+            let end = RecordEnd {
+                statuses: self.status.texts(),
+                report_json: serde_json::to_string(&report).unwrap_or_default(),
+                ..RecordEnd::default()
+            };
+            // A record that cannot be finished does not cost the run its other files.
+            match writer.finish(end) {
+                Ok(counts) => {
+                    if counts.dropped_states + counts.dropped_commands > 0 {
+                        eprintln!(
+                            "monitor: {RECORD_FILE} misses {} states and {} commands: its writer fell behind",
+                            counts.dropped_states, counts.dropped_commands
+                        );
+                    }
+                    report.record = Some(counts);
                 }
-                report.record = Some(counts);
+                Err(e) => eprintln!("monitor: {e}"),
             }
-            Err(e) => eprintln!("monitor: {e}"),
         }
+        report.monitor_cpu_s = Some(common::rt::process_cpu_ns() as f64 * 1e-9);
+        write_report_files(out, &self.recorder, &report)?;
+        Ok((self.recorder, report))
     }
-    report.monitor_cpu_s = Some(common::rt::process_cpu_ns() as f64 * 1e-9);
-    write_report_files(&opts.out, &recorder, &report)?;
-    Ok((recorder, report))
 }

@@ -546,3 +546,98 @@ impl Recorder {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scenario() -> Scenario {
+        Scenario::builtin("paper-adaptive").expect("a built-in").with_duration(0.01).expect("0.01 s")
+    }
+
+    /// State `seq` of a driver whose periods start at `t0_ns` (0: untimed).
+    fn state(s: &Scenario, seq: u64, t0_ns: u64) -> StateSample {
+        let t_publish_ns = if t0_ns == 0 { 0 } else { t0_ns + seq * s.period_ns() };
+        StateSample { seq, t_sim_s: s.t_of_step(seq), t_publish_ns, ..StateSample::zeroed() }
+    }
+
+    fn answer(s: &StateSample, u_v: f64) -> CommandSample {
+        CommandSample { seq: s.seq, t_sim_s: s.t_sim_s, u_v, ..CommandSample::zeroed() }
+    }
+
+    fn feed(r: &mut Recorder, s: &StateSample) {
+        r.on_state(s);
+        r.on_command(&answer(s, 0.5));
+    }
+
+    #[test]
+    fn each_row_is_complete_when_the_next_state_brings_what_was_applied() {
+        let sc = scenario();
+        let mut r = Recorder::untimed(&sc, 1);
+        for k in 0..3 {
+            feed(&mut r, &state(&sc, k, 0));
+        }
+        assert_eq!(r.rows().len(), 2, "row 2 waits for state 3");
+        assert_eq!(r.steps(), 2);
+        assert_eq!(r.counters_mut().lost_samples, 0);
+    }
+
+    #[test]
+    fn gaps_replays_and_unanswered_states_are_counted() {
+        let sc = scenario();
+        let mut r = Recorder::untimed(&sc, 1);
+        feed(&mut r, &state(&sc, 0, 0));
+        feed(&mut r, &state(&sc, 3, 0));
+        r.on_state(&state(&sc, 3, 0));
+        r.on_state(&state(&sc, 4, 0));
+        r.on_state(&state(&sc, 5, 0));
+        let c = *r.counters_mut();
+        assert_eq!((c.lost_samples, c.rejected_samples, c.unanswered_states), (2, 1, 1), "{c:?}");
+    }
+
+    #[test]
+    fn a_restart_is_the_gates_rule_a_lower_seq_after_the_stale_limit() {
+        let sc = scenario();
+        let t0 = 1_000_000_000;
+        let mut r = Recorder::new(&sc, 1);
+        r.set_realtime(true);
+        for k in 0..5 {
+            feed(&mut r, &state(&sc, k, t0));
+        }
+        // Without the silence, a lower seq is a replay.
+        feed(&mut r, &state(&sc, 0, t0 + 5 * sc.period_ns()));
+        assert_eq!(r.counters_mut().driver_restarts, 0);
+        assert_eq!(r.counters_mut().rejected_samples, 1);
+        // After more than watchdog_periods of silence, it is a new driver's first state.
+        let silence = u64::from(sc.loop_config().watchdog_periods + 1) * sc.period_ns();
+        feed(&mut r, &state(&sc, 0, t0 + 4 * sc.period_ns() + silence));
+        assert_eq!(r.counters_mut().driver_restarts, 1);
+        // Lockstep's stale limit is the controller's too: the same gap is no restart there.
+        let mut r = Recorder::new(&sc, 1);
+        for k in 0..5 {
+            feed(&mut r, &state(&sc, k, t0));
+        }
+        feed(&mut r, &state(&sc, 0, t0 + 4 * sc.period_ns() + silence));
+        assert_eq!(r.counters_mut().driver_restarts, 0);
+        // And a loop without timestamps never restarts.
+        let mut r = Recorder::untimed(&sc, 1);
+        feed(&mut r, &state(&sc, 4, 0));
+        feed(&mut r, &state(&sc, 0, 0));
+        assert_eq!(r.counters_mut().driver_restarts, 0);
+    }
+
+    #[test]
+    fn flagged_states_and_commands_are_counted() {
+        let sc = scenario();
+        let mut r = Recorder::untimed(&sc, 1);
+        feed(&mut r, &state(&sc, 0, 0));
+        let mut s = state(&sc, 1, 0);
+        s.flags = Flags::INVALID_COMMAND | Flags::SAFE_OUTPUT;
+        r.on_state(&s);
+        let mut c = answer(&s, 0.0);
+        c.flags = Flags::LAW_RESET | Flags::SAFE_OUTPUT;
+        r.on_command(&c);
+        let n = *r.counters_mut();
+        assert_eq!((n.invalid_command_states, n.law_resets), (1, 1), "{n:?}");
+    }
+}

@@ -24,12 +24,12 @@ use common::gate::{CommandGate, CommandVerdict, GateMode, PeriodStart};
 use common::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtSettings, WaitStrategy};
 use common::sample::{CommandSample, Flags, StateSample};
 use common::service::{
-    NodeCreateError, PeerCounts, PortCreateError, PublisherConnectError, ServiceOpenError, ServoNode,
-    StatePublisher, CONTROLLER_BUFFER_SIZE, ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, LAYOUT_VERSION_KEY,
-    MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
+    PeerCounts, PortIoError, ServoNode, SetupError, StatePublisher, CONTROLLER_BUFFER_SIZE,
+    ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, LAYOUT_VERSION_KEY, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS,
+    SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
 };
 use common::timeouts::{LAST_LOOK_DIVISOR, REALTIME_START_PERIODS};
-use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::port::{LoanError, SendError};
 use iceoryx2::prelude::AttributeSpecifier;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError;
@@ -64,13 +64,7 @@ struct Args {
 #[derive(Debug, thiserror::Error)]
 enum BrokenError {
     #[error(transparent)]
-    Node(#[from] NodeCreateError),
-    #[error(transparent)]
-    Open(#[from] ServiceOpenError),
-    #[error(transparent)]
-    Port(#[from] PortCreateError),
-    #[error(transparent)]
-    Connect(#[from] PublisherConnectError),
+    Setup(#[from] SetupError),
     #[error("cannot create the service with the wrong layout: {0}")]
     Create(#[from] PublishSubscribeCreateError),
     #[error("invalid attribute: {0}")]
@@ -79,8 +73,8 @@ enum BrokenError {
     Loan(#[from] LoanError),
     #[error("cannot send: {0}")]
     Send(#[from] SendError),
-    #[error("cannot receive: {0}")]
-    Receive(#[from] ReceiveError),
+    #[error(transparent)]
+    Io(#[from] PortIoError),
 }
 
 fn main() -> ExitCode {
@@ -111,7 +105,7 @@ fn run(
     scenario: &common::config::Scenario,
     names: &common::service::ServiceNames,
 ) -> Result<ExitCode, BrokenError> {
-    let node = ServoNode::create("broken-driver")?;
+    let node = ServoNode::create("broken-driver").map_err(SetupError::from)?;
     let start_deadline = Instant::now() + args.common.start_timeout();
     if args.fault == Fault::WrongLayout {
         let key = AttributeKey::try_from(LAYOUT_VERSION_KEY)
@@ -140,8 +134,8 @@ fn run(
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let services = node.open_services(names)?;
-    let commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE)?;
+    let services = node.open_services(names).map_err(SetupError::from)?;
+    let commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE).map_err(SetupError::from)?;
     if args.fault == Fault::ExitEarly {
         std::thread::sleep(Duration::from_millis(100));
         eprintln!("broken_driver: exiting early on purpose (--fault exit-early)");
@@ -153,14 +147,10 @@ fn run(
         command_subscribers: 1,
         ..PeerCounts::NONE
     };
-    let states = services.connect_state_publisher(need, start_deadline)?;
+    let states = services.connect_state_publisher(need, start_deadline).map_err(SetupError::from)?;
     // As plant-sim in realtime: the scenario's core, mlockall, SCHED_FIFO (whatever the OS grants).
     let rt = scenario.rt();
-    let _ = apply_rt(&RtSettings {
-        core: rt.plant_core,
-        fifo_priority: (rt.fifo_priority > 0).then_some(rt.fifo_priority),
-        lock_memory: rt.lock_memory,
-    });
+    let _ = apply_rt(&RtSettings::for_loop(rt, rt.plant_core, true));
     let mut plant = EmulatedDriver::new(scenario);
     let dt_s = scenario.dt_s();
     // Every rule it does not break on purpose is the kit's, from the same gate.

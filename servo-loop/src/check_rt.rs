@@ -4,8 +4,8 @@
 //! The probes live in [`crate::preflight`] (the settings they try are `common::rt`'s); this
 //! is the subcommand around them: its arguments, the printed table, the JSON.
 
-use common::config::Scenario;
 use crate::preflight::{check, CheckItem, CheckOptions, Verdict};
+use common::config::Scenario;
 
 /// `servo-loop check-rt`'s arguments.
 #[derive(Debug, Clone, clap::Args)]
@@ -47,16 +47,16 @@ impl CheckRtArgs {
         let scenario = Scenario::load(&self.scenario)?;
         let mut opts = CheckOptions::of(&scenario);
         if let Some(core) = self.core {
-            opts.plant_core = Some(core);
-            opts.controller_core = Some(core);
+            opts.rt.plant_core = Some(core);
+            opts.rt.controller_core = Some(core);
         }
-        opts.plant_core = self.plant_core.or(opts.plant_core);
-        opts.controller_core = self.controller_core.or(opts.controller_core);
+        opts.rt.plant_core = self.plant_core.or(opts.rt.plant_core);
+        opts.rt.controller_core = self.controller_core.or(opts.rt.controller_core);
         if let Some(p) = self.priority {
             if !(0..=99).contains(&p) {
                 return Err(CheckRtArgsError::Priority(p));
             }
-            opts.fifo_priority = p;
+            opts.rt.fifo_priority = p;
         }
         Ok(opts)
     }
@@ -75,16 +75,16 @@ pub fn main(args: &CheckRtArgs) -> Result<String, CheckRtArgsError> {
 /// The preflight as printed: a heading, one verdict line per item with its hint, a summary.
 pub fn render(opts: &CheckOptions, items: &[CheckItem]) -> String {
     let core = |c: Option<usize>| c.map_or_else(|| "unpinned".to_owned(), |c| format!("core {c}"));
-    let fifo = match opts.fifo_priority {
+    let fifo = match opts.rt.fifo_priority {
         0 => "SCHED_FIFO off".to_owned(),
         p => format!("SCHED_FIFO {p}"),
     };
     let mut out = format!(
         "servo-loop check-rt: scenario {} (plant {}, controller {}, {fifo}, mlockall {})\n",
         opts.scenario,
-        core(opts.plant_core),
-        core(opts.controller_core),
-        if opts.lock_memory { "on" } else { "off" },
+        core(opts.rt.plant_core),
+        core(opts.rt.controller_core),
+        if opts.rt.lock_memory { "on" } else { "off" },
     );
     for i in items {
         out += &format!("{:<8} {:<21} {}\n", i.verdict, i.item, i.detail);
@@ -122,13 +122,13 @@ mod tests {
 
     #[test]
     fn the_table_names_an_impossible_core_as_refused() {
-        let opts = CheckOptions {
-            scenario: "t".into(),
+        let rt = common::config::RtConfig {
             plant_core: Some(10_000),
             controller_core: Some(0),
             fifo_priority: 80,
             lock_memory: true,
         };
+        let opts = CheckOptions { scenario: "t".into(), rt };
         let items = check(&opts);
         let text = render(&opts, &items);
         assert!(text.contains("REFUSED  plant core"), "{text}");

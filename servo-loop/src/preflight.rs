@@ -12,7 +12,7 @@
 //! `report.json` says so). The preflight itself always succeeds.
 #![allow(unsafe_code, reason = "the real-time settings tried one by one (sched, mlockall, prctl, rlimits)")]
 
-use common::config::Scenario;
+use common::config::{RtConfig, Scenario};
 use common::rt::{allowed_cores, apply_rt, RtReport, RtSettings};
 use core::fmt;
 
@@ -58,27 +58,14 @@ pub struct CheckItem {
 pub struct CheckOptions {
     /// The scenario's name (for the heading).
     pub scenario: String,
-    /// The plant's core (`rt.plant_core`).
-    pub plant_core: Option<usize>,
-    /// The controller's core (`rt.controller_core`).
-    pub controller_core: Option<usize>,
-    /// SCHED_FIFO priority (`rt.fifo_priority`; 0 = off).
-    pub fifo_priority: i32,
-    /// `rt.lock_memory`.
-    pub lock_memory: bool,
+    /// Its `[rt]`, as the processes would apply it.
+    pub rt: RtConfig,
 }
 
 impl CheckOptions {
     /// The settings of `scenario`.
     pub fn of(scenario: &Scenario) -> Self {
-        let rt = scenario.rt();
-        Self {
-            scenario: scenario.name().to_owned(),
-            plant_core: rt.plant_core,
-            controller_core: rt.controller_core,
-            fifo_priority: rt.fifo_priority,
-            lock_memory: rt.lock_memory,
-        }
+        Self { scenario: scenario.name().to_owned(), rt: *scenario.rt() }
     }
 }
 
@@ -89,12 +76,12 @@ fn item(item: &'static str, verdict: Verdict, detail: impl Into<String>, hint: O
 /// Runs every check, in the order printed.
 pub fn check(opts: &CheckOptions) -> Vec<CheckItem> {
     let mut items = vec![cores(), isolated(opts)];
-    items.push(core_item("plant core", "plant-sim", "rt.plant_core", opts.plant_core));
-    items.push(core_item("controller core", "controller", "rt.controller_core", opts.controller_core));
-    let (fifo, slack) = fifo_and_slack(opts.fifo_priority);
+    items.push(core_item("plant core", "plant-sim", "rt.plant_core", opts.rt.plant_core));
+    items.push(core_item("controller core", "controller", "rt.controller_core", opts.rt.controller_core));
+    let (fifo, slack) = fifo_and_slack(opts.rt.fifo_priority);
     items.push(fifo);
     items.push(throttling());
-    items.push(mlockall(opts.lock_memory));
+    items.push(mlockall(opts.rt.lock_memory));
     items.push(slack);
     items.push(governor(opts));
     items.push(dma_latency());
@@ -172,7 +159,8 @@ fn isolated(opts: &CheckOptions) -> CheckItem {
         );
     };
     let isolated = parse_cpu_list(&text);
-    let loop_cores: Vec<usize> = [opts.plant_core, opts.controller_core].into_iter().flatten().collect();
+    let loop_cores: Vec<usize> =
+        [opts.rt.plant_core, opts.rt.controller_core].into_iter().flatten().collect();
     if isolated.is_empty() {
         return item(
             "isolated cores",
@@ -456,7 +444,8 @@ fn governor(opts: &CheckOptions) -> CheckItem {
             Some("nothing to do here; on bare metal: cpupower frequency-set -g performance"),
         );
     }
-    let loop_cores: Vec<usize> = [opts.plant_core, opts.controller_core].into_iter().flatten().collect();
+    let loop_cores: Vec<usize> =
+        [opts.rt.plant_core, opts.rt.controller_core].into_iter().flatten().collect();
     let slow: Vec<String> = found
         .iter()
         .filter(|(c, g)| g != "performance" && (loop_cores.is_empty() || loop_cores.contains(c)))
@@ -520,13 +509,13 @@ mod tests {
 
     #[test]
     fn every_item_is_reported_and_an_impossible_core_is_refused_by_name() {
-        let opts = CheckOptions {
-            scenario: "t".into(),
+        let rt = common::config::RtConfig {
             plant_core: Some(10_000),
             controller_core: Some(0),
             fifo_priority: 80,
             lock_memory: true,
         };
+        let opts = CheckOptions { scenario: "t".into(), rt };
         let items = check(&opts);
         let names: Vec<&str> = items.iter().map(|i| i.item).collect();
         assert_eq!(

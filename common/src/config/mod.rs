@@ -293,7 +293,8 @@ impl Default for LimitsConfig {
 }
 
 /// `[rt]`: real-time settings, each applied where the OS allows (a warning names what is not).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// The one statement of them: the processes, `check-rt` and `bench` all take this type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RtConfig {
     /// Core the plant/driver is pinned to; absent = not pinned.

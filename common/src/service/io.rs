@@ -24,28 +24,3 @@ pub enum PortIoError {
     #[error("cannot wait on an event: {0}")]
     Listen(#[from] ListenerWaitError),
 }
-
-/// `impl From<…>` for every iceoryx2 error of [`PortIoError`] into `$error`, which has an
-/// `Io(PortIoError)` variant: a loop's `?` then works on each call.
-#[macro_export]
-macro_rules! port_io_errors_into {
-    ($error:ty) => {
-        impl From<$crate::service::PortIoError> for $error {
-            fn from(e: $crate::service::PortIoError) -> Self {
-                Self::Io(e)
-            }
-        }
-        $crate::port_io_errors_into!(@one $error, iceoryx2::port::ReceiveError);
-        $crate::port_io_errors_into!(@one $error, iceoryx2::port::LoanError);
-        $crate::port_io_errors_into!(@one $error, iceoryx2::port::SendError);
-        $crate::port_io_errors_into!(@one $error, iceoryx2::port::notifier::NotifierNotifyError);
-        $crate::port_io_errors_into!(@one $error, iceoryx2::port::listener::ListenerWaitError);
-    };
-    (@one $error:ty, $source:ty) => {
-        impl From<$source> for $error {
-            fn from(e: $source) -> Self {
-                Self::Io(e.into())
-            }
-        }
-    };
-}

@@ -49,8 +49,10 @@
 //! # Where each part lives
 //!
 //! Names in `names.rs`, every QoS value in `qos.rs`, the layout-version attribute in `layout.rs`,
-//! the node and the opening of services in `node.rs`, the ports in `ports.rs` and the handshake
-//! in `handshake.rs`; all of it is used from here, `common::service::…`.
+//! the node and the opening of services in `node.rs`, the ports in `ports.rs` (the wrappers a
+//! loop polls, whose calls fail with [`PortIoError`], in `port.rs`), the handshake in
+//! `handshake.rs` and the one start-up error in `setup.rs`; all of it is used from here,
+//! `common::service::…`.
 
 mod handshake;
 mod io;
@@ -58,8 +60,10 @@ mod layout;
 mod loaned;
 mod names;
 mod node;
+mod port;
 mod ports;
 mod qos;
+mod setup;
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -69,10 +73,11 @@ pub use layout::LAYOUT_VERSION_KEY;
 pub use loaned::LoanedPublisher;
 pub use names::{ServiceNames, ServiceNamesCreateError, DEFAULT_AXIS, DEFAULT_PREFIX};
 pub use node::{quiet_iceoryx2_logging, NodeCreateError, ServiceOpenError, ServoNode};
+pub use port::{EventListener, EventNotifier, Receiver};
 pub use ports::{
-    CommandPublisher, CommandService, CommandSubscriber, EventListener, EventNotifier, EventService,
-    PortCreateError, ProgressPublisher, ProgressService, ProgressSubscriber, Services, StatePublisher,
-    StateService, StateSubscriber, StatusPublisher, StatusService, StatusSubscriber,
+    CommandPublisher, CommandService, CommandSubscriber, EventService, PortCreateError, ProgressPublisher,
+    ProgressService, ProgressSubscriber, Services, StatePublisher, StateService, StateSubscriber,
+    StatusPublisher, StatusService, StatusSubscriber,
 };
 pub use qos::{
     CONTROLLER_BUFFER_SIZE, ENABLE_SAFE_OVERFLOW, HISTORY_SIZE, MAX_LISTENERS, MAX_NODES, MAX_NOTIFIERS,
@@ -80,6 +85,7 @@ pub use qos::{
     PROGRESS_BUFFER_SIZE, PUBLISHER_MAX_LOANED_SAMPLES, STATUS_BUFFER_SIZE, STATUS_HISTORY_SIZE,
     SUBSCRIBER_MAX_BORROWED_SAMPLES, SUBSCRIBER_MAX_BUFFER_SIZE,
 };
+pub use setup::{join, SetupError};
 
 /// A service prefix no other test, run or user on this machine uses (`servo-test/{test}-…`), for
 /// tests and tools that need a private set of services; also usable as a folder name once its

@@ -1,9 +1,11 @@
 //! The opened services of one axis and the ports servo-loop builds on them.
 
-use iceoryx2::port::listener::{Listener, ListenerCreateError};
-use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
+use iceoryx2::port::listener::ListenerCreateError;
+use iceoryx2::port::notifier::NotifierCreateError;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
+
+use super::port::{EventListener, EventNotifier, Receiver};
 use iceoryx2::prelude::ipc;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
@@ -16,15 +18,11 @@ use crate::sample::{CommandSample, MonitorProgress, StateSample, StatusSample};
 /// The state publisher (the plant or a real driver).
 pub type StatePublisher = Publisher<ipc::Service, StateSample, ()>;
 /// A state subscriber (controller, monitor).
-pub type StateSubscriber = Subscriber<ipc::Service, StateSample, ()>;
+pub type StateSubscriber = Receiver<StateSample>;
 /// The command publisher (the controller).
 pub type CommandPublisher = Publisher<ipc::Service, CommandSample, ()>;
 /// A command subscriber (plant, monitor).
-pub type CommandSubscriber = Subscriber<ipc::Service, CommandSample, ()>;
-/// Wakes the peers waiting with the `event` strategy; notify right after `send()`.
-pub type EventNotifier = Notifier<ipc::Service>;
-/// Sleeps until the peer's notifier fires (the `event` wait strategy).
-pub type EventListener = Listener<ipc::Service>;
+pub type CommandSubscriber = Receiver<CommandSample>;
 /// An opened pub/sub service of the state samples.
 pub type StateService = publish_subscribe::PortFactory<ipc::Service, StateSample, ()>;
 /// An opened pub/sub service of the command samples.
@@ -89,7 +87,7 @@ pub type ProgressService = publish_subscribe::PortFactory<ipc::Service, MonitorP
 /// The monitor's progress publisher.
 pub type ProgressPublisher = Publisher<ipc::Service, MonitorProgress, ()>;
 /// The plant's progress subscriber.
-pub type ProgressSubscriber = Subscriber<ipc::Service, MonitorProgress, ()>;
+pub type ProgressSubscriber = Receiver<MonitorProgress>;
 
 impl Services {
     /// A loop process's status publisher. Create it after the handshake: no peer waits for it.
@@ -109,7 +107,7 @@ impl Services {
 
     /// A progress subscriber (the lockstep plant), holding only the latest few reports.
     pub fn progress_subscriber(&self) -> Result<ProgressSubscriber, PortCreateError> {
-        Ok(self.progress.subscriber_builder().buffer_size(PROGRESS_BUFFER_SIZE).create()?)
+        Ok(Receiver::new(self.progress.subscriber_builder().buffer_size(PROGRESS_BUFFER_SIZE).create()?))
     }
 
     /// The names these services were opened with.
@@ -145,7 +143,7 @@ impl Services {
     /// [`MONITOR_BUFFER_SIZE`]: super::MONITOR_BUFFER_SIZE
     pub fn state_subscriber(&self, buffer_size: usize) -> Result<StateSubscriber, PortCreateError> {
         check_buffer_size(buffer_size)?;
-        Ok(self.state.subscriber_builder().buffer_size(buffer_size).create()?)
+        Ok(Receiver::new(self.state.subscriber_builder().buffer_size(buffer_size).create()?))
     }
 
     /// The command publisher (the controller). Create it *after* the state subscriber: the
@@ -157,30 +155,30 @@ impl Services {
     /// A command subscriber holding up to `buffer_size` samples.
     pub fn command_subscriber(&self, buffer_size: usize) -> Result<CommandSubscriber, PortCreateError> {
         check_buffer_size(buffer_size)?;
-        Ok(self.command.subscriber_builder().buffer_size(buffer_size).create()?)
+        Ok(Receiver::new(self.command.subscriber_builder().buffer_size(buffer_size).create()?))
     }
 
     /// Notifier on `state_event`: the plant calls `notify()` right after sending a state.
     /// Create it after [`Self::connect_state_publisher`] returns (module doc: a notifier created
     /// earlier can miss a listener registered during the handshake).
     pub fn state_notifier(&self) -> Result<EventNotifier, PortCreateError> {
-        Ok(self.state_event.notifier_builder().create()?)
+        Ok(EventNotifier::new(self.state_event.notifier_builder().create()?))
     }
 
     /// Listener on `state_event`: the controller's `event` wait strategy. Create it before the
     /// command publisher.
     pub fn state_listener(&self) -> Result<EventListener, PortCreateError> {
-        Ok(self.state_event.listener_builder().create()?)
+        Ok(EventListener::new(self.state_event.listener_builder().create()?))
     }
 
     /// Notifier on `command_event`: the controller calls `notify()` right after sending.
     pub fn command_notifier(&self) -> Result<EventNotifier, PortCreateError> {
-        Ok(self.command_event.notifier_builder().create()?)
+        Ok(EventNotifier::new(self.command_event.notifier_builder().create()?))
     }
 
     /// Listener on `command_event`: the plant's `event` wait in lockstep mode.
     pub fn command_listener(&self) -> Result<EventListener, PortCreateError> {
-        Ok(self.command_event.listener_builder().create()?)
+        Ok(EventListener::new(self.command_event.listener_builder().create()?))
     }
 }
 
@@ -217,12 +215,12 @@ mod tests {
         let notifier = services.state_notifier().unwrap();
         notifier.notify().unwrap();
         let mut woken = 0;
-        listener.timed_wait(|_| woken += 1, Duration::from_secs(20)).unwrap();
+        listener.inner().timed_wait(|_| woken += 1, Duration::from_secs(20)).unwrap();
         assert_eq!(woken, 1);
         let command_listener = services.command_listener().unwrap();
         services.command_notifier().unwrap().notify().unwrap();
         let mut woken = 0;
-        command_listener.timed_wait(|_| woken += 1, Duration::from_secs(20)).unwrap();
+        command_listener.inner().timed_wait(|_| woken += 1, Duration::from_secs(20)).unwrap();
         assert_eq!(woken, 1);
     }
 }

@@ -53,6 +53,7 @@ pub use ratios::{
 pub use report::{table, BenchReport, LoopSummary, Row};
 
 use common::config::Scenario;
+use common::rt::RtSettings;
 use machine::Machine;
 use peer::RtArgs;
 use proc::MeasureError;
@@ -224,16 +225,14 @@ impl<'a> Bench<'a> {
 
     /// The plant side's settings: its core, and SCHED_FIFO only if it sleeps.
     fn plant(&self, sleeps: bool) -> RtArgs {
-        RtArgs {
-            core: self.settings.plant_core,
-            priority: if sleeps { self.settings.fifo_priority } else { 0 },
-            lock_memory: self.settings.lock_memory,
-        }
+        let rt = &self.settings.rt;
+        RtArgs::of(&RtSettings::for_loop(rt, rt.plant_core, sleeps))
     }
 
     /// The controller side's settings: as the plant's, on the controller's core.
     fn controller(&self, sleeps: bool) -> RtArgs {
-        RtArgs { core: self.settings.controller_core, ..self.plant(sleeps) }
+        let rt = &self.settings.rt;
+        RtArgs::of(&RtSettings::for_loop(rt, rt.controller_core, sleeps))
     }
 
     /// The `--stress` load on a core the loop does not use, if asked for.
@@ -243,7 +242,7 @@ impl<'a> Bench<'a> {
         }
         let allowed = common::rt::allowed_cores();
         let (core, note) =
-            stress::pick_core(&allowed, self.settings.plant_core, self.settings.controller_core);
+            stress::pick_core(&allowed, self.settings.rt.plant_core, self.settings.rt.controller_core);
         eprintln!("bench: starting the load on {note}");
         stress::start(&self.opts.exe, &self.logs, core, note).map(Some).map_err(BenchError::Stress)
     }

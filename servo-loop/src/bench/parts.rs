@@ -125,8 +125,8 @@ pub(super) fn ping_pongs(bench: &Bench<'_>) -> Vec<Row> {
                     n
                 });
                 r.rt.extend(echo_rt);
-                let sched = if sleeps && settings.fifo_priority > 0 {
-                    format!("SCHED_FIFO {} (both sides sleep)", settings.fifo_priority)
+                let sched = if sleeps && settings.rt.fifo_priority > 0 {
+                    format!("SCHED_FIFO {} (both sides sleep)", settings.rt.fifo_priority)
                 } else {
                     "normal scheduling (both sides spin)".to_owned()
                 };

@@ -35,6 +35,18 @@ pub struct RtArgs {
 }
 
 impl RtArgs {
+    /// The command-line form of `settings`.
+    pub const fn of(settings: &RtSettings) -> Self {
+        Self {
+            core: settings.core,
+            priority: match settings.fifo_priority {
+                Some(p) => p,
+                None => 0,
+            },
+            lock_memory: settings.lock_memory,
+        }
+    }
+
     /// As `common::rt` takes them.
     pub fn settings(&self) -> RtSettings {
         RtSettings {

@@ -249,7 +249,7 @@ fn iox_ping(
                 None => {}
             }
             if let Some(l) = &listener {
-                l.timed_wait(|_| {}, ROUND_TRIP_TIMEOUT)?;
+                l.timed_wait(ROUND_TRIP_TIMEOUT)?;
                 if monotonic_ns() - t0 > timeout_ns {
                     break None;
                 }
@@ -321,7 +321,7 @@ fn iox_echo(items: &[monitor::report::RtItem], prefix: &str, event: bool) -> Res
             continue;
         }
         let check = if let Some(l) = &listener {
-            l.timed_wait(|_| {}, Duration::from_secs(1))?;
+            l.timed_wait(Duration::from_secs(1))?;
             true
         } else {
             idle = idle.wrapping_add(1);

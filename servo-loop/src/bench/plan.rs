@@ -2,7 +2,7 @@
 //! real-time settings every part shares ([`Settings`], the scenario's).
 
 use super::BenchOptions;
-use common::config::Scenario;
+use common::config::{RtConfig, Scenario};
 use serde::Serialize;
 
 /// How long each part runs.
@@ -39,26 +39,15 @@ impl Plan {
 pub struct Settings {
     /// The period (ns).
     pub period_ns: u64,
-    /// The plant's core (calibration, the ping side).
-    pub plant_core: Option<usize>,
-    /// The controller's core (the echo side).
-    pub controller_core: Option<usize>,
-    /// SCHED_FIFO priority where the part sleeps (0 = off).
-    pub fifo_priority: i32,
-    /// mlockall.
-    pub lock_memory: bool,
+    /// The scenario's `[rt]`: the plant's core (calibration, the ping side), the controller's
+    /// (the echo side), SCHED_FIFO where a part sleeps, mlockall.
+    #[serde(flatten)]
+    pub rt: RtConfig,
 }
 
 impl Settings {
     /// The period and `[rt]` of `scenario`.
     pub fn of(scenario: &Scenario) -> Self {
-        let rt = scenario.rt();
-        Self {
-            period_ns: scenario.period_ns(),
-            plant_core: rt.plant_core,
-            controller_core: rt.controller_core,
-            fifo_priority: rt.fifo_priority,
-            lock_memory: rt.lock_memory,
-        }
+        Self { period_ns: scenario.period_ns(), rt: *scenario.rt() }
     }
 }

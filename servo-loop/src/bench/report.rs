@@ -130,10 +130,10 @@ pub fn table(r: &BenchReport) -> String {
         "scenario {}: period {} µs; plant side {}, controller side {}; SCHED_FIFO {} where a part sleeps; mlockall {}",
         r.scenario,
         s.period_ns as f64 * 1e-3,
-        core(s.plant_core),
-        core(s.controller_core),
-        s.fifo_priority,
-        if s.lock_memory { "on" } else { "off" }
+        core(s.rt.plant_core),
+        core(s.rt.controller_core),
+        s.rt.fifo_priority,
+        if s.rt.lock_memory { "on" } else { "off" }
     );
     let load =
         r.stress.as_ref().map_or_else(|| "none".to_owned(), |st| format!("{} on {}", st.tool, st.note));

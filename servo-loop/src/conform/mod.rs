@@ -36,18 +36,19 @@ mod plan;
 mod process;
 mod run;
 
-pub use crate::conform::judge::realtime::analyse;
 pub use crate::conform::judge::profile::{Phase, PhaseKind, Profile, FOLLOW_V, RESUME_V};
+pub use crate::conform::judge::realtime::analyse;
 pub use crate::conform::judge::record::{Record, Seen, Sent};
 pub use crate::conform::judge::report::{CheckResult, ConformReport, Verdict, CHECKS};
 pub use plan::{ConformArgs, ConformArgsError, ConformPlan, DEFAULT_SCENARIO};
 
-use common::cli::Mode;
 use crate::conform::judge::realtime;
 use crate::conform::judge::report::fmt_ns;
+use common::cli::Mode;
 use common::rt::monotonic_ns;
+use common::service::PortIoError;
 use common::service::{NodeCreateError, PortCreateError, ServiceOpenError, Services, ServoNode};
-use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::port::{LoanError, SendError};
 use iceoryx2::prelude::{ipc, MessagingPattern, Service, ServiceName};
 use process::DriverProcess;
 use run::Ports;
@@ -65,8 +66,8 @@ pub enum ConformRunError {
     #[error(transparent)]
     Port(#[from] PortCreateError),
     /// Receiving failed.
-    #[error("conform cannot receive: {0}")]
-    Receive(#[from] ReceiveError),
+    #[error("conform: {0}")]
+    Io(#[from] PortIoError),
     /// Loaning a command failed.
     #[error("conform cannot loan a command: {0}")]
     Loan(#[from] LoanError),

@@ -10,12 +10,12 @@ use crate::conform::judge::record::{Record, Seen, Sent};
 use crate::conform::judge::report::Verdict;
 use common::rt::{monotonic_ns, sleep_until_ns};
 use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION};
+use common::service::PortIoError;
 use common::service::{
     CommandPublisher, CommandSubscriber, PortCreateError, ProgressPublisher, ServiceNames, ServiceOpenError,
     Services, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE, MONITOR_BUFFER_SIZE,
 };
 use common::validate::is_valid_command;
-use iceoryx2::port::ReceiveError;
 use std::time::{Duration, Instant};
 
 /// conform's ports: the controller's and a monitor's (passive, but for its progress, which a
@@ -48,7 +48,7 @@ impl Ports {
     }
 
     /// Empties the monitor ports' buffers (they only listen).
-    pub(super) fn drain_monitor(&self) -> Result<(), ReceiveError> {
+    pub(super) fn drain_monitor(&self) -> Result<(), PortIoError> {
         while self.monitor_states.receive()?.is_some() {}
         while self.monitor_commands.receive()?.is_some() {}
         Ok(())

@@ -11,13 +11,12 @@
 
 use crate::cli::Mode;
 use crate::gate::{CommandGate, CommandVerdict, GateMode};
-use crate::role::{self, Role, RoleHeld};
+use crate::role::{self, Role};
 use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
 use crate::sample::{CommandSample, Flags, StateSample, NONE};
 use crate::service::{
-    CommandSubscriber, EventNotifier, LoanedPublisher, NodeCreateError, PeerCounts, PortCreateError,
-    PortIoError, ProgressSubscriber, PublisherConnectError, ServiceNames, ServiceOpenError, ServoNode,
-    CONTROLLER_BUFFER_SIZE,
+    self, CommandSubscriber, EventNotifier, LoanedPublisher, PeerCounts, PortIoError, ProgressSubscriber,
+    ServiceNames, Services, ServoNode, SetupError, CONTROLLER_BUFFER_SIZE,
 };
 use crate::status::StatusReporter;
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
@@ -153,11 +152,7 @@ impl DriverOptions {
             wait_for_monitor,
             start_timeout: args.start_timeout(),
             lockstep_timeout: crate::timeouts::LOCKSTEP_ANSWER_TIMEOUT,
-            rt: RtSettings {
-                core: rt.plant_core,
-                fifo_priority: (realtime && rt.fifo_priority > 0).then_some(rt.fifo_priority),
-                lock_memory: rt.lock_memory,
-            },
+            rt: RtSettings::for_loop(rt, rt.plant_core, realtime),
             u_limit_v: scenario.limits().u_max_cmd_v,
             inject: None,
         }
@@ -246,24 +241,12 @@ impl DriverSummary {
 /// Why a driver run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum DriverRunError {
-    /// The node could not be created.
+    /// Start-up failed: node, services, role, ports or the handshake.
     #[error(transparent)]
-    Node(#[from] NodeCreateError),
-    /// The services could not be opened (a layout version mismatch lands here).
-    #[error(transparent)]
-    Open(#[from] ServiceOpenError),
-    /// A port could not be created.
-    #[error(transparent)]
-    Port(#[from] PortCreateError),
-    /// The peers did not connect in time.
-    #[error(transparent)]
-    Connect(#[from] PublisherConnectError),
+    Setup(#[from] SetupError),
     /// An iceoryx2 call of the loop failed.
-    #[error("{0}")]
-    Io(PortIoError),
-    /// The driver role on this axis is held by another live process.
     #[error(transparent)]
-    RoleHeld(#[from] RoleHeld),
+    Io(#[from] PortIoError),
     /// A port could not connect to its peers before the first state.
     #[error("cannot connect to the peers' ports before the first state: {0}")]
     ConnectPorts(ConnectionFailure),
@@ -277,12 +260,10 @@ pub enum DriverRunError {
     },
 }
 
-crate::port_io_errors_into!(DriverRunError);
-
 impl crate::exit::Fault for DriverRunError {
     /// A peer of another layout version, or the role already held: the user must act first.
     fn is_input(&self) -> bool {
-        matches!(self, Self::Open(e) if e.is_layout()) || matches!(self, Self::RoleHeld(_))
+        matches!(self, Self::Setup(e) if e.is_input())
     }
 }
 
@@ -291,6 +272,34 @@ struct Ports {
     state_event: EventNotifier,
     commands: CommandSubscriber,
     progress: ProgressSubscriber,
+}
+
+/// Start-up: the driver's place on the axis, its ports, and the handshake that makes the first
+/// state reach every peer counted.
+fn start(opts: &DriverOptions) -> Result<(ServoNode, Services, Ports), SetupError> {
+    let (node, services) = service::join(&opts.node_name, &opts.names, Some(Role::Driver))?;
+    let commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE)?;
+    let progress = services.progress_subscriber()?;
+    let monitor = usize::from(opts.wait_for_monitor);
+    let need = PeerCounts {
+        state_subscribers: 1 + monitor,
+        command_publishers: 1,
+        command_subscribers: 1 + monitor,
+        ..PeerCounts::NONE
+    };
+    // The state service takes one publisher: of two drivers racing through start-up, exactly one
+    // gets it, and the other is told who did (role.rs).
+    let states =
+        services.connect_state_publisher(need, Instant::now() + opts.start_timeout).map_err(|e| {
+            if e.is_publisher_limit() {
+                SetupError::from(role::held(&services, Role::Driver, &node))
+            } else {
+                e.into()
+            }
+        })?;
+    // Created after the handshake: a notifier made earlier could miss a listener (service/mod.rs).
+    let state_event = services.state_notifier()?;
+    Ok((node, services, Ports { states: LoanedPublisher::new(states), state_event, commands, progress }))
 }
 
 impl Ports {
@@ -327,32 +336,8 @@ impl Ports {
 /// Runs `driver` until its last period or a stop request, then publishes an `END_OF_RUN`
 /// state and leaves the output at zero. Errors leave the output at zero too.
 pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<DriverSummary, DriverRunError> {
-    let node = ServoNode::create(&opts.node_name)?;
-    let services = node.open_services(&opts.names)?;
-    // Before any port: a refused driver must leave a running loop untouched.
-    role::check_free(&services, Role::Driver, &node)?;
-    let commands = services.command_subscriber(CONTROLLER_BUFFER_SIZE)?;
-    let progress = services.progress_subscriber()?;
-    let monitor = usize::from(opts.wait_for_monitor);
-    let need = PeerCounts {
-        state_subscribers: 1 + monitor,
-        command_publishers: 1,
-        command_subscribers: 1 + monitor,
-        ..PeerCounts::NONE
-    };
-    // The state service takes one publisher: of two drivers racing through start-up, exactly one
-    // gets it, and the other is told who did (role.rs).
-    let states =
-        services.connect_state_publisher(need, Instant::now() + opts.start_timeout).map_err(|e| {
-            if e.is_publisher_limit() {
-                DriverRunError::from(role::held(&services, Role::Driver, &node))
-            } else {
-                e.into()
-            }
-        })?;
-    // Created after the handshake: a notifier made earlier could miss a listener (service/mod.rs).
-    let state_event = services.state_notifier()?;
-    let mut ports = Ports { states: LoanedPublisher::new(states), state_event, commands, progress };
+    // The node lives as long as its ports.
+    let (_node, services, mut ports) = start(opts)?;
     let status = StatusReporter::new(&services, &opts.node_name);
     let mut summary = DriverSummary { rt: apply_rt(&opts.rt), ..DriverSummary::default() };
     if let Some(line) = summary.rt.warning_line(&opts.node_name) {
@@ -388,9 +373,10 @@ pub fn run_driver<D: Driver>(driver: &mut D, opts: &DriverOptions) -> Result<Dri
     result.map(|()| summary)
 }
 
-use crate::timeouts::{
-    MONITOR_LEAD_LIMIT, MONITOR_STALL_LIMIT, PROGRESS_CHECK_EVERY, REALTIME_START_PERIODS,
-};
+use crate::timeouts::{PROGRESS_CHECK_EVERY, REALTIME_START_PERIODS};
+
+mod pacing;
+use pacing::{Monitors, Pace, PACE_POLL};
 
 fn lockstep<D: Driver>(
     driver: &mut D,
@@ -412,7 +398,7 @@ fn lockstep<D: Driver>(
             return Ok(());
         }
         if monitor_alive && k % PROGRESS_CHECK_EVERY == 0 {
-            monitor_alive = wait_for_monitor(ports, k, &mut monitors)?;
+            monitor_alive = wait_for_monitor(ports, k, &mut monitors, &opts.node_name)?;
         }
         let t = k as f64 * opts.dt_s;
         let m = driver.read(k, t);
@@ -470,86 +456,35 @@ fn lockstep<D: Driver>(
     Ok(())
 }
 
-/// The lockstep driver's view of its monitors' progress: one entry per progress publisher
-/// (at most [`crate::service::MAX_PROGRESS_PUBLISHERS`] at once), so the run waits for the slowest live
-/// monitor, not the fastest. Fixed size: no allocation in the loop.
-#[derive(Debug, Default)]
-struct Monitors {
-    entries: [Option<MonitorSeen>; crate::service::MAX_PROGRESS_PUBLISHERS],
-}
-
-/// What the driver knows of one monitor.
-#[derive(Debug, Clone, Copy)]
-struct MonitorSeen {
-    /// Its progress publisher's id.
-    publisher: u128,
-    /// The highest state seq it has taken.
-    state_seq: u64,
-    /// When that last moved.
-    moved: Instant,
-    /// It stalled once: never waited for again.
-    left_behind: bool,
-}
-
-impl Monitors {
-    /// A progress report from publisher `id`. A publisher not seen before takes a free slot,
-    /// or the slot of the one that moved least recently (a monitor that died and restarted).
-    fn note(&mut self, id: u128, state_seq: u64, now: Instant) {
-        if let Some(seen) = self.entries.iter_mut().flatten().find(|e| e.publisher == id) {
-            if state_seq > seen.state_seq {
-                (seen.state_seq, seen.moved) = (state_seq, now);
-            }
-            return;
-        }
-        let slot = match self.entries.iter().position(Option::is_none) {
-            Some(free) => free,
-            None => {
-                let oldest = self.entries.iter().enumerate().min_by_key(|(_, e)| e.map(|e| e.moved));
-                oldest.map_or(0, |(i, _)| i)
-            }
-        };
-        self.entries[slot] = Some(MonitorSeen { publisher: id, state_seq, moved: now, left_behind: false });
-    }
-
-    /// The slowest monitor still waited for, with its slot. Before any report, `None`: the run
-    /// counts the monitor as at state 0.
-    fn slowest(&self) -> Option<(usize, MonitorSeen)> {
-        self.entries
-            .iter()
-            .enumerate()
-            .filter_map(|(i, e)| e.filter(|e| !e.left_behind).map(|e| (i, e)))
-            .min_by_key(|(_, e)| e.state_seq)
-    }
-}
-
-/// Holds a lockstep run back while the slowest monitor is more than [`MONITOR_LEAD_LIMIT`]
-/// states behind. A monitor whose progress has not moved for [`MONITOR_STALL_LIMIT`] is left
-/// behind (with a warning) and never waited for again; returns whether any monitor is still
-/// waited for.
-fn wait_for_monitor(ports: &Ports, k: u64, monitors: &mut Monitors) -> Result<bool, DriverRunError> {
+/// Holds a lockstep run back while the slowest monitor is more than [`crate::timeouts::MONITOR_LEAD_LIMIT`]
+/// states behind ([`Monitors::pace`] decides; this does the receiving, the waiting and the
+/// line). Returns whether any monitor is still waited for.
+fn wait_for_monitor(
+    ports: &Ports,
+    k: u64,
+    monitors: &mut Monitors,
+    node_name: &str,
+) -> Result<bool, DriverRunError> {
     let started = Instant::now();
     loop {
         while let Some(p) = ports.progress.receive()? {
             monitors.note(p.header().publisher_id().value(), p.state_seq, Instant::now());
         }
-        let (slot, seq, moved) = match monitors.slowest() {
-            Some((slot, seen)) => (Some(slot), seen.state_seq, seen.moved.max(started)),
-            None if monitors.entries.iter().any(Option::is_some) => return Ok(false),
-            None => (None, 0, started),
-        };
-        if k < seq + MONITOR_LEAD_LIMIT {
-            return Ok(true);
-        }
-        if moved.elapsed() > MONITOR_STALL_LIMIT {
-            eprintln!("plant: a monitor stopped recording at state {seq}; lockstep goes on without it");
-            match slot.and_then(|i| monitors.entries[i].as_mut()) {
-                Some(entry) => entry.left_behind = true,
-                // No monitor ever reported: leave the (only) one behind.
-                None => return Ok(false),
+        match monitors.pace(k, started, Instant::now()) {
+            Pace::Go => return Ok(true),
+            Pace::NoneLeft => return Ok(false),
+            Pace::Wait => std::thread::sleep(PACE_POLL),
+            Pace::LeaveBehind { slot, seq } => {
+                eprintln!(
+                    "{node_name}: a monitor stopped recording at state {seq}; lockstep goes on without it"
+                );
+                match slot {
+                    Some(slot) => monitors.leave_behind(slot),
+                    // No monitor ever reported: leave the (only) one behind.
+                    None => return Ok(false),
+                }
             }
-            continue;
         }
-        std::thread::sleep(Duration::from_micros(200));
     }
 }
 
@@ -666,4 +601,79 @@ fn realtime<D: Driver>(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::LoopArgs;
+    use crate::config::Scenario;
+
+    fn measurement() -> Measurement {
+        Measurement {
+            theta_rad: 1.0,
+            omega_rad_s: Some(2.0),
+            encoder: None,
+            true_state: None,
+            u_applied_v: 0.5,
+            torque_v: 0.25,
+            cmd_seq_applied: 6,
+        }
+    }
+
+    #[test]
+    fn a_measurement_says_what_was_measured() {
+        let s = measurement().state(7, 0.0007);
+        assert_eq!((s.seq, s.theta_rad, s.omega_rad_s, s.cmd_seq_applied), (7, 1.0, 2.0, 6));
+        assert!(s.flags.is_empty(), "{:?}", s.flags);
+        let m = Measurement {
+            omega_rad_s: None,
+            encoder: Some(EncoderReading { count: 100, counts_per_rev: 4096 }),
+            true_state: Some((1.5, 2.5)),
+            ..measurement()
+        };
+        let s = m.state(7, 0.0007);
+        assert!(s.flags.contains(Flags::VELOCITY_NOT_MEASURED | Flags::TRUE_STATE));
+        assert_eq!((s.encoder_count, s.counts_per_rev), (100, 4096));
+        assert_eq!((s.theta_true_rad, s.omega_true_rad_s), (1.5, 2.5));
+    }
+
+    #[test]
+    fn an_injection_corrupts_every_nth_state_and_no_other() {
+        let inject = Injection { kind: FaultKind::Nan, every: 3 };
+        let hits: Vec<u64> = (0..9)
+            .filter(|&k| {
+                let mut s = measurement().state(k, 0.0);
+                inject.apply(k, &mut s)
+            })
+            .collect();
+        assert_eq!(hits, [2, 5, 8]);
+        let mut s = measurement().state(5, 0.0);
+        Injection { kind: FaultKind::FrozenSeq, every: 3 }.apply(5, &mut s);
+        assert_eq!(s.seq, 4, "a frozen seq repeats the previous state's");
+    }
+
+    fn options(mode: &str) -> DriverOptions {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Args {
+            #[command(flatten)]
+            common: LoopArgs,
+        }
+        let args = Args::parse_from(["plant-sim", "--scenario", "paper-adaptive", "--mode", mode]);
+        let (scenario, names) = args.common.resolve().expect("a built-in");
+        DriverOptions::from_scenario("plant-sim", &scenario, names, &args.common, true)
+    }
+
+    #[test]
+    fn sched_fifo_only_in_realtime_where_the_driver_sleeps() {
+        let rt = *Scenario::builtin("paper-adaptive").expect("a built-in").rt();
+        let realtime = options("realtime");
+        assert_eq!(realtime.rt, RtSettings::for_loop(&rt, rt.plant_core, true));
+        assert!(realtime.rt.fifo_priority.is_some());
+        let lockstep = options("lockstep");
+        assert_eq!(lockstep.rt.fifo_priority, None, "a lockstep driver spins");
+        assert_eq!((lockstep.rt.core, lockstep.rt.lock_memory), (rt.plant_core, rt.lock_memory));
+        assert_eq!(lockstep.steps, 100_000);
+    }
 }

@@ -18,11 +18,8 @@ use common::sample::{CommandSample, Flags, StateSample};
 use common::service::{
     LoanedPublisher, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, PortIoError,
     PublisherConnectError, ServiceNames, ServiceNamesCreateError, ServiceOpenError, ServoNode,
-    CONTROLLER_BUFFER_SIZE,
+    SetupError, CONTROLLER_BUFFER_SIZE,
 };
-use iceoryx2::port::listener::ListenerWaitError;
-use iceoryx2::port::notifier::NotifierNotifyError;
-use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use std::io::{ErrorKind, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::time::{Duration, Instant};
@@ -47,68 +44,31 @@ pub enum IoxError {
     /// The prefix is not a service name.
     #[error(transparent)]
     Names(#[from] ServiceNamesCreateError),
-    /// The node could not be created.
+    /// Start-up failed: node, services, ports, or the other side did not appear.
     #[error(transparent)]
-    Node(#[from] NodeCreateError),
-    /// The services could not be opened.
-    #[error(transparent)]
-    Open(#[from] ServiceOpenError),
-    /// A port could not be created.
-    #[error(transparent)]
-    Port(#[from] PortCreateError),
-    /// The other side did not appear.
-    #[error(transparent)]
-    Connect(#[from] PublisherConnectError),
-    /// The other side did not appear.
-    #[error(transparent)]
-    Wait(#[from] PeersWaitError),
-    /// Loaning a sample failed.
-    #[error("cannot loan a sample: {0}")]
-    Loan(#[from] LoanError),
-    /// Sending failed.
-    #[error("cannot send a sample: {0}")]
-    Send(#[from] SendError),
-    /// Receiving failed.
-    #[error("cannot receive a sample: {0}")]
-    Receive(#[from] ReceiveError),
-    /// Notifying failed.
-    #[error("cannot notify: {0}")]
-    Notify(#[from] NotifierNotifyError),
-    /// Waiting on an event failed.
-    #[error("cannot wait on an event: {0}")]
-    Listen(#[from] ListenerWaitError),
-    /// A loan ahead or its send failed.
+    Setup(#[from] SetupError),
+    /// A call of the round trip failed.
     #[error(transparent)]
     Io(#[from] PortIoError),
 }
 
-impl From<ServiceNamesCreateError> for PeerError {
-    fn from(e: ServiceNamesCreateError) -> Self {
-        Self::Iox(e.into())
-    }
-}
-
 macro_rules! iox_from {
-    ($($t:ty),*) => {$(
+    ($($t:ty => $via:ty),*) => {$(
         impl From<$t> for PeerError {
             fn from(e: $t) -> Self {
-                Self::Iox(e.into())
+                Self::Iox(<$via>::from(e).into())
             }
         }
     )*};
 }
 iox_from!(
-    NodeCreateError,
-    ServiceOpenError,
-    PortCreateError,
-    PublisherConnectError,
-    PeersWaitError,
-    LoanError,
-    SendError,
-    ReceiveError,
-    NotifierNotifyError,
-    ListenerWaitError,
-    PortIoError
+    ServiceNamesCreateError => ServiceNamesCreateError,
+    NodeCreateError => SetupError,
+    ServiceOpenError => SetupError,
+    PortCreateError => SetupError,
+    PublisherConnectError => SetupError,
+    PeersWaitError => SetupError,
+    PortIoError => PortIoError
 );
 
 fn io(what: &'static str) -> impl FnOnce(std::io::Error) -> PeerError {

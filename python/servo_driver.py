@@ -736,7 +736,9 @@ def wait_for_monitor(ports: Ports, k: int, monitors: dict) -> bool:
     MONITOR_LEAD_LIMIT states behind; `monitors` maps a progress publisher's id to
     [highest state seq, when it last moved, left behind]. A monitor that makes no progress for
     MONITOR_STALL_LIMIT_S is left behind for the rest of the run. Returns whether any is still
-    waited for (before any report, one monitor at state 0 is)."""
+    waited for. Before the first report it waits for one (or the stall limit): a monitor that
+    has not yet seen the state publisher is not connected to it, and a short run could end and
+    drop the publisher before it is (the monitor would then wait until its start timeout)."""
     started = time.monotonic()
     while True:
         while (p := ports.progress.receive()) is not None:
@@ -749,7 +751,7 @@ def wait_for_monitor(ports: Ports, k: int, monitors: dict) -> bool:
         if monitors and not waited:
             return False
         seq, entry = min(waited, key=lambda w: w[0]) if waited else (0, None)
-        if k < seq + MONITOR_LEAD_LIMIT:
+        if entry is not None and k < seq + MONITOR_LEAD_LIMIT:
             return True
         moved = max(entry[1], started) if entry else started
         if time.monotonic() - moved > MONITOR_STALL_LIMIT_S or STOP[0]:

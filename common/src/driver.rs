@@ -523,9 +523,16 @@ impl Monitors {
 }
 
 /// Holds a lockstep run back while the slowest monitor is more than [`MONITOR_LEAD_LIMIT`]
-/// states behind. A monitor whose progress has not moved for [`MONITOR_STALL_LIMIT`] is left
-/// behind (with a warning) and never waited for again; returns whether any monitor is still
-/// waited for.
+/// states behind, and before state 0 until a first progress report has come. A monitor whose
+/// progress has not moved for [`MONITOR_STALL_LIMIT`] is left behind (with a warning) and never
+/// waited for again; returns whether any monitor is still waited for.
+///
+/// Why the first report: the handshake counts the monitor's subscribers, but a subscriber
+/// connects to the state publisher only in its first `receive()`, after the monitor has seen
+/// the publisher (its own handshake polls every 200 µs). A short run on a loaded machine can
+/// publish every state and drop its publisher before that: the monitor then never connects and
+/// waits for a driver until its start timeout (1 run in ~400 under load, 50 ms lockstep runs).
+/// A monitor reports progress only after a drain, so its first report says it is connected.
 fn wait_for_monitor(ports: &Ports, k: u64, monitors: &mut Monitors) -> Result<bool, DriverRunError> {
     let started = Instant::now();
     loop {
@@ -537,7 +544,7 @@ fn wait_for_monitor(ports: &Ports, k: u64, monitors: &mut Monitors) -> Result<bo
             None if monitors.entries.iter().any(Option::is_some) => return Ok(false),
             None => (None, 0, started),
         };
-        if k < seq + MONITOR_LEAD_LIMIT {
+        if slot.is_some() && k < seq + MONITOR_LEAD_LIMIT {
             return Ok(true);
         }
         if moved.elapsed() > MONITOR_STALL_LIMIT {
@@ -666,4 +673,107 @@ fn realtime<D: Driver>(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sample::{MonitorProgress, LAYOUT_VERSION};
+    use crate::service::{unique_prefix, MONITOR_BUFFER_SIZE};
+
+    /// A plant that never moves.
+    struct Still;
+
+    impl Driver for Still {
+        fn read(&mut self, _seq: u64, _t_sim_s: f64) -> Measurement {
+            Measurement {
+                theta_rad: 0.0,
+                omega_rad_s: Some(0.0),
+                encoder: None,
+                true_state: None,
+                u_applied_v: 0.0,
+                torque_v: 0.0,
+                cmd_seq_applied: NONE,
+            }
+        }
+
+        fn apply(&mut self, _u_v: f64, _cmd_seq: u64, _since_read_s: f64) {}
+    }
+
+    /// A monitor that first looks 300 ms after its ports exist (descheduled on a loaded
+    /// machine) still records a lockstep run that takes far less than that: the driver waits for
+    /// its first progress report before state 0. Without that wait the driver publishes all 21
+    /// states and drops its publisher before the monitor's first `receive()` connects to it,
+    /// and the monitor gets nothing (`servo-loop run` then hangs until its start timeout).
+    #[test]
+    fn a_late_monitor_still_records_a_short_lockstep_run() {
+        let names = ServiceNames::new(&unique_prefix("late-monitor"), "x").unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let controller = {
+            let names = names.clone();
+            std::thread::spawn(move || {
+                let node = ServoNode::create("controller").unwrap();
+                let services = node.open_services(&names).unwrap();
+                let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE).unwrap();
+                let commands = services.command_publisher().unwrap();
+                while Instant::now() < deadline {
+                    let Some(state) = states.receive().unwrap() else {
+                        std::thread::yield_now();
+                        continue;
+                    };
+                    if state.is_end_of_run() {
+                        return;
+                    }
+                    let cmd =
+                        CommandSample { seq: state.seq, t_sim_s: state.t_sim_s, ..CommandSample::zeroed() };
+                    commands.send_copy(cmd).unwrap();
+                }
+                panic!("no END_OF_RUN state");
+            })
+        };
+        let monitor = {
+            let names = names.clone();
+            std::thread::spawn(move || {
+                let node = ServoNode::create("monitor").unwrap();
+                let services = node.open_services(&names).unwrap();
+                let states = services.state_subscriber(MONITOR_BUFFER_SIZE).unwrap();
+                let _commands = services.command_subscriber(MONITOR_BUFFER_SIZE).unwrap();
+                let progress = services.progress_publisher().unwrap();
+                std::thread::sleep(Duration::from_millis(300));
+                let (mut taken, mut highest) = (0u64, 0u64);
+                while Instant::now() < deadline {
+                    while let Some(state) = states.receive().unwrap() {
+                        taken += 1;
+                        highest = highest.max(state.seq);
+                        if state.is_end_of_run() {
+                            return taken;
+                        }
+                    }
+                    let report =
+                        MonitorProgress { state_seq: highest, layout_version: LAYOUT_VERSION, _reserved: 0 };
+                    progress.send_copy(report).unwrap();
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                taken
+            })
+        };
+        let opts = DriverOptions {
+            node_name: "plant-sim".into(),
+            mode: Mode::Lockstep,
+            names,
+            steps: 20,
+            dt_s: 1e-4,
+            watchdog_periods: 3,
+            wait_for_monitor: true,
+            start_timeout: Duration::from_secs(20),
+            lockstep_timeout: Duration::from_secs(20),
+            rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
+            u_limit_v: 10.0,
+            inject: None,
+        };
+        let summary = run_driver(&mut Still, &opts).expect("the loop runs");
+        assert_eq!(summary.commands_applied, 20);
+        controller.join().unwrap();
+        assert_eq!(monitor.join().unwrap(), 21, "the monitor took states 0..=19 and the END_OF_RUN state");
+    }
 }

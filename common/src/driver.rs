@@ -316,7 +316,7 @@ impl Ports {
     /// then loans the next one, while the controller works on this state.
     #[inline]
     fn publish(&mut self, state: StateSample) -> Result<(), DriverRunError> {
-        self.states.send(state, |state| state.t_publish_ns = monotonic_ns())?;
+        let _reached = self.states.send(state, |state| state.t_publish_ns = monotonic_ns())?;
         // Wakes a controller using the `event` strategy; without listeners it costs nothing.
         self.state_event.notify()?;
         self.states.prepare()?;

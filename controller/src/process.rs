@@ -11,7 +11,8 @@ use common::rt::{apply_rt, monotonic_ns, sleep_until_ns, RtReport, RtSettings};
 use common::sample::{CommandSample, StateSample};
 use common::service::{
     EventListener, LoanedPublisher, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError,
-    PortIoError, ServiceNames, ServiceOpenError, ServoNode, StateSubscriber, CONTROLLER_BUFFER_SIZE,
+    PortIoError, ServiceNames, ServiceOpenError, Services, ServoNode, StateSubscriber,
+    CONTROLLER_BUFFER_SIZE,
 };
 use common::status::StatusReporter;
 use std::time::{Duration, Instant};
@@ -40,13 +41,25 @@ pub struct ControllerSummary {
     pub counters: ControllerCounters,
     /// The run ended on a stop request rather than the driver's end of run.
     pub stopped_early: bool,
+    /// Commands published that reached no subscriber (iceoryx2's `send` counted none: the
+    /// driver's command subscriber is not connected to this publisher). Lost: no one waits
+    /// for them.
+    pub undelivered: u64,
+    /// Spells of [`SILENT_AFTER_STATES`] states or more received in a row with no command
+    /// reaching a subscriber: the controller sees the driver, the driver does not hear it.
+    pub silent_spells: u64,
     /// What the real-time settings did.
     pub rt: RtReport,
 }
 
+/// States received in a row without a command reaching a subscriber that make a silent spell
+/// ([`ControllerSummary::silent_spells`]): more than the default watchdog of 3 periods, so a
+/// realtime driver has gone safe by then.
+pub const SILENT_AFTER_STATES: u64 = 8;
+
 impl ControllerSummary {
     /// The counters for the run's status report.
-    pub fn report_counters(&self) -> [(&'static str, u64); 7] {
+    pub fn report_counters(&self) -> [(&'static str, u64); 9] {
         let c = &self.counters;
         [
             ("answered", c.answered),
@@ -56,6 +69,8 @@ impl ControllerSummary {
             ("driver_restarts", c.driver_restarts),
             ("law_resets", c.law_resets),
             ("stopped_early", u64::from(self.stopped_early)),
+            ("undelivered_commands", self.undelivered),
+            ("silent_spells", self.silent_spells),
         ]
     }
 }
@@ -143,6 +158,7 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     };
     let mut next_due_ns: Option<u64> = None;
     let mut last_rx_ns = monotonic_ns();
+    let mut silence = Silence::new(last_rx_ns);
     loop {
         commands.prepare()?;
         if hybrid {
@@ -165,8 +181,10 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
                 // The driver is gone or hung: say so once, with a safe command; nothing is
                 // learnt until states return.
                 if let Some(cmd) = supervisor.on_silence() {
-                    publish(&mut commands, cmd, monotonic_ns())?;
+                    let reached = publish(&mut commands, cmd, monotonic_ns())?;
+                    silence.on_sent(reached, None, &mut summary);
                 }
+                silence.on_no_state(monotonic_ns(), &services);
                 // Look again once a period, sleeping in between (a FIFO thread must not spin).
                 next_due_ns = Some(monotonic_ns() + period_ns + opts.spin_margin_ns);
                 continue;
@@ -174,11 +192,12 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
         };
         let rx_ns = monotonic_ns();
         let before = *supervisor.counters();
-        match supervisor.on_state(&state) {
+        let reached = match supervisor.on_state(&state) {
             Reply::Finish => break,
-            Reply::Send(cmd) => publish(&mut commands, cmd, rx_ns)?,
-            Reply::Nothing => {}
-        }
+            Reply::Send(cmd) => Some(publish(&mut commands, cmd, rx_ns)?),
+            Reply::Nothing => None,
+        };
+        silence.on_state(reached, &state, &mut summary);
         last_rx_ns = rx_ns;
         // The next state is due on the driver's deadline grid, not one period after this one
         // was published: a late wake-up of the driver must not make the controller late too.
@@ -225,16 +244,117 @@ enum Next {
 }
 
 /// Publishes `cmd`, zero-copy, in the sample loaned ahead, stamped with the state's arrival
-/// `rx_ns` and the time of publication.
+/// `rx_ns` and the time of publication; returns how many subscribers it reached.
 #[inline]
 fn publish(
     commands: &mut LoanedPublisher<CommandSample>,
     mut cmd: CommandSample,
     rx_ns: u64,
-) -> Result<(), ControllerRunError> {
+) -> Result<usize, ControllerRunError> {
     cmd.t_state_rx_ns = rx_ns;
-    commands.send(cmd, |cmd| cmd.t_publish_ns = monotonic_ns())?;
-    Ok(())
+    Ok(commands.send(cmd, |cmd| cmd.t_publish_ns = monotonic_ns())?)
+}
+
+/// How long without any state after start-up before the controller says what it waits on.
+const NO_FIRST_STATE_LINE_NS: u64 = 2_000_000_000;
+
+/// Watches for a loop that does not close on the controller's side: commands that reach no
+/// subscriber, states seen while nothing reaches the driver, no state at all. Each kind of
+/// event is counted and gets one stderr line per run; plain integers in the loop, the lines
+/// in `#[cold]` functions.
+struct Silence {
+    /// States received in a row since a command last reached a subscriber.
+    unheard: u64,
+    /// The first state of the current run of `unheard` ones.
+    unheard_since: u64,
+    /// When the loop started, until the first state.
+    started_ns: u64,
+    /// A state has come.
+    seen_state: bool,
+    /// Lines already written: undelivered, silent spell, no first state.
+    said: [bool; 3],
+}
+
+impl Silence {
+    fn new(now_ns: u64) -> Self {
+        Self { unheard: 0, unheard_since: 0, started_ns: now_ns, seen_state: false, said: [false; 3] }
+    }
+
+    /// A command answering `state` (or none, `None`) reached `reached` subscribers.
+    #[inline]
+    fn on_sent(&mut self, reached: usize, state: Option<&StateSample>, summary: &mut ControllerSummary) {
+        if reached == 0 {
+            summary.undelivered += 1;
+            if !self.said[0] {
+                self.said[0] = true;
+                say_undelivered(state.map(|s| s.seq));
+            }
+        } else {
+            self.unheard = 0;
+        }
+    }
+
+    /// `state` was answered by a command that reached `reached` subscribers, or by none.
+    #[inline]
+    fn on_state(&mut self, reached: Option<usize>, state: &StateSample, summary: &mut ControllerSummary) {
+        self.seen_state = true;
+        if self.unheard == 0 {
+            self.unheard_since = state.seq;
+        }
+        self.unheard += 1;
+        if let Some(reached) = reached {
+            self.on_sent(reached, Some(state), summary);
+        }
+        if self.unheard == SILENT_AFTER_STATES {
+            summary.silent_spells += 1;
+            if !self.said[1] {
+                self.said[1] = true;
+                say_silent(self.unheard_since, state.seq);
+            }
+        }
+    }
+
+    /// No state came within the stale limit.
+    #[inline]
+    fn on_no_state(&mut self, now_ns: u64, services: &Services) {
+        let waited_ns = now_ns.saturating_sub(self.started_ns);
+        if !self.seen_state && !self.said[2] && waited_ns >= NO_FIRST_STATE_LINE_NS {
+            self.said[2] = true;
+            say_no_first_state(waited_ns, services);
+        }
+    }
+}
+
+#[cold]
+fn say_undelivered(seq: Option<u64>) {
+    match seq {
+        Some(seq) => eprintln!(
+            "controller: the command answering state {seq} reached no subscriber: the driver's \
+             command subscriber is not connected (counted as undelivered_commands)"
+        ),
+        None => eprintln!(
+            "controller: the STALE_STATE command reached no subscriber (counted as undelivered_commands)"
+        ),
+    }
+}
+
+#[cold]
+fn say_silent(from: u64, to: u64) {
+    eprintln!(
+        "controller: states {from}..={to} received and no command reached a subscriber: the loop \
+         does not close (counted as silent_spells)"
+    );
+}
+
+/// Start-up only (no state has come yet): `peer_counts` allocates.
+#[cold]
+fn say_no_first_state(waited_ns: u64, services: &Services) {
+    eprintln!(
+        "controller: no state {:.1} s after the driver's state publisher appeared; still waiting \
+         on the state subscriber (registered now: {})",
+        waited_ns as f64 * 1e-9,
+        services.peer_counts()
+    );
 }
 
 /// Waits for states until `stale_at_ns` and returns the newest; an older one waiting behind it
@@ -273,5 +393,34 @@ fn next_state(
         if monotonic_ns() >= stale_at_ns {
             return Ok(Next::Stale);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(seq: u64) -> StateSample {
+        StateSample { seq, ..StateSample::zeroed() }
+    }
+
+    #[test]
+    fn commands_that_reach_no_one_are_counted_and_a_long_run_of_them_is_a_silent_spell() {
+        let mut summary = ControllerSummary::default();
+        let mut silence = Silence::new(0);
+        silence.on_state(Some(2), &state(0), &mut summary);
+        for seq in 1..=SILENT_AFTER_STATES {
+            silence.on_state(Some(0), &state(seq), &mut summary);
+        }
+        assert_eq!((summary.undelivered, summary.silent_spells), (SILENT_AFTER_STATES, 1));
+        silence.on_state(Some(0), &state(100), &mut summary);
+        assert_eq!(summary.silent_spells, 1, "one spell, counted once");
+        silence.on_state(Some(1), &state(101), &mut summary);
+        for seq in 102..102 + SILENT_AFTER_STATES - 1 {
+            silence.on_state(None, &state(seq), &mut summary);
+        }
+        assert_eq!(summary.silent_spells, 1, "a delivered command ended the spell; 7 unanswered are not one");
+        silence.on_state(None, &state(200), &mut summary);
+        assert_eq!((summary.undelivered, summary.silent_spells), (SILENT_AFTER_STATES + 1, 2));
     }
 }

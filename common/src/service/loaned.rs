@@ -53,16 +53,16 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> LoanedPublisher<T> {
     }
 
     /// Sends `value` after `stamp` has filled in its last fields (a publish time), in the
-    /// sample held, or in one loaned now if none is.
+    /// sample held, or in one loaned now if none is. Returns how many subscribers it reached
+    /// (iceoryx2 picks them at the send, not at the loan: one connected after the loan gets it).
     #[inline]
-    pub fn send(&mut self, mut value: T, stamp: impl FnOnce(&mut T)) -> Result<(), PortIoError> {
+    pub fn send(&mut self, mut value: T, stamp: impl FnOnce(&mut T)) -> Result<usize, PortIoError> {
         let sample = match self.next.take() {
             Some(sample) => sample,
             None => self.loan()?,
         };
         stamp(&mut value);
-        sample.write_payload(value).send()?;
-        Ok(())
+        Ok(sample.write_payload(value).send()?)
     }
 
     /// The publisher (its connections, its id).

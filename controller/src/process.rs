@@ -158,7 +158,11 @@ pub fn run(scenario: &Scenario, opts: &ControllerOptions) -> Result<ControllerSu
     };
     let mut next_due_ns: Option<u64> = None;
     let mut last_rx_ns = monotonic_ns();
-    let mut silence = Silence::new(last_rx_ns);
+    let first_state_line_ns = match opts.mode {
+        Mode::Realtime => NO_FIRST_STATE_LINE_NS,
+        Mode::Lockstep => stale_after_ns,
+    };
+    let mut silence = Silence::new(last_rx_ns, first_state_line_ns);
     loop {
         commands.prepare()?;
         if hybrid {
@@ -255,8 +259,10 @@ fn publish(
     Ok(commands.send(cmd, |cmd| cmd.t_publish_ns = monotonic_ns())?)
 }
 
-/// How long without any state after start-up before the controller says what it waits on.
-const NO_FIRST_STATE_LINE_NS: u64 = 2_000_000_000;
+/// Realtime: how long without any state after start-up before the controller says what it
+/// waits on (1000 periods of the paper's 100 µs; a realtime driver publishes its first state
+/// 10 periods after the handshake). Lockstep says so at its stale limit.
+const NO_FIRST_STATE_LINE_NS: u64 = 100_000_000;
 
 /// Watches for a loop that does not close on the controller's side: commands that reach no
 /// subscriber, states seen while nothing reaches the driver, no state at all. Each kind of
@@ -269,6 +275,8 @@ struct Silence {
     unheard_since: u64,
     /// When the loop started, until the first state.
     started_ns: u64,
+    /// How long without a first state before the line.
+    first_state_line_ns: u64,
     /// A state has come.
     seen_state: bool,
     /// Lines already written: undelivered, silent spell, no first state.
@@ -276,8 +284,15 @@ struct Silence {
 }
 
 impl Silence {
-    fn new(now_ns: u64) -> Self {
-        Self { unheard: 0, unheard_since: 0, started_ns: now_ns, seen_state: false, said: [false; 3] }
+    fn new(now_ns: u64, first_state_line_ns: u64) -> Self {
+        Self {
+            unheard: 0,
+            unheard_since: 0,
+            started_ns: now_ns,
+            first_state_line_ns,
+            seen_state: false,
+            said: [false; 3],
+        }
     }
 
     /// A command answering `state` (or none, `None`) reached `reached` subscribers.
@@ -318,7 +333,7 @@ impl Silence {
     #[inline]
     fn on_no_state(&mut self, now_ns: u64, services: &Services) {
         let waited_ns = now_ns.saturating_sub(self.started_ns);
-        if !self.seen_state && !self.said[2] && waited_ns >= NO_FIRST_STATE_LINE_NS {
+        if !self.seen_state && !self.said[2] && waited_ns >= self.first_state_line_ns {
             self.said[2] = true;
             say_no_first_state(waited_ns, services);
         }
@@ -407,7 +422,7 @@ mod tests {
     #[test]
     fn commands_that_reach_no_one_are_counted_and_a_long_run_of_them_is_a_silent_spell() {
         let mut summary = ControllerSummary::default();
-        let mut silence = Silence::new(0);
+        let mut silence = Silence::new(0, NO_FIRST_STATE_LINE_NS);
         silence.on_state(Some(2), &state(0), &mut summary);
         for seq in 1..=SILENT_AFTER_STATES {
             silence.on_state(Some(0), &state(seq), &mut summary);

@@ -260,9 +260,11 @@ fn publish(
 }
 
 /// Realtime: how long without any state after start-up before the controller says what it
-/// waits on (1000 periods of the paper's 100 µs; a realtime driver publishes its first state
-/// 10 periods after the handshake). Lockstep says so at its stale limit.
-const NO_FIRST_STATE_LINE_NS: u64 = 100_000_000;
+/// waits on. A realtime driver's first state comes 10 periods after its handshake plus its own
+/// start-up (mlockall, mapping the peers' segments: 10–50 ms here), so half a second is well
+/// clear of a normal start and within a `faults` kill-controller run (killed 0.3–1.2 s in).
+/// Lockstep says so at its stale limit.
+const NO_FIRST_STATE_LINE_NS: u64 = 500_000_000;
 
 /// Watches for a loop that does not close on the controller's side: commands that reach no
 /// subscriber, states seen while nothing reaches the driver, no state at all. Each kind of

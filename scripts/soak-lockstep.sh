@@ -74,7 +74,13 @@ for i in $(seq 1 "$n"); do
         rm -rf "$dir"
     elif grep -q "no command answered state" "$dir/run.err"; then
         stalls=$((stalls + 1))
-        echo "soak-lockstep: run $i stalled (exit $code): $(grep -m1 'no command answered' "$dir/run.err")" >&2
+        # The controller's own view: a controller that never ran shows stale_trips 0 (it did not
+        # even look at its clock) and the stuck state skipped beside the END_OF_RUN one.
+        seen=$(python3 -c 'import json,sys; c=json.load(open(sys.argv[1]))["processes"]["controller"]
+print(" ".join(f"{k} {c[k]}" for k in ("answered","skipped","stale_trips","undelivered_commands","silent_spells") if k in c))' \
+            "$dir/report.json" 2>/dev/null)
+        echo "soak-lockstep: run $i stalled (exit $code): $(grep -m1 'no command answered' "$dir/run.err")" \
+            "controller: ${seen:-no counters}" >&2
     else
         other=$((other + 1))
         echo "soak-lockstep: run $i failed (exit $code): $(tail -n1 "$dir/run.err")" >&2

@@ -325,7 +325,7 @@ impl Ports {
     /// then loans the next one, while the controller works on this state.
     #[inline]
     fn publish(&mut self, state: StateSample) -> Result<(), DriverRunError> {
-        self.states.send(state, |state| state.t_publish_ns = monotonic_ns())?;
+        let _reached = self.states.send(state, |state| state.t_publish_ns = monotonic_ns())?;
         // Wakes a controller using the `event` strategy; without listeners it costs nothing.
         self.state_event.notify()?;
         self.states.prepare()?;
@@ -456,9 +456,17 @@ fn lockstep<D: Driver>(
     Ok(())
 }
 
-/// Holds a lockstep run back while the slowest monitor is more than [`crate::timeouts::MONITOR_LEAD_LIMIT`]
-/// states behind ([`Monitors::pace`] decides; this does the receiving, the waiting and the
-/// line). Returns whether any monitor is still waited for.
+/// Holds a lockstep run back while the slowest monitor is more than
+/// [`crate::timeouts::MONITOR_LEAD_LIMIT`] states behind, and before state 0 until a first
+/// progress report has come ([`Monitors::pace`] decides; this does the receiving, the waiting
+/// and the line). Returns whether any monitor is still waited for.
+///
+/// Why the first report: the handshake counts the monitor's subscribers, but a subscriber
+/// connects to the state publisher only in its first `receive()`, after the monitor has seen
+/// the publisher (its own handshake polls every 200 µs). A short run on a loaded machine can
+/// publish every state and drop its publisher before that: the monitor then never connects and
+/// waits for a driver until its start timeout (1 run in ~400 under load, 50 ms lockstep runs).
+/// A monitor reports progress only after a drain, so its first report says it is connected.
 fn wait_for_monitor(
     ports: &Ports,
     k: u64,
@@ -608,6 +616,8 @@ mod tests {
     use super::*;
     use crate::cli::LoopArgs;
     use crate::config::Scenario;
+    use crate::sample::{MonitorProgress, LAYOUT_VERSION};
+    use crate::service::{unique_prefix, MONITOR_BUFFER_SIZE};
 
     fn measurement() -> Measurement {
         Measurement {
@@ -675,5 +685,101 @@ mod tests {
         assert_eq!(lockstep.rt.fifo_priority, None, "a lockstep driver spins");
         assert_eq!((lockstep.rt.core, lockstep.rt.lock_memory), (rt.plant_core, rt.lock_memory));
         assert_eq!(lockstep.steps, 100_000);
+    }
+
+    /// A plant that never moves.
+    struct Still;
+
+    impl Driver for Still {
+        fn read(&mut self, _seq: u64, _t_sim_s: f64) -> Measurement {
+            Measurement {
+                theta_rad: 0.0,
+                omega_rad_s: Some(0.0),
+                encoder: None,
+                true_state: None,
+                u_applied_v: 0.0,
+                torque_v: 0.0,
+                cmd_seq_applied: NONE,
+            }
+        }
+
+        fn apply(&mut self, _u_v: f64, _cmd_seq: u64, _since_read_s: f64) {}
+    }
+
+    /// A monitor that first looks 300 ms after its ports exist (descheduled on a loaded
+    /// machine) still records a lockstep run that takes far less than that: the driver waits for
+    /// its first progress report before state 0. Without that wait the driver publishes all 21
+    /// states and drops its publisher before the monitor's first `receive()` connects to it,
+    /// and the monitor gets nothing (`servo-loop run` then hangs until its start timeout).
+    #[test]
+    fn a_late_monitor_still_records_a_short_lockstep_run() {
+        let names = ServiceNames::new(&unique_prefix("late-monitor"), "x").unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let controller = {
+            let names = names.clone();
+            std::thread::spawn(move || {
+                let node = ServoNode::create("controller").unwrap();
+                let services = node.open_services(&names).unwrap();
+                let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE).unwrap();
+                let commands = services.command_publisher().unwrap();
+                while Instant::now() < deadline {
+                    let Some(state) = states.receive().unwrap() else {
+                        std::thread::yield_now();
+                        continue;
+                    };
+                    if state.is_end_of_run() {
+                        return;
+                    }
+                    let cmd =
+                        CommandSample { seq: state.seq, t_sim_s: state.t_sim_s, ..CommandSample::zeroed() };
+                    commands.send_copy(cmd).unwrap();
+                }
+                panic!("no END_OF_RUN state");
+            })
+        };
+        let monitor = {
+            let names = names.clone();
+            std::thread::spawn(move || {
+                let node = ServoNode::create("monitor").unwrap();
+                let services = node.open_services(&names).unwrap();
+                let states = services.state_subscriber(MONITOR_BUFFER_SIZE).unwrap();
+                let _commands = services.command_subscriber(MONITOR_BUFFER_SIZE).unwrap();
+                let progress = services.progress_publisher().unwrap();
+                std::thread::sleep(Duration::from_millis(300));
+                let (mut taken, mut highest) = (0u64, 0u64);
+                while Instant::now() < deadline {
+                    while let Some(state) = states.receive().unwrap() {
+                        taken += 1;
+                        highest = highest.max(state.seq);
+                        if state.is_end_of_run() {
+                            return taken;
+                        }
+                    }
+                    let report =
+                        MonitorProgress { state_seq: highest, layout_version: LAYOUT_VERSION, _reserved: 0 };
+                    progress.send_copy(report).unwrap();
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                taken
+            })
+        };
+        let opts = DriverOptions {
+            node_name: "plant-sim".into(),
+            mode: Mode::Lockstep,
+            names,
+            steps: 20,
+            dt_s: 1e-4,
+            watchdog_periods: 3,
+            wait_for_monitor: true,
+            start_timeout: Duration::from_secs(20),
+            lockstep_timeout: Duration::from_secs(20),
+            rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
+            u_limit_v: 10.0,
+            inject: None,
+        };
+        let summary = run_driver(&mut Still, &opts).expect("the loop runs");
+        assert_eq!(summary.commands_applied, 20);
+        controller.join().unwrap();
+        assert_eq!(monitor.join().unwrap(), 21, "the monitor took states 0..=19 and the END_OF_RUN state");
     }
 }

@@ -81,14 +81,15 @@ impl Monitors {
 
 impl Monitors {
     /// The policy: before state `k`, with the wait begun at `started`, at `now`. Before any
-    /// report the monitor counts as at state 0, moved when the wait began.
+    /// report the driver waits (a first report says the monitor is connected: see the
+    /// driver's `wait_for_monitor`), up to the stall limit from when the wait began.
     pub(super) fn pace(&self, k: u64, started: Instant, now: Instant) -> Pace {
         let (slot, seq, moved) = match self.slowest() {
             Some((slot, seen)) => (Some(slot), seen.state_seq, seen.moved.max(started)),
             None if self.entries.iter().any(Option::is_some) => return Pace::NoneLeft,
             None => (None, 0, started),
         };
-        if k < seq + MONITOR_LEAD_LIMIT {
+        if slot.is_some() && k < seq + MONITOR_LEAD_LIMIT {
             Pace::Go
         } else if now.saturating_duration_since(moved) > MONITOR_STALL_LIMIT {
             Pace::LeaveBehind { slot, seq }
@@ -116,7 +117,9 @@ mod tests {
     fn a_driver_within_the_lead_of_its_monitor_goes_on() {
         let t0 = Instant::now();
         let mut m = Monitors::default();
-        // No report yet: the monitor counts as at state 0.
+        // No report yet: wait for the first, even at state 0 (it says the monitor is connected).
+        assert_eq!(m.pace(0, t0, t0), Pace::Wait);
+        m.note(7, 0, t0);
         assert_eq!(m.pace(LEAD - 1, t0, t0), Pace::Go);
         assert_eq!(m.pace(LEAD, t0, t0), Pace::Wait);
         m.note(7, 100, t0);
@@ -170,7 +173,8 @@ mod tests {
         let t0 = Instant::now();
         let m = Monitors::default();
         let later = t0 + STALL + Duration::from_millis(1);
-        assert_eq!(m.pace(LEAD, t0, later), Pace::LeaveBehind { slot: None, seq: 0 });
+        assert_eq!(m.pace(0, t0, t0 + STALL), Pace::Wait);
+        assert_eq!(m.pace(0, t0, later), Pace::LeaveBehind { slot: None, seq: 0 });
         let mut m = Monitors::default();
         m.note(1, 0, t0);
         m.leave_behind(0);

@@ -17,8 +17,8 @@ use common::rt::{apply_rt, monotonic_ns};
 use common::sample::{CommandSample, Flags, StateSample};
 use common::service::{
     LoanedPublisher, NodeCreateError, PeerCounts, PeersWaitError, PortCreateError, PortIoError,
-    PublisherConnectError, ServiceNames, ServiceNamesCreateError, ServiceOpenError, ServoNode,
-    SetupError, CONTROLLER_BUFFER_SIZE,
+    PublisherConnectError, ServiceNames, ServiceNamesCreateError, ServiceOpenError, ServoNode, SetupError,
+    CONTROLLER_BUFFER_SIZE,
 };
 use std::io::{ErrorKind, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};

@@ -352,9 +352,8 @@ fn python_driver_constants_match() {
         assert_eq!(python_constant(&py, name), *value as u64, "QoS {name}");
     }
     // SAFETY: as above.
-    for name in
-        unsafe { [StateSample::type_name(), CommandSample::type_name(), MonitorProgress::type_name()] }
-    {
+    let names = unsafe { [StateSample::type_name(), CommandSample::type_name(), MonitorProgress::type_name()] };
+    for name in names {
         assert!(py.contains(&format!("return \"{name}\"")), "python type name {name}");
     }
 }

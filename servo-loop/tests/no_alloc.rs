@@ -23,16 +23,21 @@ fn mine() -> u64 {
     MINE.with(std::cell::Cell::get)
 }
 
+// SAFETY: every call is forwarded to the system allocator with the caller's arguments; the
+// count is a thread-local integer, which allocates nothing.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         count();
+        // SAFETY: the caller's contract for `alloc`, passed on unchanged.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from this allocator, i.e. from `System`, with `layout`.
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         count();
+        // SAFETY: `ptr` came from `System` with `layout`; the caller's contract, passed on.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }

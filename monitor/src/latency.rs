@@ -213,13 +213,6 @@ impl LatencySet {
         &self.interval
     }
 
-    /// Empties the current interval's histograms (without storing them).
-    pub fn reset_interval(&mut self) {
-        for h in &mut self.interval {
-            h.reset();
-        }
-    }
-
     /// The finished intervals.
     pub fn intervals(&self) -> &IntervalStore {
         &self.intervals

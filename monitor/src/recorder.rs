@@ -454,19 +454,9 @@ impl Recorder {
         &self.latency
     }
 
-    /// Mutable latency histograms (a caller may record samples of its own).
-    pub fn latency_mut(&mut self) -> &mut LatencySet {
-        &mut self.latency
-    }
-
     /// Counters so far (mutable: the monitor adds its own, e.g. rejected samples).
     pub fn counters_mut(&mut self) -> &mut Counters {
         &mut self.counters
-    }
-
-    /// The last command recorded.
-    pub fn last_command(&self) -> Option<&CommandSample> {
-        self.last_cmd.as_ref()
     }
 
     /// The sensing figures, when the true state was known over the late rows.

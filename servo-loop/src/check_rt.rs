@@ -4,8 +4,8 @@
 //! The probes live in [`crate::preflight`] (the settings they try are `common::rt`'s); this
 //! is the subcommand around them: its arguments, the printed table, the JSON.
 
-use common::config::Scenario;
 use crate::preflight::{check, CheckItem, CheckOptions, Verdict};
+use common::config::Scenario;
 
 /// `servo-loop check-rt`'s arguments.
 #[derive(Debug, Clone, clap::Args)]
@@ -43,7 +43,7 @@ pub enum CheckRtArgsError {
 
 impl CheckRtArgs {
     /// What to check: the scenario's settings with the overrides applied.
-    pub fn options(&self) -> Result<CheckOptions, CheckRtArgsError> {
+    pub(crate) fn options(&self) -> Result<CheckOptions, CheckRtArgsError> {
         let scenario = Scenario::load(&self.scenario)?;
         let mut opts = CheckOptions::of(&scenario);
         if let Some(core) = self.core {
@@ -62,18 +62,27 @@ impl CheckRtArgs {
     }
 }
 
-/// Runs the preflight of `args` and returns what to print (the table, or JSON with `--json`).
-pub fn main(args: &CheckRtArgs) -> Result<String, CheckRtArgsError> {
+impl common::exit::Fault for CheckRtArgsError {
+    fn is_input(&self) -> bool {
+        true
+    }
+}
+
+/// `servo-loop check-rt`: runs the preflight of `args` and prints it (the table, or JSON with
+/// `--json`).
+pub fn main(args: &CheckRtArgs) -> Result<(), CheckRtArgsError> {
     let opts = args.options()?;
     let items = check(&opts);
     if args.json {
-        return Ok(serde_json::to_string_pretty(&items).unwrap_or_default() + "\n");
+        println!("{}", serde_json::to_string_pretty(&items).unwrap_or_default());
+    } else {
+        print!("{}", render(&opts, &items));
     }
-    Ok(render(&opts, &items))
+    Ok(())
 }
 
 /// The preflight as printed: a heading, one verdict line per item with its hint, a summary.
-pub fn render(opts: &CheckOptions, items: &[CheckItem]) -> String {
+pub(crate) fn render(opts: &CheckOptions, items: &[CheckItem]) -> String {
     let core = |c: Option<usize>| c.map_or_else(|| "unpinned".to_owned(), |c| format!("core {c}"));
     let fifo = match opts.fifo_priority {
         0 => "SCHED_FIFO off".to_owned(),

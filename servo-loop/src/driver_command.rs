@@ -22,10 +22,8 @@ pub enum SplitError {
 /// separate words; `'…'` is literal; `"…"` is literal except `\"`, `\\`, `\$`, `` \` ``;
 /// outside quotes a backslash escapes the next character. No expansion of any kind.
 ///
-/// ```
-/// use servo_loop::driver_command::split_command;
-/// assert_eq!(split_command(r#"py "my dir/d.py" --x 'a b' c\ d"#)?, ["py", "my dir/d.py", "--x", "a b", "c d"]);
-/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```text
+/// py "my dir/d.py" --x 'a b' c\ d   →   py | my dir/d.py | --x | a b | c d
 /// ```
 pub fn split_command(line: &str) -> Result<Vec<String>, SplitError> {
     let mut words = Vec::new();
@@ -159,6 +157,8 @@ mod tests {
     #[test]
     fn commands_split_like_a_shell() {
         assert_eq!(split_command("a b  c").unwrap(), to_words(&["a", "b", "c"]));
+        let line = r#"py "my dir/d.py" --x 'a b' c\ d"#;
+        assert_eq!(split_command(line).unwrap(), to_words(&["py", "my dir/d.py", "--x", "a b", "c d"]));
         assert_eq!(split_command(r#"a "b c" 'd e' f\ g"#).unwrap(), to_words(&["a", "b c", "d e", "f g"]));
         assert_eq!(split_command(r#""a\"b" 'x\y' """#).unwrap(), to_words(&["a\"b", "x\\y", ""]));
         assert_eq!(split_command("  "), Err(SplitError::Empty));

@@ -361,12 +361,16 @@ fn run_once(
     Ok(ok)
 }
 
-/// Runs the matrix and prints the table. Fails (exit 1) if any run broke its row's rule.
-pub fn run(args: &FaultsArgs) -> Result<(), FaultsRunError> {
-    let bin = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_else(|| PathBuf::from("."));
+impl common::exit::Fault for FaultsRunError {
+    fn is_input(&self) -> bool {
+        false
+    }
+}
+
+/// Runs the matrix with the binaries of `bin_dir` and prints the table. Fails (exit 1) if any
+/// run broke its row's rule.
+pub fn run(args: &FaultsArgs, bin_dir: &Path) -> Result<(), FaultsRunError> {
+    let bin = bin_dir.to_owned();
     for name in ["plant-sim", "controller", "monitor", "servo-loop"] {
         if !bin.join(name).is_file() {
             return Err(FaultsRunError::MissingBinary(name));

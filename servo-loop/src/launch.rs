@@ -4,8 +4,9 @@
 //! with it before it ends, and sent SIGTERM by the kernel if the launcher dies.
 
 use crate::child::{describe, Child, Group};
-use common::cli::Mode;
+use common::cli::{LoopArgs, LoopArgsError, Mode};
 use common::config::Scenario;
+use common::service::ServiceNames;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -13,36 +14,38 @@ use std::time::{Duration, Instant};
 
 /// The three processes, in the order they are started (the driver last: it is the clock, and
 /// its first state waits for the other two).
-pub const PROCESSES: [&str; 3] = ["monitor", "controller", "plant-sim"];
+pub(crate) const PROCESSES: [&str; 3] = ["monitor", "controller", "plant-sim"];
 
 /// The name `run --driver` gives the user's driver in messages and `DIR/logs/`.
-pub const DRIVER: &str = "driver";
+pub(crate) const DRIVER: &str = "driver";
 
 /// What to run.
 #[derive(Debug, Clone)]
-pub struct LaunchOptions {
+pub(crate) struct LaunchOptions {
     /// The scenario (already validated, `--duration` applied).
-    pub scenario: Scenario,
+    pub(crate) scenario: Scenario,
     /// lockstep or realtime.
-    pub mode: Mode,
+    pub(crate) mode: Mode,
     /// Output folder.
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     /// The axis.
-    pub axis: String,
+    pub(crate) axis: String,
     /// The service prefix.
-    pub prefix: String,
+    pub(crate) prefix: String,
     /// Keep every N-th step in `trace.csv`.
-    pub trace_every: u64,
+    pub(crate) trace_every: u64,
     /// Where the binaries are (default: beside this executable).
-    pub bin_dir: PathBuf,
+    pub(crate) bin_dir: PathBuf,
     /// The monitor's live view on this terminal (`--live`): plant-sim's and controller's
     /// output then goes to `DIR/logs/` and is printed after the run, not over the view.
-    pub live: bool,
+    pub(crate) live: bool,
     /// A driver command line to run in place of plant-sim (`--driver "CMD …"`), split like a
     /// shell would; `--scenario`, `--mode`, `--axis`, `--prefix` and `--duration` are appended.
-    pub driver: Option<String>,
+    pub(crate) driver: Option<String>,
     /// What the monitor records beside the report (`--record`): `record.mcap` or nothing.
-    pub record: monitor::record::RecordKind,
+    pub(crate) record: monitor::record::RecordKind,
+    /// How long plant-sim, controller and monitor wait for their peers at start-up (s).
+    pub(crate) start_timeout_s: f64,
 }
 
 /// Why a launch failed.
@@ -91,12 +94,105 @@ pub enum LaunchError {
     Timeout(Duration),
 }
 
+impl common::exit::Fault for LaunchError {
+    /// A `--driver` that cannot run or `--live` without a terminal is the user's to change.
+    fn is_input(&self) -> bool {
+        matches!(self, Self::NotATerminal | Self::DriverCommand(_))
+    }
+}
+
+/// `servo-loop run`'s arguments: the loop processes' own ([`LoopArgs`]: `--scenario`, `--mode`,
+/// `--axis`, `--prefix`, `--duration`, `--start-timeout`) and the launcher's.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// `--scenario`, `--mode`, `--axis`, `--prefix`, `--duration`, `--start-timeout`.
+    #[command(flatten)]
+    pub loop_args: LoopArgs,
+    /// `--set KEY=VALUE`, applied before `--duration`.
+    #[command(flatten)]
+    pub set: crate::scenarios::SetArgs,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Keep every N-th step in trace.csv.
+    #[arg(long, default_value_t = 10)]
+    pub trace_every: u64,
+    /// The monitor's live view on this terminal: latency percentiles, tracking, estimates
+    /// against the truth, fault counters, 4 times a second. plant-sim's and controller's
+    /// output goes to DIR/logs/ and is printed after the run.
+    #[arg(long)]
+    pub live: bool,
+    /// Run this driver command in place of plant-sim, e.g. "python3 python/servo_driver.py"
+    /// (split like a shell would; a bare name is looked up beside servo-loop first). The
+    /// launcher appends --scenario, --mode, --axis, --prefix and --duration
+    /// (docs/driver-contract.md).
+    #[arg(long, value_name = "COMMAND")]
+    pub driver: Option<String>,
+    /// `mcap`: DIR/record.mcap, every state and command at full rate, for Foxglove,
+    /// PlotJuggler and `servo-loop replay`; `none`: no record.
+    #[arg(long, value_enum, default_value = "mcap")]
+    pub record: monitor::record::RecordKind,
+}
+
+/// Why `servo-loop run` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The scenario, `--duration`, `--start-timeout`, `--axis` or `--prefix` (exit 2).
+    #[error(transparent)]
+    Args(#[from] LoopArgsError),
+    /// A `--set` (exit 2).
+    #[error("--set: {0}")]
+    Set(#[from] common::config::ScenarioOverrideError),
+    /// The run (exit 1), or a `--driver`/`--live` that cannot be (exit 2).
+    #[error(transparent)]
+    Launch(#[from] LaunchError),
+}
+
+impl common::exit::Fault for RunError {
+    fn is_input(&self) -> bool {
+        match self {
+            Self::Args(_) | Self::Set(_) => true,
+            Self::Launch(e) => e.is_input(),
+        }
+    }
+}
+
+/// `servo-loop run`: validates the arguments (the scenario, each `--set` in order, then
+/// `--duration`), runs the loop with the binaries of `bin_dir`, says where the output went.
+pub fn main(args: &RunArgs, bin_dir: &Path) -> Result<(), RunError> {
+    let l = &args.loop_args;
+    let mut scenario = args.set.apply(Scenario::load(&l.scenario).map_err(LoopArgsError::from)?)?;
+    if let Some(d) = l.duration {
+        scenario = scenario.with_duration(d).map_err(LoopArgsError::from)?;
+    }
+    if !(l.start_timeout.is_finite() && l.start_timeout > 0.0) {
+        return Err(LoopArgsError::StartTimeout(l.start_timeout).into());
+    }
+    ServiceNames::new(&l.prefix, &l.axis).map_err(LoopArgsError::from)?;
+    common::stop::install();
+    launch(&LaunchOptions {
+        scenario,
+        mode: l.mode,
+        out: args.out.clone(),
+        axis: l.axis.clone(),
+        prefix: l.prefix.clone(),
+        trace_every: args.trace_every,
+        bin_dir: bin_dir.to_owned(),
+        live: args.live,
+        driver: args.driver.clone(),
+        record: args.record,
+        start_timeout_s: l.start_timeout,
+    })?;
+    println!("  wrote {}", args.out.display());
+    Ok(())
+}
+
 /// The children, each under the name it has in messages; dropped, they are killed.
 type Children = Vec<(&'static str, Child)>;
 
 /// Runs the loop; returns when all three have ended. With `live`, the processes' messages that
 /// went to `DIR/logs/` are printed after, whatever the outcome.
-pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
+pub(crate) fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
     if opts.live && !std::io::stdout().is_terminal() {
         return Err(LaunchError::NotATerminal);
     }
@@ -112,7 +208,7 @@ pub fn launch(opts: &LaunchOptions) -> Result<(), LaunchError> {
 }
 
 /// Where a process's standard output and error go under `--live`.
-pub fn log_path(out: &Path, name: &str) -> PathBuf {
+pub(crate) fn log_path(out: &Path, name: &str) -> PathBuf {
     out.join("logs").join(format!("{name}.log"))
 }
 
@@ -125,6 +221,13 @@ fn process_names(opts: &LaunchOptions) -> [&'static str; 3] {
 }
 
 fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
+    let mut children = spawn_children(opts)?;
+    supervise(opts, &mut children)
+}
+
+/// Checks the binaries and the `--driver` command, writes `DIR/scenario.toml` and starts the
+/// three processes, in [`process_names`] order.
+fn spawn_children(opts: &LaunchOptions) -> Result<Children, LaunchError> {
     let io = |path: &Path| {
         let path = path.to_owned();
         move |source| LaunchError::Io { path, source }
@@ -168,6 +271,7 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
                 for (flag, value) in &loop_args {
                     cmd.arg(format!("--{flag}")).arg(value);
                 }
+                cmd.arg("--start-timeout").arg(opts.start_timeout_s.to_string());
                 cmd
             }
         };
@@ -201,6 +305,12 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
         })?;
         children.push((name, child));
     }
+    Ok(children)
+}
+
+/// Waits for `children` to end, forwards a stop to the driver, fails on the first that fails
+/// (the others are stopped) or when the run is hung; a progress line on a terminal.
+fn supervise(opts: &LaunchOptions, children: &mut Children) -> Result<(), LaunchError> {
     let sim_s = opts.scenario.steps() as f64 * opts.scenario.dt_s();
     // Lockstep runs far faster than real time; realtime takes the run's length. Either way a
     // run still going after this is hung.
@@ -212,12 +322,12 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
     let mut last_line = Instant::now();
     loop {
         let mut running = 0;
-        for (name, child) in &mut children {
+        for (name, child) in children.iter_mut() {
             match child.try_wait() {
                 Ok(Some(status)) if !status.success() => {
                     let name = *name;
                     let status = describe(status);
-                    stop_all(&mut children, Duration::from_secs(5));
+                    stop_all(children, Duration::from_secs(5));
                     return Err(LaunchError::ChildFailed { name, status });
                 }
                 Ok(Some(_)) => {}

@@ -4,13 +4,15 @@
 pub mod bench;
 pub mod check_rt;
 pub mod child;
+pub mod cli;
 pub mod conform;
-pub mod driver_command;
+pub(crate) mod driver_command;
 pub mod faults;
 pub mod launch;
 pub mod orphan;
-pub mod preflight;
 pub mod paper;
+pub(crate) mod preflight;
 pub mod replay;
+pub mod scenarios;
 pub mod sim;
 pub mod study;

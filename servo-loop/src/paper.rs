@@ -8,20 +8,20 @@ use monitor::figures;
 use monitor::output::{write_run, OutputWriteError};
 use monitor::{Recorder, Report};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// One scenario's result.
 #[derive(Debug)]
-pub struct PaperRun {
+pub(crate) struct PaperRun {
     /// The recorder after the run.
-    pub recorder: Recorder,
+    pub(crate) recorder: Recorder,
     /// Its report.
-    pub report: Report,
+    pub(crate) report: Report,
 }
 
 /// Runs every built-in scenario (in parallel, one thread each), writes `DIR/NAME/` for each,
 /// `fig3.png` … `fig7.png`, `encoder.png` and `summary.md`. Returns the runs in [`BUILTIN_NAMES`] order.
-pub fn reproduce(out: &Path, trace_every: u64) -> Result<Vec<PaperRun>, OutputWriteError> {
+pub(crate) fn reproduce(out: &Path, trace_every: u64) -> Result<Vec<PaperRun>, OutputWriteError> {
     let scenarios: Vec<Scenario> = BUILTIN_NAMES
         .iter()
         .map(|n| Scenario::builtin(n).expect("built-in scenarios are valid (unit-tested)"))
@@ -83,7 +83,7 @@ pub fn reproduce(out: &Path, trace_every: u64) -> Result<Vec<PaperRun>, OutputWr
 }
 
 /// The side-by-side table of `summary.md`.
-pub fn summary_markdown(runs: &[PaperRun]) -> String {
+pub(crate) fn summary_markdown(runs: &[PaperRun]) -> String {
     let mut md = String::from("# servo-loop: the seed paper's Section 4, reproduced offline\n\n");
     md += "Every figure is computed over every step (dt = 1e-4 s, 10 s), not the decimated trace. ";
     md += "\"late\" is the second half of the run (t ≥ 5 s); settle time is the first time after which ";
@@ -169,4 +169,39 @@ fn encoder_markdown(runs: &[PaperRun]) -> String {
         );
     }
     md
+}
+
+/// `servo-loop paper`'s arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PaperArgs {
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Keep every N-th step in trace.csv.
+    #[arg(long, default_value_t = 10)]
+    pub trace_every: u64,
+}
+
+/// Why `servo-loop paper` failed: a file could not be written (exit 1).
+#[derive(Debug, thiserror::Error)]
+#[error(transparent)]
+pub struct PaperError(#[from] OutputWriteError);
+
+impl common::exit::Fault for PaperError {
+    fn is_input(&self) -> bool {
+        false
+    }
+}
+
+/// `servo-loop paper`: [`reproduce`], then each scenario's summary and what was written.
+pub fn main(args: &PaperArgs) -> Result<(), PaperError> {
+    let runs = reproduce(&args.out, args.trace_every)?;
+    for r in &runs {
+        print!("{}", r.report.summary());
+    }
+    println!(
+        "wrote {0}/fig3.png … fig7.png, {0}/encoder.png, {0}/summary.md and one folder per scenario",
+        args.out.display()
+    );
+    Ok(())
 }

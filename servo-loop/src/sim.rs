@@ -183,7 +183,7 @@ pub enum DelayLoadError {
 
 /// The tag of the sensor-to-actuator latency in a monitor's `latency.hlog` (docs/design.md,
 /// "Jitter metrics"): state published → its command received by the plant.
-pub const IO_LATENCY_TAG: &str = Metric::IoLatency.name();
+pub(crate) const IO_LATENCY_TAG: &str = Metric::IoLatency.name();
 
 /// Reads every interval tagged `io_latency` of an HdrHistogram interval log (as written by the
 /// monitor, or by HdrHistogram's own tools) and merges them into one [`DelayTable`].
@@ -400,17 +400,12 @@ impl<L: ControlLaw> DelayedLoop<L> {
     pub fn stats(&self) -> &DelayStats {
         &self.stats
     }
-
-    /// The recorder, given up.
-    pub fn into_recorder(self) -> Recorder {
-        self.recorder
-    }
 }
 
 /// One offline run of `scenario` with `law`: [`OfflineLoop`] when the scenario has no delay
 /// (exactly the loop `sim` always ran), else [`DelayedLoop`] with `table` as the distribution of
 /// its `delay.from_hlog`. Returns the recorder, the report and what the delay did.
-pub fn simulate_with<L: ControlLaw>(
+pub(crate) fn simulate_with<L: ControlLaw>(
     scenario: &Scenario,
     law: L,
     table: Option<Arc<DelayTable>>,
@@ -431,7 +426,7 @@ pub fn simulate_with<L: ControlLaw>(
 }
 
 /// The distribution a scenario's `delay.from_hlog` names, read; `None` without one.
-pub fn delay_table(scenario: &Scenario) -> Result<Option<Arc<DelayTable>>, DelayLoadError> {
+pub(crate) fn delay_table(scenario: &Scenario) -> Result<Option<Arc<DelayTable>>, DelayLoadError> {
     scenario.delay().from_hlog.as_deref().map(|p| read_delay_table(p).map(Arc::new)).transpose()
 }
 
@@ -454,6 +449,53 @@ pub fn simulate(scenario: &Scenario, trace_every: u64) -> (Recorder, Report) {
         let report = recorder.report("sim", 0.0);
         (recorder, report)
     })
+}
+
+/// `servo-loop sim`'s arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimArgs {
+    /// A built-in scenario name or a .toml file.
+    #[arg(long)]
+    pub scenario: String,
+    /// `--set KEY=VALUE`.
+    #[command(flatten)]
+    pub set: crate::scenarios::SetArgs,
+    /// Output folder (created if needed; other files in it are left alone).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Keep every N-th step in trace.csv (1 keeps all).
+    #[arg(long, default_value_t = 10)]
+    pub trace_every: u64,
+}
+
+/// Why `servo-loop sim` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The scenario or a `--set` (exit 2).
+    #[error(transparent)]
+    Scenario(#[from] crate::scenarios::ScenarioArgError),
+    /// Its `delay.from_hlog` cannot be used (exit 2).
+    #[error(transparent)]
+    Delay(#[from] DelayLoadError),
+    /// The output could not be written (exit 1).
+    #[error(transparent)]
+    Write(#[from] monitor::output::OutputWriteError),
+}
+
+impl common::exit::Fault for SimError {
+    fn is_input(&self) -> bool {
+        !matches!(self, Self::Write(_))
+    }
+}
+
+/// `servo-loop sim`: runs the scenario offline, writes `DIR/`, prints the report's summary.
+pub fn main(args: &SimArgs) -> Result<(), SimError> {
+    let scenario = crate::scenarios::load_with(&args.scenario, &args.set)?;
+    let (recorder, report) = try_simulate(&scenario, args.trace_every)?;
+    monitor::output::write_run(&args.out, &recorder, &report)?;
+    print!("{}", report.summary());
+    println!("  wrote {}", args.out.display());
+    Ok(())
 }
 
 #[cfg(test)]

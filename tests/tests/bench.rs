@@ -108,12 +108,12 @@ fn bench_quick_runs_end_to_end_with_every_row_idle_and_under_stress() {
     assert!(tool == "stress-ng" || tool == "built-in", "{tool}");
 }
 
-/// `bench --record-cost`: both monitors of the side-by-side run saw the loop, one recorded it; four alternated runs follow. No figure is asserted, only that each was measured.
+/// `servo-loop record-cost`: both monitors of the side-by-side run saw the loop, one recorded it; four alternated runs follow. No figure is asserted, only that each was measured.
 #[test]
 fn record_cost_measures_two_monitors_of_one_loop_and_four_alternated_runs() {
     let dir = temp_dir("bench-record-cost");
     let out = dir.join("out");
-    let args = ["bench", "--record-cost", "--duration", "0.5", "--out", out.to_str().unwrap()];
+    let args = ["record-cost", "--duration", "0.5", "--out", out.to_str().unwrap()];
     let (status, err) = run("servo-loop", &args, &dir, RUN_LIMIT);
     assert!(status.success(), "{status}\n{err}");
     let printed = std::fs::read_to_string(dir.join("servo-loop.out")).unwrap();

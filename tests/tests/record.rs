@@ -68,7 +68,17 @@ fn record_none_writes_no_record() {
 
 /// `servo-loop replay DIR`: its exit code and standard output.
 fn replay(dir: &Path, extra: &[&str]) -> (i32, String) {
-    let o = Command::new(servo_tests::bin("servo-loop")).arg("replay").arg(dir).args(extra).output().unwrap();
+    servo_loop("replay", dir, extra)
+}
+
+/// `servo-loop whatif DIR`: its exit code and standard output.
+fn whatif(dir: &Path, extra: &[&str]) -> (i32, String) {
+    servo_loop("whatif", dir, extra)
+}
+
+/// `servo-loop COMMAND DIR EXTRA…`: its exit code, standard output and error.
+fn servo_loop(command: &str, dir: &Path, extra: &[&str]) -> (i32, String) {
+    let o = Command::new(servo_tests::bin("servo-loop")).arg(command).arg(dir).args(extra).output().unwrap();
     let out = String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
     (o.status.code().unwrap_or(-1), out)
 }
@@ -209,7 +219,7 @@ fn a_what_if_replay_writes_another_controllers_commands_beside_the_recorded_ones
     // The scenario's own λ: the what-if is the recorded run, to the bit.
     let same = dir.join("same");
     let same_s = same.to_str().unwrap();
-    let (code, text) = replay(&out, &["--set", "controller.lambda_per_s=10", "--out", same_s]);
+    let (code, text) = whatif(&out, &["--set", "controller.lambda_per_s=10", "--out", same_s]);
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("open loop"), "says so: {text}");
     assert!(text.contains("max |Δu| 0.000000 V"), "{text}");
@@ -219,14 +229,20 @@ fn a_what_if_replay_writes_another_controllers_commands_beside_the_recorded_ones
     let (u_rec, u_what) = (col("u_recorded"), col("u_whatif"));
     assert!(rows.iter().all(|r| r[u_rec].to_bits() == r[u_what].to_bits()));
     // Another λ: other commands, written beside the recorded ones (default folder: DIR).
-    let (code, text) = replay(&out, &["--set", "controller.lambda_per_s=20"]);
+    let (code, text) = whatif(&out, &["--set", "controller.lambda_per_s=20"]);
     assert_eq!(code, 0, "{text}");
     let (_, rows) = whatif_rows(&out.join("whatif.csv"));
     assert_eq!(rows.len(), 5_000);
     assert!(rows.iter().filter(|r| r[u_rec] != r[u_what]).count() > 4_000, "λ = 20 answers otherwise");
     assert!(std::fs::metadata(out.join("whatif.png")).unwrap().len() > 10_000);
     // A bad key is refused by name, as `sim --set` refuses it.
-    let (code, text) = replay(&out, &["--set", "controller.lambda=20"]);
+    let (code, text) = whatif(&out, &["--set", "controller.lambda=20"]);
     assert_eq!(code, 2, "{text}");
     assert!(text.contains("lambda"), "{text}");
+    // A what-if names its controller; replay compares and takes no --set.
+    let (code, text) = whatif(&out, &[]);
+    assert_eq!(code, 2, "{text}");
+    assert!(text.contains("--set"), "{text}");
+    let (code, text) = replay(&out, &["--set", "controller.lambda_per_s=20"]);
+    assert_eq!(code, 2, "{text}");
 }

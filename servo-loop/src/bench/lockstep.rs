@@ -5,7 +5,7 @@
 //! controller, monitor and its statistics over every step), and what the record adds is shown
 //! beside it. In lockstep nothing waits, so on a machine with no core free of the loop every
 //! CPU-µs the record's writer takes is taken from the loop; in realtime the writer has the
-//! idle part of each period (`bench --record-cost`).
+//! idle part of each period (`servo-loop record-cost`).
 
 use super::ratios::{dist_of, Ratio, TARGET_LOCKSTEP_RTF};
 use super::stats::median;

@@ -28,28 +28,25 @@
 //! parts), `lockstep.rs` (the lockstep runs), `offline.rs` (the maths), `ratios.rs` (targets) and
 //! `report.rs` (`bench.json`, the table).
 
-pub mod calibrate;
+mod calibrate;
 mod lockstep;
-pub mod loop_run;
-pub mod machine;
-pub mod offline;
+mod loop_run;
+pub(crate) mod machine;
+mod offline;
 mod parts;
 pub mod peer;
-pub mod pingpong;
+mod pingpong;
 mod plan;
-pub mod proc;
+mod proc;
 mod ratios;
 pub mod record_cost;
 mod report;
-pub mod stats;
-pub mod stress;
+mod stats;
+mod stress;
 
 pub use lockstep::{LockstepRun, LockstepSummary};
-pub use plan::{Plan, Settings};
-pub use ratios::{
-    ratios, Ratio, TARGET_COMPUTE_RATIO, TARGET_IO_RATIO, TARGET_LOCKSTEP_RTF, TARGET_LOCKSTEP_STEP_RATIO,
-    TARGET_OFFLINE_RATIO, TARGET_TRANSPORT_RATIO, TARGET_WAKE_RATIO,
-};
+pub(crate) use plan::{Plan, Settings};
+pub(crate) use ratios::ratios;
 pub use report::{table, BenchReport, LoopSummary, Row};
 
 use common::config::Scenario;
@@ -100,11 +97,6 @@ pub struct BenchArgs {
     /// Length of each calibration loop and of the loop run, in seconds.
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Only what record.mcap costs: one realtime loop with a recording and a plain monitor
-    /// side by side (their CPU ratio), then four loops alternating a recording and a plain
-    /// monitor (the loop's misses and latencies with and without): DIR/record-cost.json, .txt.
-    #[arg(long)]
-    pub record_cost: bool,
 }
 
 /// Invalid `bench` arguments, or a bench that could not run.
@@ -116,20 +108,28 @@ pub enum BenchMainError {
     /// `--duration` is not a positive number of seconds.
     #[error("--duration = {0} (must be finite and > 0)")]
     Duration(f64),
+    /// The `servo-loop` binary, which runs the peers, cannot be found.
+    #[error("cannot find this executable: {0}")]
+    Exe(String),
     /// The bench could not run.
     #[error(transparent)]
     Bench(#[from] BenchError),
+    /// It ran; some of its parts failed (their rows say why).
+    #[error("{0} part(s) of the bench failed")]
+    PartsFailed(usize),
 }
 
-impl BenchMainError {
-    /// Whether the arguments were at fault (exit code 2) rather than the run (1).
-    pub fn is_input(&self) -> bool {
+impl common::exit::Fault for BenchMainError {
+    /// The arguments were at fault (exit code 2) rather than the run (1).
+    fn is_input(&self) -> bool {
         matches!(self, Self::Scenario(_) | Self::Duration(_))
     }
 }
 
-/// Runs `servo-loop bench` with `exe` as the `servo-loop` binary.
-pub fn main(args: &BenchArgs, exe: PathBuf) -> Result<BenchReport, BenchMainError> {
+/// `servo-loop bench` with `exe` as the `servo-loop` binary: runs it, prints the table, writes
+/// `DIR/bench.json` and `DIR/bench.txt`; fails if a part failed.
+pub fn main(args: &BenchArgs, exe: &std::io::Result<PathBuf>) -> Result<(), BenchMainError> {
+    let exe = exe.as_ref().map_err(|e| BenchMainError::Exe(e.to_string()))?.clone();
     let scenario = Scenario::load(&args.scenario)?;
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
@@ -159,7 +159,13 @@ pub fn main(args: &BenchArgs, exe: PathBuf) -> Result<BenchReport, BenchMainErro
         lockstep_runs: if args.quick { 1 } else { 3 },
         command,
     };
-    Ok(run(&opts)?)
+    let report = run(&opts)?;
+    print!("{}", table(&report));
+    println!("wrote {0}/bench.json, {0}/bench.txt", args.out.display());
+    if report.failures > 0 {
+        return Err(BenchMainError::PartsFailed(report.failures));
+    }
+    Ok(())
 }
 
 /// Why a bench could not run at all (a part that fails is a row with an error instead).

@@ -212,6 +212,13 @@ pub enum PeerError {
     Args(String),
 }
 
+impl common::exit::Fault for PeerError {
+    /// A peer is started by `servo-loop bench`, never by hand: any failure is the run's.
+    fn is_input(&self) -> bool {
+        false
+    }
+}
+
 /// The settings `report` tried, as the report's items of `process`.
 pub fn rt_items(process: &str, report: &RtReport) -> Vec<RtItem> {
     report

@@ -121,11 +121,6 @@ impl Proc {
         Ok(Self { what: what.to_owned(), child, lines, stderr })
     }
 
-    /// The process id.
-    pub fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
     fn timeout(&mut self, expected: &str, limit: Duration) -> MeasureError {
         self.kill();
         MeasureError::Timeout {
@@ -177,11 +172,6 @@ impl Proc {
             Ok(None) => Err(self.timeout("end", limit)),
             Err(source) => Err(MeasureError::Spawn { what: self.what.clone(), source }),
         }
-    }
-
-    /// Whether it is still running.
-    pub fn is_running(&mut self) -> bool {
-        self.child.is_running()
     }
 
     /// Kills it (SIGKILL, by its pid) if it still runs, and reaps it.

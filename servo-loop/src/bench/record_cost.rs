@@ -1,4 +1,4 @@
-//! `servo-loop bench --record-cost`: what `record.mcap` costs, measured in one invocation.
+//! `servo-loop record-cost`: what `record.mcap` costs, measured in one invocation.
 //!
 //! 1. **Side by side**: one realtime loop with two monitors on it at once, one recording and
 //!    one not. Both see the same states and commands on the same machine at the same moment,
@@ -188,7 +188,7 @@ fn loop_figures(r: &Report, record: bool) -> LoopFigures {
 
 /// Measures; `bin_dir` holds plant-sim, controller and monitor; writes `out/record-cost.json`
 /// and `out/record-cost.txt`.
-pub fn measure(
+pub(crate) fn measure(
     bin_dir: &Path,
     scenario: &common::config::Scenario,
     duration_s: f64,
@@ -238,7 +238,7 @@ pub fn measure(
 }
 
 /// The table a person reads.
-pub fn table(c: &RecordCost) -> String {
+pub(crate) fn table(c: &RecordCost) -> String {
     let [on, off] = &c.side_by_side;
     let mut t = String::new();
     let _ = writeln!(
@@ -280,4 +280,54 @@ pub fn table(c: &RecordCost) -> String {
         );
     }
     t
+}
+
+/// `servo-loop record-cost`'s arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecordCostArgs {
+    /// Output folder: record-cost.json, record-cost.txt, the runs' folders, logs/.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// 3 s per loop instead of 10.
+    #[arg(long)]
+    pub quick: bool,
+    /// The scenario the loops run.
+    #[arg(long, default_value = "paper-adaptive")]
+    pub scenario: String,
+    /// Length of each loop, in seconds (default 10, 3 with --quick).
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+/// Why `servo-loop record-cost` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordCostMainError {
+    /// The scenario did not load (exit 2).
+    #[error(transparent)]
+    Scenario(#[from] common::config::ScenarioLoadError),
+    /// `--duration` is not a positive number of seconds (exit 2).
+    #[error("--duration = {0} (must be finite and > 0)")]
+    Duration(f64),
+    /// The measurement (exit 1).
+    #[error(transparent)]
+    Measure(#[from] RecordCostError),
+}
+
+impl common::exit::Fault for RecordCostMainError {
+    fn is_input(&self) -> bool {
+        !matches!(self, Self::Measure(_))
+    }
+}
+
+/// `servo-loop record-cost`: [`measure`] with the binaries of `bin_dir`, then the table.
+pub fn main(args: &RecordCostArgs, bin_dir: &Path) -> Result<(), RecordCostMainError> {
+    let scenario = common::config::Scenario::load(&args.scenario)?;
+    let duration = args.duration.unwrap_or(if args.quick { 3.0 } else { 10.0 });
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(RecordCostMainError::Duration(duration));
+    }
+    let cost = measure(bin_dir, &scenario, duration, &args.out)?;
+    print!("{}", table(&cost));
+    println!("wrote {0}/record-cost.json, {0}/record-cost.txt", args.out.display());
+    Ok(())
 }

@@ -30,21 +30,21 @@
 //! profile, the record, the verdicts of both modes, the report's lines) is contract logic and
 //! lives in `common::conform`. This file is the start-up and the order of it all ([`conform`]).
 
-pub mod judge;
+pub(crate) mod judge;
 mod lockstep;
 mod plan;
 mod process;
 mod run;
 
-pub use crate::conform::judge::realtime::analyse;
-pub use crate::conform::judge::profile::{Phase, PhaseKind, Profile, FOLLOW_V, RESUME_V};
-pub use crate::conform::judge::record::{Record, Seen, Sent};
-pub use crate::conform::judge::report::{CheckResult, ConformReport, Verdict, CHECKS};
-pub use plan::{ConformArgs, ConformArgsError, ConformPlan, DEFAULT_SCENARIO};
+pub(crate) use crate::conform::judge::realtime::analyse;
+pub(crate) use crate::conform::judge::record::{Record, Seen};
+pub(crate) use crate::conform::judge::report::{ConformReport, Verdict};
+pub(crate) use plan::ConformPlan;
+pub use plan::{ConformArgs, ConformArgsError};
 
-use common::cli::Mode;
 use crate::conform::judge::realtime;
 use crate::conform::judge::report::fmt_ns;
+use common::cli::Mode;
 use common::rt::monotonic_ns;
 use common::service::{NodeCreateError, PortCreateError, ServiceOpenError, Services, ServoNode};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
@@ -99,6 +99,12 @@ pub enum ConformError {
     },
 }
 
+impl common::exit::Fault for ConformError {
+    fn is_input(&self) -> bool {
+        matches!(self, Self::Args(_))
+    }
+}
+
 /// `servo-loop conform`: resolves the arguments, runs the checks, prints the report on stdout.
 pub fn main(args: &ConformArgs, bin_dir: &Path) -> Result<(), ConformError> {
     let plan = args.resolve(bin_dir)?;
@@ -134,7 +140,7 @@ pub fn main(args: &ConformArgs, bin_dir: &Path) -> Result<(), ConformError> {
 
 /// Runs every check against the driver of `plan`; prints nothing (the caller prints the
 /// report). A driver's failure is a `FAIL` line; an `Err` is conform's own failure.
-pub fn conform(plan: &ConformPlan) -> Result<ConformReport, ConformRunError> {
+pub(crate) fn conform(plan: &ConformPlan) -> Result<ConformReport, ConformRunError> {
     let mut report = ConformReport::default();
     match check(plan, &mut report) {
         Ok(()) => report.sort(),

@@ -2,11 +2,11 @@
 //! → `ConformPlan`). The command profile it drives (`Profile`) is contract test data, in
 //! `crate::conform::judge::profile`.
 
+use crate::conform::judge::profile::Profile;
+use crate::conform::judge::realtime::Judge;
 use crate::driver_command::{option_value, resolve_program, split_command, SplitError};
 use common::cli::Mode;
 use common::config::{Scenario, ScenarioLoadError};
-use crate::conform::judge::realtime::Judge;
-use crate::conform::judge::profile::Profile;
 use common::service::{ServiceNames, ServiceNamesCreateError, DEFAULT_AXIS, DEFAULT_PREFIX};
 use std::path::Path;
 use std::time::Duration;

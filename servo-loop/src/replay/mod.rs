@@ -11,22 +11,22 @@
 //! - a command from another iceoryx2 publisher than the one before is a restarted controller:
 //!   the replay starts a fresh [`Supervisor`] there, as the new process did.
 //!
-//! With `--set` ([`whatif`]) the same walk runs another scenario's controller on the recorded
-//! states — open loop — and writes what it would have sent beside what was sent.
+//! `servo-loop whatif DIR --set …` ([`whatif`]) runs the same walk with another scenario's
+//! controller on the recorded states — open loop — and writes what it would have sent beside
+//! what was sent.
 
 pub mod whatif;
 
 use common::config::{Scenario, ScenarioFile};
 use common::sample::{CommandSample, NONE};
 use controller::supervisor::{Reply, Supervisor};
-use monitor::record::proto::{
-    command_words, Kind, RecordedCommand, COMMAND_FIELDS, COMMAND_FIELDS_NOT_COMPARED,
-};
+use monitor::record::proto::{command_words, RecordedCommand, COMMAND_FIELDS, COMMAND_FIELDS_NOT_COMPARED};
 use monitor::record::{read_record, Record, RecordReadError, METADATA_RECORD, RECORD_FILE};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// Why a replay could not run at all (as opposed to a replay that found a difference).
+/// Why a replay or a what-if failed: it could not run at all, or (replay) a recorded command
+/// was not reproduced.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
     /// No record, or not one.
@@ -54,18 +54,45 @@ pub enum ReplayError {
         /// Why.
         message: String,
     },
+    /// The replay found a difference (its first is in the printed report).
+    #[error("replay: {differing} of {commands} recorded commands not reproduced")]
+    NotReproduced {
+        /// Commands that differ.
+        differing: usize,
+        /// Recorded commands.
+        commands: usize,
+    },
 }
 
-impl ReplayError {
+impl common::exit::Fault for ReplayError {
     /// A problem of the user's input (exit 2) rather than of the run (exit 1).
-    pub const fn is_input(&self) -> bool {
-        !matches!(self, Self::Write { .. })
+    fn is_input(&self) -> bool {
+        !matches!(self, Self::Write { .. } | Self::NotReproduced { .. })
     }
+}
+
+/// `servo-loop replay`'s arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReplayArgs {
+    /// A run's output folder (or the record.mcap itself).
+    pub dir: PathBuf,
+}
+
+/// `servo-loop replay DIR`: replays the record, prints the report; fails (exit 1) on a
+/// difference.
+pub fn main(args: &ReplayArgs) -> Result<(), ReplayError> {
+    let (path, record, scenario) = load(&args.dir, &[])?;
+    let outcome = replay(&record, &scenario);
+    print!("{}", outcome.text(&path, &scenario, record.info("mode").unwrap_or("?")));
+    if !outcome.passed() {
+        return Err(ReplayError::NotReproduced { differing: outcome.differing, commands: outcome.commands });
+    }
+    Ok(())
 }
 
 /// The first field of a replayed command that differs from the recorded one.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Difference {
+pub(crate) struct Difference {
     /// Its place among the record's commands (from 0).
     pub command_index: usize,
     /// The step (`seq`) it answers, or `None` for a stale notice.
@@ -80,7 +107,7 @@ pub struct Difference {
 
 /// What the replay did, and the first thing it could not reproduce.
 #[derive(Debug, Clone, Default)]
-pub struct ReplayOutcome {
+pub(crate) struct ReplayOutcome {
     /// States in the record.
     pub states: usize,
     /// Commands in the record.
@@ -101,12 +128,12 @@ pub struct ReplayOutcome {
 
 impl ReplayOutcome {
     /// Whether every recorded command was reproduced.
-    pub const fn passed(&self) -> bool {
+    pub(crate) const fn passed(&self) -> bool {
         self.first.is_none() && self.differing == 0 && self.compared > 0
     }
 
     /// The lines `servo-loop replay` prints.
-    pub fn text(&self, path: &Path, scenario: &Scenario, mode: &str) -> String {
+    pub(crate) fn text(&self, path: &Path, scenario: &Scenario, mode: &str) -> String {
         let mut out = String::new();
         let _ = writeln!(out, "replay {} ({}, {mode})", path.display(), scenario.name());
         let _ = writeln!(
@@ -144,7 +171,11 @@ impl ReplayOutcome {
 }
 
 /// The scenario a record ran, with `set` applied.
-pub fn scenario_of(record: &Record, path: &Path, set: &[(&str, &str)]) -> Result<Scenario, ReplayError> {
+pub(crate) fn scenario_of(
+    record: &Record,
+    path: &Path,
+    set: &[(&str, &str)],
+) -> Result<Scenario, ReplayError> {
     let toml = record.scenario_toml().ok_or_else(|| ReplayError::NoScenario(path.to_owned()))?;
     let bad = |message: String| ReplayError::Scenario { path: path.to_owned(), message };
     let file = ScenarioFile::from_toml(toml, &path.display().to_string()).map_err(|e| bad(e.to_string()))?;
@@ -153,7 +184,7 @@ pub fn scenario_of(record: &Record, path: &Path, set: &[(&str, &str)]) -> Result
 }
 
 /// `DIR/record.mcap`, or the file itself if `dir` is one.
-pub fn record_path(dir: &Path) -> PathBuf {
+pub(crate) fn record_path(dir: &Path) -> PathBuf {
     if dir.is_file() {
         dir.to_owned()
     } else {
@@ -162,7 +193,7 @@ pub fn record_path(dir: &Path) -> PathBuf {
 }
 
 /// Reads the record of `dir` and its scenario (with `set`).
-pub fn load(dir: &Path, set: &[(&str, &str)]) -> Result<(PathBuf, Record, Scenario), ReplayError> {
+pub(crate) fn load(dir: &Path, set: &[(&str, &str)]) -> Result<(PathBuf, Record, Scenario), ReplayError> {
     let path = record_path(dir);
     let record = read_record(&path)?;
     let scenario = scenario_of(&record, &path, set)?;
@@ -171,7 +202,7 @@ pub fn load(dir: &Path, set: &[(&str, &str)]) -> Result<(PathBuf, Record, Scenar
 
 /// One step of the walk: a recorded command and what the supervisor answered in its place.
 #[derive(Debug, Clone, Copy)]
-pub struct Step<'a> {
+pub(crate) struct Step<'a> {
     /// The recorded command.
     pub recorded: &'a RecordedCommand,
     /// The supervisor's answer: `None` where it would have sent nothing.
@@ -184,7 +215,7 @@ pub struct Step<'a> {
 /// recorded command and the supervisor's answer to the same input. Returns the states no
 /// command answered, the controller starts, and the index of a command whose state is not in
 /// the record (the walk stops there).
-pub fn walk(
+pub(crate) fn walk(
     record: &Record,
     scenario: &Scenario,
     mut each: impl FnMut(Step<'_>),
@@ -233,7 +264,7 @@ pub fn walk(
 }
 
 /// The first field where `replayed` differs from `recorded` (bits), timestamps excepted.
-pub fn first_difference(
+pub(crate) fn first_difference(
     recorded: &RecordedCommand,
     replayed: &CommandSample,
 ) -> Option<(&'static str, String, String)> {
@@ -245,7 +276,7 @@ pub fn first_difference(
 }
 
 /// Replays `record` on `scenario`'s controller and compares every command.
-pub fn replay(record: &Record, scenario: &Scenario) -> ReplayOutcome {
+pub(crate) fn replay(record: &Record, scenario: &Scenario) -> ReplayOutcome {
     let mut out =
         ReplayOutcome { states: record.states.len(), commands: record.commands.len(), ..Default::default() };
     if let Some(why) = &record.truncated {
@@ -299,16 +330,6 @@ pub fn replay(record: &Record, scenario: &Scenario) -> ReplayOutcome {
         out.differing += 1;
     }
     out
-}
-
-/// Exit status of a replay: 0 all equal, 1 a difference.
-pub fn exit_code(outcome: &ReplayOutcome) -> u8 {
-    u8::from(!outcome.passed())
-}
-
-/// Kind of a command field, for a what-if column or a message.
-pub fn command_field_kind(name: &str) -> Option<Kind> {
-    COMMAND_FIELDS.iter().find(|(n, _)| *n == name).map(|&(_, k)| k)
 }
 
 #[cfg(test)]

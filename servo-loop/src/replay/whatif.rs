@@ -1,4 +1,4 @@
-//! What-if replay (`servo-loop replay DIR --set KEY=VALUE`): the recorded states through another
+//! What-if replay (`servo-loop whatif DIR --set KEY=VALUE`): the recorded states through another
 //! scenario's controller — other gains, another law or observer — by the same walk as the
 //! replay, and what it would have sent beside what was sent: `whatif.csv` and `whatif.png`.
 //!
@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 /// One answered state: the recorded command's figures and the what-if's.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct WhatIfRow {
+pub(crate) struct WhatIfRow {
     /// The step.
     pub seq: u64,
     /// Its sim time (s).
@@ -28,7 +28,7 @@ pub struct WhatIfRow {
 }
 
 /// The CSV columns of each of [`WhatIfRow::recorded`] / [`WhatIfRow::whatif`].
-pub const COLUMNS: [&str; 8] =
+pub(crate) const COLUMNS: [&str; 8] =
     ["u", "w", "j_hat", "b_hat", "d_plus_hat", "d_minus_hat", "theta_hat", "omega_hat"];
 
 fn figures(c: &common::sample::CommandSample) -> [f64; 8] {
@@ -37,7 +37,7 @@ fn figures(c: &common::sample::CommandSample) -> [f64; 8] {
 
 /// What a what-if replay computed.
 #[derive(Debug, Clone, Default)]
-pub struct WhatIf {
+pub(crate) struct WhatIf {
     /// One row per recorded command that answered a state.
     pub rows: Vec<WhatIfRow>,
     /// Controller starts in the record.
@@ -48,7 +48,7 @@ pub struct WhatIf {
 
 impl WhatIf {
     /// max |u_whatif − u_recorded| and its RMS (V), over the rows where both exist.
-    pub fn u_difference(&self) -> (f64, f64) {
+    pub(crate) fn u_difference(&self) -> (f64, f64) {
         let d: Vec<f64> =
             self.rows.iter().map(|r| r.whatif[0] - r.recorded[0]).filter(|d| d.is_finite()).collect();
         let max = d.iter().fold(0.0f64, |m, x| m.max(x.abs()));
@@ -59,7 +59,7 @@ impl WhatIf {
 }
 
 /// Runs `whatif` (the record's scenario with `--set` applied) on the recorded states.
-pub fn what_if(record: &Record, whatif: &Scenario) -> WhatIf {
+pub(crate) fn what_if(record: &Record, whatif: &Scenario) -> WhatIf {
     let mut rows = Vec::with_capacity(record.commands.len());
     let (_, starts, stopped_at) = walk(record, whatif, |step| {
         let c = &step.recorded.sample;
@@ -77,7 +77,7 @@ pub fn what_if(record: &Record, whatif: &Scenario) -> WhatIf {
 }
 
 /// Writes `dir/whatif.csv` and `dir/whatif.png`; returns their paths.
-pub fn write(dir: &Path, w: &WhatIf, title: &str) -> Result<(PathBuf, PathBuf), ReplayError> {
+pub(crate) fn write(dir: &Path, w: &WhatIf, title: &str) -> Result<(PathBuf, PathBuf), ReplayError> {
     let failed = |path: &Path| {
         let path = path.to_owned();
         move |e: String| ReplayError::Write { path, message: e }
@@ -148,8 +148,8 @@ pub fn write(dir: &Path, w: &WhatIf, title: &str) -> Result<(PathBuf, PathBuf), 
     Ok((csv, png))
 }
 
-/// The lines `servo-loop replay --set` prints.
-pub fn text(w: &WhatIf, set: &[String], csv: &Path, png: &Path) -> String {
+/// The lines `servo-loop whatif` prints.
+pub(crate) fn text(w: &WhatIf, set: &[String], csv: &Path, png: &Path) -> String {
     let (max, rms) = w.u_difference();
     let mut out = String::new();
     let _ = writeln!(out, "what-if: {} on the recorded states", set.join(" "));
@@ -165,4 +165,37 @@ pub fn text(w: &WhatIf, set: &[String], csv: &Path, png: &Path) -> String {
     let _ = writeln!(out, "  u what-if − recorded: max |Δu| {max:.6} V, rms {rms:.6} V");
     let _ = writeln!(out, "  wrote {} and {}", csv.display(), png.display());
     out
+}
+
+/// `servo-loop whatif`'s arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WhatIfArgs {
+    /// A run's output folder (or the record.mcap itself).
+    pub dir: PathBuf,
+    /// Set a scenario key, KEY=VALUE (repeatable, at least one, as `sim --set`): the controller
+    /// whose commands to compute on the recorded states.
+    #[arg(long = "set", value_name = "KEY=VALUE", required = true)]
+    pub set: Vec<String>,
+    /// Where the what-if files go (default: DIR).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// `servo-loop whatif DIR --set …`: the commands the `--set` controller would have sent on the
+/// recorded states (open loop), beside the recorded ones: `whatif.csv`, `whatif.png`. Compares
+/// nothing: a difference is the answer, not a failure.
+pub fn main(args: &WhatIfArgs) -> Result<(), ReplayError> {
+    let pairs = args
+        .set
+        .iter()
+        .map(|s| common::config::overrides::parse_assignment(s))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| ReplayError::Set(e.to_string()))?;
+    let (path, record, scenario) = super::load(&args.dir, &pairs)?;
+    let w = what_if(&record, &scenario);
+    let folder = args.out.clone().unwrap_or_else(|| path.parent().map(PathBuf::from).unwrap_or_default());
+    let title = format!("{} what-if {}", scenario.name(), args.set.join(" "));
+    let (csv, png) = write(&folder, &w, &title)?;
+    print!("{}", text(&w, &args.set, &csv, &png));
+    Ok(())
 }

@@ -34,11 +34,10 @@ mod plan;
 mod plots;
 mod run;
 
-pub use common::config::overrides::{label, ALIASES};
-pub use files::{csv, markdown, write};
+pub use files::{csv, write};
 pub use outcome::{Figure, RunResult, Status, StudyOutcome, FIGURES};
 pub use plan::{plan, Axis, Job, LawChoice, Plan, PlotPlan, ABLATIONS};
-pub use run::{classify, run_job, run_plan};
+pub use run::run_plan;
 
 use crate::sim::DelayLoadError;
 use common::config::overrides::ScenarioOverrideError;
@@ -225,4 +224,79 @@ pub fn run_study(base: &Scenario, opts: &StudyOptions, dir: &Path) -> Result<Stu
     let mut outcome = StudyOutcome { plan, results, threads, wall_s, files: Vec::new() };
     outcome.files = write(dir, &outcome)?;
     Ok(outcome)
+}
+
+impl common::exit::Fault for StudyError {
+    fn is_input(&self) -> bool {
+        matches!(self, Self::Input(_))
+    }
+}
+
+/// `servo-loop study`'s arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct StudyArgs {
+    /// The base scenario: a built-in name or a .toml file.
+    #[arg(long)]
+    pub scenario: String,
+    /// KEY=VALUES, repeatable (the grid is their product): a dotted scenario key, a key name
+    /// unique across sections, or an alias (lambda, k, k_star, phi, gamma, delay_us, seed,
+    /// disturbance, d_plus, d_minus, u_max, coulomb, dt, duration, law); values as a list
+    /// `5,10,20` or a range `5..50:5`.
+    #[arg(long = "vary", value_name = "KEY=VALUES")]
+    pub vary: Vec<String>,
+    /// The built-in ablations of the paper's controller, each without and with the disturbance.
+    #[arg(long)]
+    pub ablation: bool,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The figure to plot (a study.csv column).
+    #[arg(long, default_value = "max_abs_e_late")]
+    pub plot: String,
+    /// The varied key on the plot's x axis (default: the first numeric one).
+    #[arg(long)]
+    pub plot_x: Option<String>,
+    /// Draw each command's delay from the io_latency of this latency.hlog (sets delay.from_hlog).
+    #[arg(long, value_name = "FILE")]
+    pub delay_from: Option<PathBuf>,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Why `servo-loop study` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StudyMainError {
+    /// The base scenario did not load (exit 2).
+    #[error(transparent)]
+    Scenario(#[from] common::config::ScenarioLoadError),
+    /// The study (exit 2 bad input, 1 its files).
+    #[error(transparent)]
+    Study(#[from] StudyError),
+}
+
+impl common::exit::Fault for StudyMainError {
+    fn is_input(&self) -> bool {
+        match self {
+            Self::Scenario(_) => true,
+            Self::Study(e) => e.is_input(),
+        }
+    }
+}
+
+/// `servo-loop study`: [`run_study`] with a progress bar, then its summary.
+pub fn main(args: &StudyArgs) -> Result<(), StudyMainError> {
+    let base = Scenario::load(&args.scenario)?;
+    let opts = StudyOptions {
+        vary: args.vary.clone(),
+        ablation: args.ablation,
+        plot: args.plot.clone(),
+        plot_x: args.plot_x.clone(),
+        delay_from: args.delay_from.clone(),
+        threads: args.threads,
+        progress: true,
+    };
+    let outcome = run_study(&base, &opts, &args.out)?;
+    print!("{}", outcome.summary());
+    Ok(())
 }

@@ -8,8 +8,8 @@
 //! back [`HOLD_BACK`] (a driver that does not wait shows itself by publishing meanwhile), then
 //! stops answering altogether; what it saw is a [`Record`] and a [`LockstepRecord`].
 
-use super::realtime::{close, expected_v, Judge};
 use super::profile::{PhaseKind, FOLLOW_V};
+use super::realtime::{close, expected_v, Judge};
 use super::record::{Record, Sent};
 use super::report::{fmt_ns, ConformReport, Verdict, CHECKS};
 use crate::child::describe;

@@ -11,8 +11,8 @@
 //! - [`lockstep`]: the lockstep verdicts.
 //! - [`report`]: the verdict types (`Verdict`, `CheckResult`, `CHECKS`, `ConformReport`).
 
-pub mod realtime;
 pub mod lockstep;
 pub mod profile;
+pub mod realtime;
 pub mod record;
 pub mod report;

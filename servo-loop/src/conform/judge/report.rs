@@ -108,12 +108,14 @@ impl ConformReport {
         self.checks.iter().filter(|c| c.verdict == Verdict::Fail)
     }
 
-    /// Whether no check failed.
+    /// Whether no check failed (the tests').
+    #[cfg(test)]
     pub fn passed(&self) -> bool {
         self.failed().next().is_none()
     }
 
-    /// The check `name`.
+    /// The check `name` (the tests').
+    #[cfg(test)]
     pub fn get(&self, name: &str) -> Option<&CheckResult> {
         self.checks.iter().find(|c| c.name == name)
     }

@@ -58,7 +58,7 @@ impl OfflineLoop {
 
 impl<L: ControlLaw> OfflineLoop<L> {
     /// Builds plant and recorder around another law (e.g. an ablation's).
-    pub fn with_law(scenario: &Scenario, law: L, trace_every: u64) -> Self {
+    pub(crate) fn with_law(scenario: &Scenario, law: L, trace_every: u64) -> Self {
         Self {
             scenario: scenario.clone(),
             plant: Emulator::new(scenario),
@@ -105,11 +105,6 @@ impl<L: ControlLaw> OfflineLoop<L> {
     /// The recorder, with what the run recorded.
     pub fn recorder(&self) -> &Recorder {
         &self.recorder
-    }
-
-    /// The controller's supervisor, as it ended the run (its counters: resets, rejections).
-    pub fn supervisor(&self) -> &Supervisor<L> {
-        &self.supervisor
     }
 }
 
@@ -289,7 +284,7 @@ impl DelayedLoop {
 
 impl<L: ControlLaw> DelayedLoop<L> {
     /// Another law, delayed by `delay`. All allocation happens here.
-    pub fn with_law(scenario: &Scenario, law: L, delay: DelaySource, trace_every: u64) -> Self {
+    pub(crate) fn with_law(scenario: &Scenario, law: L, delay: DelaySource, trace_every: u64) -> Self {
         Self {
             scenario: scenario.clone(),
             driver: EmulatedDriver::new(scenario),
@@ -396,8 +391,9 @@ impl<L: ControlLaw> DelayedLoop<L> {
         &self.recorder
     }
 
-    /// What the delay did.
-    pub fn stats(&self) -> &DelayStats {
+    /// What the delay did (the tests').
+    #[cfg(test)]
+    pub(crate) fn stats(&self) -> &DelayStats {
         &self.stats
     }
 }

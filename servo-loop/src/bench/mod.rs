@@ -44,7 +44,7 @@ mod report;
 mod stats;
 mod stress;
 
-pub use lockstep::{LockstepRun, LockstepSummary};
+pub(crate) use lockstep::LockstepSummary;
 pub(crate) use plan::{Plan, Settings};
 pub(crate) use ratios::ratios;
 pub use report::{table, BenchReport, LoopSummary, Row};

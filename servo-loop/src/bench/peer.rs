@@ -36,7 +36,7 @@ pub struct RtArgs {
 
 impl RtArgs {
     /// As `common::rt` takes them.
-    pub fn settings(&self) -> RtSettings {
+    pub(crate) fn settings(&self) -> RtSettings {
         RtSettings {
             core: self.core,
             fifo_priority: (self.priority > 0).then_some(self.priority),
@@ -45,7 +45,7 @@ impl RtArgs {
     }
 
     /// As flags again, for the command line of a peer.
-    pub fn to_args(&self) -> Vec<String> {
+    pub(crate) fn to_args(&self) -> Vec<String> {
         let mut args = Vec::new();
         if let Some(core) = self.core {
             args.extend(["--core".to_owned(), core.to_string()]);
@@ -74,16 +74,16 @@ pub enum Transport {
 
 impl Transport {
     /// Every transport, in table order.
-    pub const ALL: [Self; 4] = [Self::IoxBusy, Self::IoxEvent, Self::UdsBusy, Self::UdsBlocking];
+    pub(crate) const ALL: [Self; 4] = [Self::IoxBusy, Self::IoxEvent, Self::UdsBusy, Self::UdsBlocking];
 
     /// Whether both sides sleep between samples: only then may they run under SCHED_FIFO (a
     /// FIFO thread that spins 100 % is throttled by the kernel: docs/design.md, "RT throttling").
-    pub const fn sleeps(self) -> bool {
+    pub(crate) const fn sleeps(self) -> bool {
         matches!(self, Self::IoxEvent | Self::UdsBlocking)
     }
 
     /// The flag value.
-    pub const fn flag(self) -> &'static str {
+    pub(crate) const fn flag(self) -> &'static str {
         match self {
             Self::IoxBusy => "iox-busy",
             Self::IoxEvent => "iox-event",
@@ -177,7 +177,7 @@ pub enum PeerRole {
 
 /// What a measuring peer prints at the end.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PeerResult {
+pub(crate) struct PeerResult {
     /// The real-time settings and what the OS did with them.
     pub rt: Vec<RtItem>,
     /// The measured distribution (ns): wake-up latency or round trip.
@@ -220,7 +220,7 @@ impl common::exit::Fault for PeerError {
 }
 
 /// The settings `report` tried, as the report's items of `process`.
-pub fn rt_items(process: &str, report: &RtReport) -> Vec<RtItem> {
+pub(crate) fn rt_items(process: &str, report: &RtReport) -> Vec<RtItem> {
     report
         .items
         .iter()

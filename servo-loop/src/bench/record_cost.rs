@@ -20,7 +20,7 @@ use std::time::Duration;
 
 /// One monitor of a run.
 #[derive(Debug, Clone, Serialize)]
-pub struct MonitorFigures {
+pub(crate) struct MonitorFigures {
     /// Whether it wrote record.mcap.
     pub record: bool,
     /// Its CPU time until its loop and record were done (s).
@@ -37,7 +37,7 @@ pub struct MonitorFigures {
 
 /// The loop's figures of one run, as its (first) monitor recorded them.
 #[derive(Debug, Clone, Serialize)]
-pub struct LoopFigures {
+pub(crate) struct LoopFigures {
     /// Whether the run's monitor recorded.
     pub record: bool,
     /// Commands that reached the plant more than one period late (or never).
@@ -56,7 +56,7 @@ pub struct LoopFigures {
 
 /// The whole measurement (`DIR/record-cost.json`).
 #[derive(Debug, Clone, Serialize)]
-pub struct RecordCost {
+pub(crate) struct RecordCost {
     /// The scenario.
     pub scenario: String,
     /// Its period (µs).

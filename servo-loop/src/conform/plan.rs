@@ -136,7 +136,7 @@ pub struct ConformPlan {
 
 impl ConformPlan {
     /// What the judge needs of the plan: the scenario, the profile, the tolerance.
-    pub fn judge(&self) -> Judge<'_> {
+    pub(crate) fn judge(&self) -> Judge<'_> {
         Judge { scenario: &self.scenario, profile: &self.profile, tolerance_v: self.tolerance_v }
     }
 }
@@ -151,7 +151,7 @@ fn positive(option: &'static str, value: f64) -> Result<f64, ConformArgsError> {
 
 impl ConformArgs {
     /// Validates the arguments; `bin_dir` is where a bare program name is looked for first.
-    pub fn resolve(&self, bin_dir: &Path) -> Result<ConformPlan, ConformArgsError> {
+    pub(crate) fn resolve(&self, bin_dir: &Path) -> Result<ConformPlan, ConformArgsError> {
         let start_timeout = positive("start-timeout", self.start_timeout)?;
         let shutdown_timeout = positive("shutdown-timeout", self.shutdown_timeout)?;
         let tolerance_v = positive("tolerance-v", self.tolerance_v)?;

@@ -35,8 +35,10 @@ mod plots;
 mod run;
 
 pub use files::{csv, write};
-pub use outcome::{Figure, RunResult, Status, StudyOutcome, FIGURES};
-pub use plan::{plan, Axis, Job, LawChoice, Plan, PlotPlan, ABLATIONS};
+pub(crate) use outcome::FIGURES;
+pub use outcome::{Figure, RunResult, Status, StudyOutcome};
+pub(crate) use plan::ABLATIONS;
+pub use plan::{plan, Axis, Job, LawChoice, Plan, PlotPlan};
 pub use run::run_plan;
 
 use crate::sim::DelayLoadError;

@@ -2,7 +2,10 @@
 //! service prefix, kill children on drop, and wait on conditions with deadlines (never sleeps
 //! that synchronise, never wall-clock maxima asserted).
 #![allow(unsafe_code, reason = "openpty and setsid for the child processes of the tests")]
-
+#![allow(
+    clippy::expect_used,
+    reason = "the test harness: a panic is the failure report of the test that called it"
+)]
 use servo_loop::child::{Child, Group};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};

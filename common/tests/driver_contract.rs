@@ -4,7 +4,7 @@
 //!
 //! The sample field lists below destructure each type *without* `..`: a field added to a sample
 //! and not here is a compile error, and the doc table must then list it too.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 #![allow(unsafe_code, reason = "ZeroCopySend::type_name is unsafe")]
 
 use common::sample::{

@@ -1,5 +1,5 @@
 //! The controller binary refuses bad input with exit code 2 and one line.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use std::process::Command;
 

@@ -110,6 +110,7 @@ pub struct LatencySet {
 
 /// A histogram with the loop's bounds (1 ns to [`MAX_TRACKABLE_NS`], 3 significant digits),
 /// shared by the recorder and the benchmarks so every figure is binned alike.
+#[allow(clippy::expect_used, reason = "constant bounds hdrhistogram accepts: cannot fail")]
 pub fn histogram() -> Histogram<u64> {
     // Bounds are constants that hdrhistogram accepts (1 ≤ low, high ≥ 2·low, sigfig ≤ 5).
     Histogram::new_with_bounds(1, MAX_TRACKABLE_NS, 3).expect("constant histogram bounds are valid")
@@ -133,6 +134,7 @@ impl LatencySet {
     /// latency): the same metrics and binning, but each histogram starts at 16 KB and grows
     /// (allocating) only if a value ever arrives, instead of the ~2 ms of start-up that ten
     /// histograms of [`MAX_TRACKABLE_NS`] range take — a tenth of a 10 s paper run offline.
+    #[allow(clippy::expect_used, reason = "constant bounds hdrhistogram accepts: cannot fail")]
     pub fn untimed(dt_s: f64, steps: u64) -> Self {
         // The resolution of histogram() (1 ns, 3 significant digits), auto-resizing from [1, 2].
         Self::with_histograms(dt_s, steps, || Histogram::new(3).expect("constant histogram bounds are valid"))

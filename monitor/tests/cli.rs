@@ -1,5 +1,5 @@
 //! The monitor binary refuses bad input with exit code 2 and writes nothing.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use std::process::Command;
 

@@ -4,6 +4,7 @@
 //! reference trajectory (the two sin/cos pairs every step needs). Last, the cost of the Kalman
 //! observer: `encoder-16k-observer` against `encoder-16k` (the same loop without an observer),
 //! measured in the same run (target ≤ 2×).
+#![allow(clippy::expect_used, reason = "a benchmark: a failed set-up ends it with its message")]
 
 use common::config::{Scenario, BUILTIN_NAMES};
 use servo_loop::sim::OfflineLoop;

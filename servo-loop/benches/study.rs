@@ -2,6 +2,7 @@
 //! on one worker thread (the baseline, measured in the same run) and on every core, then the
 //! whole `study` command end to end (plan, runs, study.csv, study.md, the plot).
 //! Run: `cargo bench -p servo-loop --bench study`.
+#![allow(clippy::expect_used, reason = "a benchmark: a failed set-up ends it with its message")]
 
 use common::config::Scenario;
 use servo_loop::study::{plan, run_plan, run_study, StudyOptions};

@@ -21,6 +21,10 @@ pub(crate) struct PaperRun {
 
 /// Runs every built-in scenario (in parallel, one thread each), writes `DIR/NAME/` for each,
 /// `fig3.png` … `fig7.png`, `encoder.png` and `summary.md`. Returns the runs in [`BUILTIN_NAMES`] order.
+#[allow(
+    clippy::expect_used,
+    reason = "the built-ins are valid (unit-tested); a simulation thread that panicked is a bug, passed on"
+)]
 pub(crate) fn reproduce(out: &Path, trace_every: u64) -> Result<Vec<PaperRun>, OutputWriteError> {
     let scenarios: Vec<Scenario> = BUILTIN_NAMES
         .iter()

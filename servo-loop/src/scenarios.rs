@@ -44,6 +44,7 @@ pub(crate) fn load_with(name: &str, set: &SetArgs) -> Result<Scenario, ScenarioA
 }
 
 /// `servo-loop scenarios`: one line per built-in scenario, its name and description.
+#[allow(clippy::expect_used, reason = "every name of BUILTIN_NAMES resolves (unit-tested)")]
 pub fn list() {
     for name in BUILTIN_NAMES {
         let file = ScenarioFile::builtin(name).expect("built-in names resolve");

@@ -1,5 +1,5 @@
 //! The closed loop in process, asserting in simulated time (never wall-clock).
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use common::config::{Scenario, ScenarioFile};
 use servo_loop::sim::simulate;

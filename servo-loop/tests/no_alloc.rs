@@ -1,5 +1,5 @@
 //! The offline step must not allocate: counted by a global allocator around the loop alone.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 #![allow(unsafe_code, reason = "a counting global allocator")]
 
 use common::config::Scenario;

@@ -1,6 +1,6 @@
 //! `servo-loop study` and the offline delay: the grid against individual runs, divergence as a
 //! row, and the delay model against hand-built loops — all asserted in simulated time.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 #![allow(unsafe_code, reason = "a counting global allocator")]
 
 use common::config::{Scenario, ScenarioFile};

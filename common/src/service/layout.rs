@@ -13,6 +13,7 @@ use crate::sample::LAYOUT_VERSION;
 /// size and alignment, so two builds with reordered fields would otherwise connect.
 pub const LAYOUT_VERSION_KEY: &str = "servo.layout_version";
 
+#[allow(clippy::expect_used, reason = "a constant key, checked by the unit tests: cannot fail")]
 pub(super) fn layout_key() -> AttributeKey {
     // A constant of 20 ASCII bytes, well within the 64-byte key limit: cannot fail.
     AttributeKey::try_from(LAYOUT_VERSION_KEY).expect("layout version key is a valid attribute key")
@@ -20,6 +21,7 @@ pub(super) fn layout_key() -> AttributeKey {
 
 /// Requires `servo.layout_version = LAYOUT_VERSION`; when `open_or_create` creates the service,
 /// iceoryx2 defines the required attributes on it, so the creator stamps its version.
+#[allow(clippy::expect_used, reason = "a constant value and one attribute: cannot fail")]
 pub(super) fn layout_verifier() -> AttributeVerifier {
     // Decimal u32 (at most 10 bytes, limit 256) and one attribute (limit 8): cannot fail.
     let value = AttributeValue::try_from(LAYOUT_VERSION.to_string().as_str())

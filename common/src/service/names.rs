@@ -152,6 +152,7 @@ impl ServiceNames {
 
 impl Default for ServiceNames {
     /// `servo/x/…`.
+    #[allow(clippy::expect_used, reason = "the default names pass every check (a unit test)")]
     fn default() -> Self {
         // Both constants pass every check above (a unit test proves it): cannot fail.
         Self::new(DEFAULT_PREFIX, DEFAULT_AXIS).expect("default service names are valid")

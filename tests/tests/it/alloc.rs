@@ -2,7 +2,7 @@
 //! monitor allocates in its loop beyond iceoryx2 0.10's own box per sample loan (see
 //! `common::alloc_count`). Each binary counts its allocations and its loans and, with
 //! `SERVO_REPORT_ALLOCATIONS=1`, says at exit how many its steady-state loop made.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use servo_tests::{report, temp_dir, unique_prefix, Proc, RUN_LIMIT};
 

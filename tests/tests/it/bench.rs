@@ -1,6 +1,6 @@
 //! `servo-loop bench --quick` end to end, idle and with `--stress`: well-formed `bench.json`
 //! with every row and ratio. No figure is asserted: they are this machine's, not the code's.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use serde_json::Value;
 use servo_tests::{run, temp_dir, RUN_LIMIT};

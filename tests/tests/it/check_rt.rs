@@ -1,5 +1,5 @@
 //! `servo-loop check-rt` on this machine, and what each run records of its real-time settings.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use servo_tests::{report, run, temp_dir, unique_prefix, RUN_LIMIT};
 use std::path::Path;

@@ -7,7 +7,7 @@
 //! The Python tests need `SERVO_PYTHON`, a Python with `pip install -r python/requirements.txt`
 //! (`.ci/run` makes that venv); without it they are skipped with a message, except under CI,
 //! where they must run.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use servo_tests::{
     bin, bin_dir, python, python_driver, report, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT,

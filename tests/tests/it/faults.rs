@@ -2,7 +2,7 @@
 //! restarts). Each test starts the three processes by hand with its own service prefix, makes
 //! the fault happen at a moment chosen from the clock (not a fixed one), and checks what the
 //! record shows. Conditions are awaited with deadlines; no wall-clock figure is asserted.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 #![allow(unsafe_code, reason = "kill: the faults injected, and survivors stopped")]
 
 use servo_tests::{report, spin_until, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};

@@ -1,7 +1,7 @@
 //! The realtime plant and a late answer, in a test binary of its own: cargo runs test binaries
 //! one after another, so no other test's loop spins beside this one's "controller" (in
 //! `loop.rs`, five lockstep loops did, and one CI run had not one answer in time).
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use common::driver::LAST_LOOK_DIVISOR;
 use common::rt::{apply_rt, monotonic_ns, RtSettings};

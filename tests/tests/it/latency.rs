@@ -1,6 +1,6 @@
 //! The latency files of real runs: `latency.hlog` reads back with hdrhistogram's own log reader
 //! and holds every sample `report.json` counts; `latency.txt`, `latency.png`, `timeline.png`.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use base64::Engine as _;
 use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};

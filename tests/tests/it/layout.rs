@@ -1,7 +1,7 @@
 //! A peer that speaks another sample layout is refused at connect time with one line naming
 //! both versions and exit code 2. The "peer" is made here: the state service created with the
 //! servo-loop QoS and type but another `servo.layout_version` attribute.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use common::sample::{StateSample, LAYOUT_VERSION};
 use common::service::{

@@ -1,7 +1,7 @@
 //! The live view on a real (pseudo-)terminal: `servo-loop run --live` draws the monitor's page,
 //! gives the terminal back, leaves the last page on it with the same figures as report.json,
 //! and a `--live` without a terminal is refused by name.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use servo_tests::{report, run, temp_dir, unique_prefix, Pty, RUN_LIMIT};
 

@@ -7,7 +7,7 @@
 //!
 //! Needs `SERVO_PYTHON` (a Python with `pip install -r python/requirements.txt`); skipped with a
 //! message without it, except under CI.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use servo_tests::{python, python_driver, report, run, temp_dir, unique_prefix, RUN_LIMIT};
 use std::path::{Path, PathBuf};

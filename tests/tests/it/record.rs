@@ -4,7 +4,7 @@
 //!
 //! The Python test needs `SERVO_PYTHON`, a Python with `pip install -r python/requirements.txt`
 //! (CI sets it; elsewhere it is skipped, said on stderr).
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use servo_tests::{
     python, python_driver, repo, report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT,

@@ -1,6 +1,6 @@
 //! The loop across real processes: lockstep equivalence with the offline run, realtime, start
 //! orders, axes side by side, Ctrl-C, and bad input.
-#![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use common::config::BUILTIN_NAMES;
 use servo_tests::{report, run, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};

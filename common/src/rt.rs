@@ -227,14 +227,30 @@ pub struct RtSettings {
 }
 
 impl RtSettings {
-    /// A loop process's settings from the scenario's `[rt]`: its `core`, mlockall, and
-    /// SCHED_FIFO only where the loop `sleeps` part of every period. A FIFO thread that never
-    /// sleeps is throttled by the kernel (RT throttling: 50 ms lost in each second) and starves
-    /// its core, so lockstep (which spins) and the `spin` wait run under normal scheduling.
-    pub const fn for_loop(rt: &crate::config::RtConfig, core: Option<usize>, sleeps: bool) -> Self {
+    /// A loop process's settings from the scenario's `[rt]`, in `mode`:
+    /// - realtime: its `core`, mlockall, and SCHED_FIFO only where the loop `sleeps` part of
+    ///   every period. A FIFO thread that never sleeps is throttled by the kernel (RT throttling:
+    ///   50 ms lost in each second) and starves its core, so the `spin` wait runs under normal
+    ///   scheduling.
+    /// - lockstep: mlockall only — no FIFO (the loop spins) and no pinning. A lockstep run has no
+    ///   deadline to gain from a core of its own, and a process pinned to a core that a real-time
+    ///   thread holds cannot leave it: beside a realtime run whose FIFO controller spun on core 0,
+    ///   the lockstep controller pinned there got the CPU for one step in up to 1 s, and the
+    ///   driver declared it gone after 5 s (issue 22's "lockstep stall"). Unpinned, it moves.
+    pub const fn for_loop(
+        rt: &crate::config::RtConfig,
+        core: Option<usize>,
+        mode: crate::cli::Mode,
+        sleeps: bool,
+    ) -> Self {
+        let realtime = matches!(mode, crate::cli::Mode::Realtime);
         Self {
-            core,
-            fifo_priority: if sleeps && rt.fifo_priority > 0 { Some(rt.fifo_priority) } else { None },
+            core: if realtime { core } else { None },
+            fifo_priority: if realtime && sleeps && rt.fifo_priority > 0 {
+                Some(rt.fifo_priority)
+            } else {
+                None
+            },
             lock_memory: rt.lock_memory,
         }
     }

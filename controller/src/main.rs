@@ -43,7 +43,7 @@ fn main() -> ExitCode {
         wait: lc.wait,
         spin_margin_ns: (lc.spin_margin_us * 1e3).round() as u64,
         start_timeout: args.common.start_timeout(),
-        rt: RtSettings::for_loop(rt, rt.controller_core, sleeps),
+        rt: RtSettings::for_loop(rt, rt.controller_core, args.common.mode, sleeps),
     };
     let code = match run(&scenario, &opts) {
         Ok(summary) => {

@@ -201,6 +201,8 @@ fn sci(v: Option<f64>) -> String {
 }
 
 /// Draws the page (pure: what [`LiveView`] shows and the tests check).
+///
+/// Long because it is the page: one block per panel, in screen order.
 pub fn draw(f: &mut Frame, live: &LiveFrame) {
     let r = &live.report;
     let [title, latency, spark, panels, footer] = Layout::vertical([

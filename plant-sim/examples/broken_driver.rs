@@ -150,7 +150,7 @@ fn run(
     let states = services.connect_state_publisher(need, start_deadline).map_err(SetupError::from)?;
     // As plant-sim in realtime: the scenario's core, mlockall, SCHED_FIFO (whatever the OS grants).
     let rt = scenario.rt();
-    let _ = apply_rt(&RtSettings::for_loop(rt, rt.plant_core, true));
+    let _ = apply_rt(&RtSettings::for_loop(rt, rt.plant_core, Mode::Realtime, true));
     let mut plant = EmulatedDriver::new(scenario);
     let dt_s = scenario.dt_s();
     // Every rule it does not break on purpose is the kit's, from the same gate.

@@ -195,6 +195,9 @@ fn counter(r: &serde_json::Value, key: &str) -> u64 {
 const LIMIT: Duration = Duration::from_secs(60);
 
 /// One run of `row`; returns whether it kept the row's rule, adding its figures to `tally`.
+///
+/// One arm per row of the matrix: each row's script (start, fault, wait, judge) is short and
+/// its own, and reads best beside the others.
 fn run_once(
     ctx: &mut Ctx,
     row: Row,

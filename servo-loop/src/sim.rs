@@ -298,6 +298,9 @@ impl<L: ControlLaw> DelayedLoop<L> {
     }
 
     /// Runs every step and returns the wall time of the loop alone (s). Allocation-free.
+    ///
+    /// Long because it is the loop: one period top to bottom (the driver's read and gate, the
+    /// supervisor's answer, the delay queue, the driver's apply), in the order the processes run it.
     pub fn run(&mut self) -> f64 {
         let steps = self.scenario.steps();
         let period_ns = self.scenario.period_ns();

@@ -493,6 +493,9 @@ fn finite(field: &'static str, v: f64) -> Result<(), InvalidField> {
 
 impl Scenario {
     /// Validates every field; the first broken rule is the error.
+    ///
+    /// Long because it is the list of rules, section by section in the file's order: one line
+    /// each, so a rule and its error message are found together.
     pub fn validate(file: ScenarioFile) -> Result<Self, InvalidField> {
         let r = &file.run;
         positive("run.duration_s", r.duration_s)?;

@@ -152,7 +152,7 @@ impl DriverOptions {
             wait_for_monitor,
             start_timeout: args.start_timeout(),
             lockstep_timeout: crate::timeouts::LOCKSTEP_ANSWER_TIMEOUT,
-            rt: RtSettings::for_loop(rt, rt.plant_core, realtime),
+            rt: RtSettings::for_loop(rt, rt.plant_core, args.mode, realtime),
             u_limit_v: scenario.limits().u_max_cmd_v,
             inject: None,
         }
@@ -498,6 +498,9 @@ fn wait_for_monitor(
 
 pub use crate::timeouts::LAST_LOOK_DIVISOR;
 
+/// The realtime loop: wait for the period's deadline, read, watchdog, publish, then poll for
+/// the answer and apply it the moment it arrives. Long because it is one period top to bottom,
+/// kept in one piece so the hot path reads in the order it runs.
 fn realtime<D: Driver>(
     driver: &mut D,
     opts: &DriverOptions,
@@ -676,14 +679,15 @@ mod tests {
     }
 
     #[test]
-    fn sched_fifo_only_in_realtime_where_the_driver_sleeps() {
+    fn sched_fifo_and_a_core_only_in_realtime() {
         let rt = *Scenario::builtin("paper-adaptive").expect("a built-in").rt();
         let realtime = options("realtime");
-        assert_eq!(realtime.rt, RtSettings::for_loop(&rt, rt.plant_core, true));
-        assert!(realtime.rt.fifo_priority.is_some());
+        assert_eq!(realtime.rt, RtSettings::for_loop(&rt, rt.plant_core, Mode::Realtime, true));
+        assert!(realtime.rt.fifo_priority.is_some() && realtime.rt.core == rt.plant_core);
         let lockstep = options("lockstep");
         assert_eq!(lockstep.rt.fifo_priority, None, "a lockstep driver spins");
-        assert_eq!((lockstep.rt.core, lockstep.rt.lock_memory), (rt.plant_core, rt.lock_memory));
+        assert_eq!(lockstep.rt.core, None, "and may move off a core a real-time thread holds");
+        assert_eq!(lockstep.rt.lock_memory, rt.lock_memory);
         assert_eq!(lockstep.steps, 100_000);
     }
 

@@ -24,6 +24,8 @@ const GRID_MINOR: RGBColor = RGBColor(240, 240, 240);
 const FRAME: RGBColor = RGBColor(60, 60, 60);
 const TEXT: RGBColor = RGBColor(20, 20, 20);
 
+/// Draws one prepared chart. Long because it is the drawing, layer by layer in paint order
+/// (frame, grid, series, axes, legend).
 pub(super) fn draw_chart<'a>(cell: &Area<'a>, p: &Prepared) -> DrawResult<'a> {
     let (cell_w, _) = cell.dim_in_pixel();
     let (title_area, rest) = cell.split_vertically(p.title_h);

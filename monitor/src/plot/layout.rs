@@ -93,6 +93,8 @@ impl Metrics {
     }
 }
 
+/// The chart's geometry and scales, before anything is drawn. Long because it is one
+/// computation in steps (ranges, ticks, margins, legend), each using the ones before.
 pub(super) fn prepare(
     chart: &Chart<'_>,
     index: usize,

@@ -49,6 +49,7 @@ pub(crate) use plan::{Plan, Settings};
 pub(crate) use ratios::ratios;
 pub use report::{table, BenchReport, LoopSummary, Row};
 
+use common::cli::Mode;
 use common::config::Scenario;
 use common::rt::RtSettings;
 use machine::Machine;
@@ -232,13 +233,13 @@ impl<'a> Bench<'a> {
     /// The plant side's settings: its core, and SCHED_FIFO only if it sleeps.
     fn plant(&self, sleeps: bool) -> RtArgs {
         let rt = &self.settings.rt;
-        RtArgs::of(&RtSettings::for_loop(rt, rt.plant_core, sleeps))
+        RtArgs::of(&RtSettings::for_loop(rt, rt.plant_core, Mode::Realtime, sleeps))
     }
 
     /// The controller side's settings: as the plant's, on the controller's core.
     fn controller(&self, sleeps: bool) -> RtArgs {
         let rt = &self.settings.rt;
-        RtArgs::of(&RtSettings::for_loop(rt, rt.controller_core, sleeps))
+        RtArgs::of(&RtSettings::for_loop(rt, rt.controller_core, Mode::Realtime, sleeps))
     }
 
     /// The `--stress` load on a core the loop does not use, if asked for.

@@ -111,6 +111,8 @@ pub(super) fn write_files(out: &Path, report: &BenchReport) -> Result<(), BenchE
 }
 
 /// The table a person reads (also `bench.txt`).
+///
+/// Long because it is the table: one block per section, in the order printed.
 pub fn table(r: &BenchReport) -> String {
     let mut out = String::new();
     let m = &r.machine;

@@ -67,6 +67,8 @@ fn md_escape(s: &str) -> String {
 
 /// `study.md`: what ran, then a table a person reads (and, for an ablation, the side-by-side
 /// comparison first).
+///
+/// Long because it is the document: one block per section, in the order written.
 pub fn markdown(outcome: &StudyOutcome) -> String {
     let plan = &outcome.plan;
     let n = outcome.results.len();

@@ -147,6 +147,9 @@ impl Axis {
 }
 
 /// Builds and validates every run of the study (nothing runs yet).
+///
+/// Long because each kind of study (grid, ablation, seeds) and each of its input rules is
+/// checked here, in the order the command line gives them, before anything runs.
 pub fn plan(base: &Scenario, opts: &StudyOptions) -> Result<Plan, StudyInputError> {
     if opts.threads == Some(0) {
         return Err(StudyInputError::Threads);

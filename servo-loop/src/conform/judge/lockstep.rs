@@ -70,6 +70,9 @@ pub struct LockstepRecord {
 
 /// Judges a lockstep record; sets every check but `start` and `layout`/`handshake` (which the
 /// realtime analysis shares) and `shutdown`.
+///
+/// One pass over the record, check by check in the report's order; every check reads the same
+/// phases, so splitting it would scatter the rules over helpers that each need the whole record.
 pub fn analyse(judge: &Judge<'_>, record: &Record, lockstep: &LockstepRecord, report: &mut ConformReport) {
     let states = &record.states;
     let Some(first) = states.first() else { return };

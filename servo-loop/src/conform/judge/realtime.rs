@@ -36,6 +36,9 @@ pub fn close(reported: f64, expected: f64, tolerance_v: f64) -> bool {
 }
 
 /// Judges the record; sets every check but `start` and `shutdown`.
+///
+/// One pass over the record, check by check in the report's order (see the lockstep
+/// `analyse`: the same reason).
 pub fn analyse(judge: &Judge<'_>, record: &Record, started_by_us: bool, report: &mut ConformReport) {
     let states = &record.states;
     let Some(first) = states.first() else {

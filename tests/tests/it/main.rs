@@ -3,6 +3,7 @@
 #![cfg_attr(test, allow(clippy::unwrap_used))] // tests may unwrap: a panic is the failure report
 
 mod alloc;
+mod architecture;
 mod bench;
 mod check_rt;
 mod conform;
@@ -11,6 +12,6 @@ mod late_answer;
 mod latency;
 mod layout;
 mod live;
-mod run_loop;
 mod python_sensing;
 mod record;
+mod run_loop;

@@ -3,6 +3,7 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 mod alloc;
+mod architecture;
 mod bench;
 mod check_rt;
 mod conform;

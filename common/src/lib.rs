@@ -17,7 +17,6 @@ pub mod alloc_count;
 pub mod cli;
 pub mod config;
 pub mod deadzone;
-#[cfg(feature = "runtime")]
 pub mod driver;
 pub mod exit;
 pub mod gate;

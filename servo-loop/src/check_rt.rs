@@ -1,7 +1,7 @@
 //! `servo-loop check-rt`: a preflight of the real-time settings a scenario asks for, on this
 //! machine — which take effect, which the OS refuses, and how to fix each refused one.
 //!
-//! The probes live in [`crate::preflight`] (the settings they try are `common::rt`'s); this
+//! The probes live in `crate::preflight` (the settings they try are `common::rt`'s); this
 //! is the subcommand around them: its arguments, the printed table, the JSON.
 
 use crate::preflight::{check, CheckItem, CheckOptions, Verdict};

@@ -70,7 +70,7 @@ pub enum LaunchError {
     /// A child could not be started.
     #[error("cannot start {name}: {source}")]
     Spawn {
-        /// The binary (or [`DRIVER`]).
+        /// The binary (or `DRIVER`).
         name: String,
         /// The OS error.
         source: std::io::Error,
@@ -78,7 +78,7 @@ pub enum LaunchError {
     /// A child failed; the others were stopped.
     #[error("{name} {status}; see its message above (what the monitor recorded is in the output folder)")]
     ChildFailed {
-        /// The binary (or [`DRIVER`]).
+        /// The binary (or `DRIVER`).
         name: &'static str,
         /// How it ended.
         status: String,

@@ -197,7 +197,7 @@ impl common::exit::Fault for PaperError {
     }
 }
 
-/// `servo-loop paper`: [`reproduce`], then each scenario's summary and what was written.
+/// `servo-loop paper`: `reproduce`, then each scenario's summary and what was written.
 pub fn main(args: &PaperArgs) -> Result<(), PaperError> {
     let runs = reproduce(&args.out, args.trace_every)?;
     for r in &runs {

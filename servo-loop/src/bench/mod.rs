@@ -10,7 +10,7 @@
 //!    baseline;
 //! 4. the full loop in `realtime` (`servo-loop run`), its five latency metrics;
 //! 5. lockstep runs of the whole scenario: the time per step against a raw round trip;
-//! 6. the maths alone ([`offline`]): the law's step, and the offline closed loop against the
+//! 6. the maths alone (`offline`): the law's step, and the offline closed loop against the
 //!    reference trajectory alone;
 //!
 //! then one table (p50 … max per line) and the ratios the targets are set on, each with

@@ -1,6 +1,6 @@
 //! The processes a bench measurement runs in, each started by the bench as
 //! `servo-loop bench-peer ROLE …` (a hidden subcommand): the calibration loop, the two sides of a
-//! ping-pong, the offline loop ([`super::offline`]), and the built-in CPU + memory load of
+//! ping-pong, the offline loop (`super::offline`), and the built-in CPU + memory load of
 //! `--stress`.
 //!
 //! Each measuring process applies the real-time settings it is given exactly as the loop's
@@ -164,7 +164,7 @@ pub enum PeerRole {
         warmup: u64,
     },
     /// The law's step and the offline closed loop against the trajectory alone
-    /// ([`super::offline`]).
+    /// (`super::offline`).
     Offline {
         /// Real-time settings.
         #[command(flatten)]

@@ -319,7 +319,7 @@ impl common::exit::Fault for RecordCostMainError {
     }
 }
 
-/// `servo-loop record-cost`: [`measure`] with the binaries of `bin_dir`, then the table.
+/// `servo-loop record-cost`: `measure` with the binaries of `bin_dir`, then the table.
 pub fn main(args: &RecordCostArgs, bin_dir: &Path) -> Result<(), RecordCostMainError> {
     let scenario = common::config::Scenario::load(&args.scenario)?;
     let duration = args.duration.unwrap_or(if args.quick { 3.0 } else { 10.0 });

@@ -27,8 +27,8 @@
 //!
 //! The parts: `plan.rs` (arguments), `process.rs` (the driver process), `run.rs` (conform's
 //! ports, the realtime drive, the shutdown), `lockstep.rs` (the lockstep drive). The judge (the
-//! profile, the record, the verdicts of both modes, the report's lines) is contract logic and
-//! lives in `common::conform`. This file is the start-up and the order of it all ([`conform`]).
+//! profile, the record, the verdicts of both modes, the report's lines) is pure and
+//! lives in `judge` (its submodules). This file is the start-up and the order of it all (`conform`).
 
 pub(crate) mod judge;
 mod lockstep;

@@ -16,7 +16,7 @@ fn csv_cell(s: &str) -> String {
 }
 
 /// `study.csv`: a header, then one row per run — the varied values, the status, the steps, every
-/// figure of [`FIGURES`] (shortest exact form; empty for null) and the delay counters.
+/// figure of `FIGURES` (shortest exact form; empty for null) and the delay counters.
 pub fn csv(outcome: &StudyOutcome) -> String {
     let plan = &outcome.plan;
     let mut out = String::from("run");

@@ -3,11 +3,11 @@
 //!
 //! A grid axis is any scenario key, by its dotted TOML path (`controller.lambda_per_s`), by a
 //! key name that is unique across sections (`lambda_per_s`, `sigma_k`), or by a short alias
-//! ([`ALIASES`]: `lambda`, `k`, `gamma`, `delay_us`, …), with a list of values (`5,10,20`) or an
+//! ([`common::config::overrides::ALIASES`]: `lambda`, `k`, `gamma`, `delay_us`, …), with a list of values (`5,10,20`) or an
 //! inclusive range (`5..50:5`). The grid is the cartesian product of the axes, the first axis
 //! varying slowest. Every grid point is validated before anything runs.
 //!
-//! Each run is exactly [`crate::sim::simulate_with`] of its scenario, so a row equals a `sim` of
+//! Each run is exactly `crate::sim::simulate_with` of its scenario, so a row equals a `sim` of
 //! the same settings. A run that diverges (NaN/Inf, or |e| beyond `limits.theta_max_rad`) is a
 //! row whose `status` says so; it never stops the study.
 //!

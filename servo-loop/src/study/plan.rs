@@ -48,7 +48,7 @@ pub struct Job {
 /// What the plot shows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PlotPlan {
-    /// Index into [`FIGURES`].
+    /// Index into `FIGURES`.
     pub figure: usize,
     /// Index into [`Plan::columns`] of the x axis.
     pub x: usize,

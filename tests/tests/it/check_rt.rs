@@ -90,6 +90,8 @@ fn invalid_check_rt_input_is_exit_2() {
     assert!(err.contains("--priority"), "{err}");
 }
 
+/// Realtime: a lockstep run pins nothing (`RtSettings::for_loop`), so only a realtime one asks
+/// for the impossible core.
 #[test]
 fn each_run_records_what_took_effect_per_process() {
     let dir = temp_dir("rt-report");
@@ -102,7 +104,7 @@ fn each_run_records_what_took_effect_per_process() {
         "--scenario",
         file.to_str().unwrap(),
         "--mode",
-        "lockstep",
+        "realtime",
         "--duration",
         "0.2",
         "--out",

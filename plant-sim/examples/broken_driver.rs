@@ -1,4 +1,4 @@
-//! A deliberately broken driver: the test fixture of `servo-loop conform` (tests/tests/it/conform.rs).
+//! A deliberately broken driver: the test fixture of `servo-loop conform` (tests/tests/conform.rs).
 //! **Never use it against hardware.** It runs the `plant-sim` emulator in realtime with its own
 //! loop (not `run_driver`, which cannot be broken; every rule it keeps comes from the same
 //! `common::gate::CommandGate` as the kit's) and breaks one rule of

@@ -16,6 +16,7 @@
 //! - Anything else (`lockstep`, `--mode`, `report.json`) is a word, not checked.
 //!
 //! A markdown link `[text](target)` that is not a URL must resolve relative to docs/.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use std::collections::BTreeSet;
 use std::path::Path;

@@ -364,7 +364,7 @@ fn the_python_driver_closes_the_loop_in_lockstep_with_the_rust_controller_and_mo
     assert_eq!(r["counters"]["lost_samples"], 0);
     assert_eq!(r["counters"]["rejected_samples"], 0);
     // The adaptive law settles as in the paper (0.586 s with plant-sim) and holds the error
-    // small (bit for bit as `sim`: tests/tests/it/python_sensing.rs).
+    // small (bit for bit as `sim`: tests/tests/python_sensing.rs).
     let settle = r["tracking"]["settle_time_s"].as_f64().expect("settles");
     assert!((0.5..0.7).contains(&settle), "settle time {settle}");
     let late = r["tracking"]["max_abs_e_late"].as_f64().unwrap();

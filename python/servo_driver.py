@@ -793,6 +793,8 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
             # yet, and a gap before the first state would be counted by nobody.
             skipped = 0
         if skipped:
+            # Periods past the run's last were never the run's: the END_OF_RUN state is seq N.
+            skipped = min(skipped, steps - k)
             sm.overrun_periods += skipped
             k += skipped
             sm.next_seq = k

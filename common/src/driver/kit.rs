@@ -401,8 +401,12 @@ fn realtime<D: Driver>(
         // The first state is seq 0 whatever start-up cost: there is nothing to catch up yet.
         let overrun = tick.overrun_periods > 0 && summary.periods > 0;
         if overrun {
-            summary.overrun_periods += tick.overrun_periods;
-            k += tick.overrun_periods;
+            // Periods past the run's last are not lost, they were never the run's: an overrun
+            // over the end ends the run at N, and the END_OF_RUN state is seq N (steps + lost
+            // = N, always).
+            let lost = tick.overrun_periods.min(opts.steps - k);
+            summary.overrun_periods += lost;
+            k += lost;
             summary.next_seq = k;
             if k >= opts.steps {
                 break;

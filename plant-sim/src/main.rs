@@ -27,29 +27,10 @@ struct Args {
     /// Fault injection (tests, demos): publish corrupted states — nan, inf, out-of-range or
     /// frozen-seq (realtime only). The plant itself is not affected.
     #[arg(long, value_enum)]
-    inject: Option<InjectArg>,
+    inject: Option<FaultKind>,
     /// With --inject: corrupt one state in this many (≥ 2).
     #[arg(long, default_value_t = 10)]
     inject_every: u64,
-}
-
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum InjectArg {
-    Nan,
-    Inf,
-    OutOfRange,
-    FrozenSeq,
-}
-
-impl From<InjectArg> for FaultKind {
-    fn from(a: InjectArg) -> Self {
-        match a {
-            InjectArg::Nan => Self::Nan,
-            InjectArg::Inf => Self::Inf,
-            InjectArg::OutOfRange => Self::OutOfRange,
-            InjectArg::FrozenSeq => Self::FrozenSeq,
-        }
-    }
 }
 
 /// The name in every message of this process.
@@ -61,7 +42,7 @@ fn main() -> ExitCode {
         Ok(v) => v,
         Err(e) => return fail(PROCESS, &e),
     };
-    let inject = args.inject.map(|kind| Injection { kind: kind.into(), every: args.inject_every });
+    let inject = args.inject.map(|kind| Injection { kind, every: args.inject_every });
     if let Some(i) = inject {
         if i.every < 2 {
             return fail(PROCESS, &InputError(format!("--inject-every = {} (must be >= 2)", i.every)));
@@ -79,15 +60,8 @@ fn main() -> ExitCode {
     let mut driver = EmulatedDriver::new(&scenario);
     let code = match run_driver(&mut driver, &opts) {
         Ok(summary) => {
-            if summary.commands_rejected > 0 || summary.watchdog_trips > 0 || summary.injected > 0 {
-                eprintln!(
-                    "plant-sim: {} periods, {} commands rejected, {} watchdog trips, {} periods lost to overruns, {} states injected",
-                    summary.periods,
-                    summary.commands_rejected,
-                    summary.watchdog_trips,
-                    summary.overrun_periods,
-                    summary.injected
-                );
+            if let Some(line) = summary.fault_line(PROCESS) {
+                eprintln!("{line}");
             }
             ExitCode::SUCCESS
         }

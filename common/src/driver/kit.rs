@@ -100,6 +100,17 @@ pub struct DriverSummary {
 }
 
 impl DriverSummary {
+    /// `process: N periods, … commands rejected, …` when anything went wrong (rejected
+    /// commands, watchdog trips, injected states), else `None`.
+    pub fn fault_line(&self, process: &str) -> Option<String> {
+        (self.commands_rejected > 0 || self.watchdog_trips > 0 || self.injected > 0).then(|| {
+            format!(
+                "{process}: {} periods, {} commands rejected, {} watchdog trips, {} periods lost to overruns, {} states injected",
+                self.periods, self.commands_rejected, self.watchdog_trips, self.overrun_periods, self.injected
+            )
+        })
+    }
+
     /// The counters for the run's status report.
     pub fn counters(&self) -> [(&'static str, u64); 7] {
         [
@@ -585,6 +596,9 @@ mod tests {
                 let states = services.state_subscriber(MONITOR_BUFFER_SIZE).unwrap();
                 let _commands = services.command_subscriber(MONITOR_BUFFER_SIZE).unwrap();
                 let progress = services.progress_publisher().unwrap();
+                // The premise, not a timing: a monitor that looks only after the driver could
+                // have run all 20 states. The driver must wait for its first report; the test
+                // asserts what was recorded, never how long anything took.
                 std::thread::sleep(Duration::from_millis(300));
                 let (mut taken, mut highest) = (0u64, 0u64);
                 while Instant::now() < deadline {
@@ -598,6 +612,7 @@ mod tests {
                     let report =
                         MonitorProgress { state_seq: highest, layout_version: LAYOUT_VERSION, _reserved: 0 };
                     progress.send_copy(report).unwrap();
+                    // The monitor process's own drain interval.
                     std::thread::sleep(Duration::from_millis(1));
                 }
                 taken

@@ -100,8 +100,9 @@ pub trait Driver {
     }
 }
 
-/// What [`Injection`] puts in a state.
+/// What [`Injection`] puts in a state (`--inject nan|inf|out-of-range|frozen-seq`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "runtime", derive(clap::ValueEnum))]
 pub enum FaultKind {
     /// θ = NaN.
     Nan,

@@ -21,26 +21,9 @@ while getopts "n:b:s:d:o:l" opt; do
 done
 [ -x "$bin/servo-loop" ] || { echo "soak-lockstep: no $bin/servo-loop (build it, or -b DIR)" >&2; exit 2; }
 mkdir -p "$out"
-loaders=()
-stop_load() {
-    for pid in "${loaders[@]}"; do kill "$pid" 2>/dev/null; done
-    for pid in "${loaders[@]}"; do wait "$pid" 2>/dev/null; done
-    loaders=()
-}
-trap stop_load EXIT
-trap 'exit 130' INT TERM
-load_what=none
-if [ "$load" = 1 ]; then
-    cores=$(nproc)
-    if command -v stress-ng >/dev/null; then
-        stress-ng --cpu "$cores" --quiet >/dev/null 2>&1 &
-        loaders+=($!)
-        load_what="stress-ng --cpu $cores"
-    else
-        for _ in $(seq "$cores"); do yes >/dev/null & loaders+=($!); done
-        load_what="$cores x yes"
-    fi
-fi
+# shellcheck source=scripts/soak-load.sh
+source "$root/scripts/soak-load.sh"
+start_load "$load"
 tag="soak$$"
 ok=0 stalls=0 other=0
 start=$(date +%s)

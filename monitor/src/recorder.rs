@@ -97,8 +97,6 @@ pub struct Recorder {
     latency: LatencySet,
     end_of_run: bool,
     realtime: bool,
-    /// The stale limit of [`is_restart`]'s silence (ns): the controller's, for the mode.
-    stale_after_ns: u64,
     /// `loop.watchdog_periods` periods (ns): the realtime stale limit.
     watchdog_ns: u64,
     periods_since_command: Option<u64>,
@@ -235,7 +233,6 @@ impl Recorder {
             latency,
             end_of_run: false,
             realtime: false,
-            stale_after_ns: LOCKSTEP_STATE_TIMEOUT.as_nanos() as u64,
             watchdog_ns: u64::from(scenario.loop_config().watchdog_periods) * scenario.period_ns(),
             periods_since_command: None,
             in_safe_spell: false,
@@ -244,11 +241,20 @@ impl Recorder {
 
     /// Records the periodic metrics too (period jitter, deadline misses): only a free-running
     /// loop has a period to miss. Lockstep and offline runs leave this off.
-    /// It also sets the stale limit of the restart rule to the controller's for the mode.
+    /// It also picks the stale limit of the restart rule: the controller's, for the mode.
     pub fn set_realtime(&mut self, realtime: bool) {
         self.realtime = realtime;
-        self.stale_after_ns =
-            if realtime { self.watchdog_ns } else { LOCKSTEP_STATE_TIMEOUT.as_nanos() as u64 };
+    }
+
+    /// The silence after which a lower `seq` is a restarted driver ([`is_restart`]): the
+    /// controller's stale limit in this mode.
+    #[inline]
+    fn stale_after_ns(&self) -> u64 {
+        if self.realtime {
+            self.watchdog_ns
+        } else {
+            LOCKSTEP_STATE_TIMEOUT.as_nanos() as u64
+        }
     }
 
     /// A state sample from the driver.
@@ -259,7 +265,7 @@ impl Recorder {
                 (0, _) | (_, 0) => 0,
                 (before, now) => now.saturating_sub(before),
             };
-            if is_restart(prev.seq, state.seq, silence_ns >= self.stale_after_ns) {
+            if is_restart(prev.seq, state.seq, silence_ns >= self.stale_after_ns()) {
                 // A restarted driver (the gate's rule, judged on the driver's own publication
                 // times): close what was open, record on.
                 self.counters.driver_restarts += 1;

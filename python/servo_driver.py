@@ -718,6 +718,9 @@ def lockstep(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, with_monitor
                     u, seq = 0.0, NONE
                 break
             polls += 1
+            if polls % 32 == 0:
+                # The controller may be waiting for this very core (common::rt::lockstep_idle).
+                os.sched_yield()
             if polls % 256 == 0:
                 if STOP[0]:
                     return

@@ -43,6 +43,8 @@ pub struct Proc {
     pub child: Child,
     /// Its name, for messages.
     pub name: String,
+    /// Where its stdout and stderr go (`NAME.out`, `NAME.err`); `None` on a terminal.
+    log_dir: Option<PathBuf>,
 }
 
 impl Proc {
@@ -53,12 +55,43 @@ impl Proc {
 
     /// [`Proc::spawn`] with extra environment variables `envs`.
     pub fn spawn_env(name: &str, args: &[&str], envs: &[(&str, &str)], log_dir: &Path) -> Self {
+        Self::spawn_with(name, args, envs, log_dir, None)
+    }
+
+    /// [`Proc::spawn`] confined to one core: its affinity, set before `exec`, is inherited by
+    /// every process it starts (a launcher's whole loop on one core).
+    pub fn spawn_on_core(name: &str, args: &[&str], core: usize, log_dir: &Path) -> Self {
+        Self::spawn_with(name, args, &[], log_dir, Some(core))
+    }
+
+    fn spawn_with(
+        name: &str,
+        args: &[&str],
+        envs: &[(&str, &str)],
+        log_dir: &Path,
+        core: Option<usize>,
+    ) -> Self {
+        use std::os::unix::process::CommandExt;
         let log = |ext: &str| std::fs::File::create(log_dir.join(format!("{name}.{ext}"))).expect("log file");
         let mut cmd = Command::new(bin(name));
         cmd.args(args).envs(envs.iter().copied()).stdin(Stdio::null()).stdout(log("out")).stderr(log("err"));
+        if let Some(core) = core {
+            // SAFETY: runs in the child between fork and exec; sched_setaffinity is
+            // async-signal-safe, and the cpu set is a local of the child's copy of the stack.
+            unsafe {
+                cmd.pre_exec(move || {
+                    let mut set: libc::cpu_set_t = std::mem::zeroed();
+                    libc::CPU_SET(core, &mut set);
+                    if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    Ok(())
+                })
+            };
+        }
         let child = Child::spawn(name, &mut cmd, Group::Inherit)
             .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-        Self { child, name: name.to_owned() }
+        Self { child, name: name.to_owned(), log_dir: Some(log_dir.to_owned()) }
     }
 
     /// Sends `sig` to the child (nothing once it has been waited for).
@@ -67,10 +100,25 @@ impl Proc {
     }
 
     /// Waits for the child to exit, at most `limit` (a generous deadline against a hang, not
-    /// a timing assertion).
+    /// a timing assertion). Past it the child is killed and the test fails with the last lines
+    /// it printed, so a hang names the step it hung in.
     pub fn wait(&mut self, limit: Duration) -> ExitStatus {
-        let status = self.child.wait_timeout(limit).expect("try_wait");
-        status.unwrap_or_else(|| panic!("{} did not exit within {limit:?}", self.name))
+        if let Some(status) = self.child.wait_timeout(limit).expect("try_wait") {
+            return status;
+        }
+        self.child.kill();
+        let tail = |ext: &str| {
+            let file = self.log_dir.as_ref().map(|d| d.join(format!("{}.{ext}", self.name)));
+            let text = file.and_then(|f| std::fs::read_to_string(f).ok()).unwrap_or_default();
+            let lines: Vec<&str> = text.lines().collect();
+            lines[lines.len().saturating_sub(12)..].join("\n  | ")
+        };
+        panic!(
+            "{} did not exit within {limit:?} (killed)\n stderr:\n  | {}\n stdout:\n  | {}",
+            self.name,
+            tail("err"),
+            tail("out")
+        )
     }
 }
 
@@ -205,6 +253,6 @@ impl Pty {
             }
             out
         });
-        (Proc { child, name: name.to_owned() }, reader)
+        (Proc { child, name: name.to_owned(), log_dir: None }, reader)
     }
 }

@@ -133,6 +133,24 @@ fn spin_until_ns(deadline_ns: u64) -> u64 {
     }
 }
 
+/// Idle polls of a lockstep wait between two yields (about a µs of spinning).
+pub const LOCKSTEP_YIELD_EVERY: u32 = 32;
+
+/// One idle poll of a lockstep wait (`polls` counts them): a spin hint, and every
+/// [`LOCKSTEP_YIELD_EVERY`]th poll the CPU given away (`sched_yield`). Lockstep runs unpinned
+/// under normal scheduling, so its peer may wait on this very core: without the yield each
+/// handoff costs the peer a scheduler time slice (ms), and a run beside a CPU load took seconds
+/// instead of a fifth of one. With the core to itself the yield returns at once. Never in
+/// realtime, where a spinning loop thread owns its core.
+#[inline]
+pub fn lockstep_idle(polls: u32) {
+    if polls.is_multiple_of(LOCKSTEP_YIELD_EVERY) {
+        std::thread::yield_now();
+    } else {
+        core::hint::spin_loop();
+    }
+}
+
 /// One period of a [`PeriodicClock`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Tick {

@@ -95,6 +95,8 @@ impl common::exit::Fault for ControllerRunError {
 struct Ports {
     states: StateSubscriber,
     listener: Option<EventListener>,
+    /// Lockstep: an idle poll gives the CPU away now and then ([`common::rt::lockstep_idle`]).
+    lockstep: bool,
 }
 
 /// Start-up: the controller's place on the axis and its ports, in the order the driver's
@@ -123,7 +125,12 @@ fn start(
         Instant::now() + opts.start_timeout,
     )?;
     // The next command's sample is loaned while the controller waits for the state it answers.
-    Ok((node, services, Ports { states, listener }, LoanedPublisher::new(commands)))
+    Ok((
+        node,
+        services,
+        Ports { states, listener, lockstep: opts.mode == Mode::Lockstep },
+        LoanedPublisher::new(commands),
+    ))
 }
 
 /// Runs the controller until the driver's end of run or a stop request.
@@ -388,8 +395,13 @@ fn next_state(
             listener.timed_wait(Duration::from_nanos(left))?;
         } else {
             polls = polls.wrapping_add(1);
-            if !polls.is_multiple_of(256) {
+            if ports.lockstep {
+                // The driver may be waiting for this very core (lockstep_idle says why).
+                common::rt::lockstep_idle(polls);
+            } else {
                 core::hint::spin_loop();
+            }
+            if !polls.is_multiple_of(256) {
                 continue;
             }
         }

@@ -106,6 +106,35 @@ fn lockstep_is_bit_identical_to_the_offline_run_with_a_noisy_delayed_encoder_and
     assert!(r["sensing"]["max_abs_theta_meas_err_late"].as_f64().unwrap() > count_rad);
 }
 
+/// Lockstep is unpinned, so on a busy machine the scheduler may put the driver and the
+/// controller on one core, each spinning while it waits for the other. They must hand the core
+/// over (a yield every few polls): without that each step cost a scheduler time slice and the
+/// run of 100 000 steps took ~200 s (seen in CI beside `bench --stress`'s load; 2 s now). All
+/// three processes on one core here; the run must end, and still equal `sim`. No time is
+/// asserted, only the deadline.
+#[test]
+fn lockstep_with_the_whole_loop_on_one_core_runs_to_the_end_and_equals_sim() {
+    let dir = temp_dir("lockstep-one-core");
+    let Some(&core) = common::rt::allowed_cores().last() else {
+        panic!("no core allowed to this test");
+    };
+    let (ipc, sim) = (dir.join("lockstep"), dir.join("sim"));
+    let prefix = unique_prefix("lockstep-one-core");
+    // The whole scenario: at a time slice per step it would outlast the deadline.
+    let scenario = ["--scenario", "paper-adaptive"];
+    let args =
+        [&["run", "--mode", "lockstep", "--out", ipc.to_str().unwrap(), "--prefix", &prefix], &scenario[..]];
+    let mut p = Proc::spawn_on_core("servo-loop", &args.concat(), core, &dir);
+    let status = p.wait(RUN_LIMIT);
+    let err = std::fs::read_to_string(dir.join("servo-loop.err")).unwrap_or_default();
+    assert!(status.success(), "lockstep on core {core}: {status}\n{err}");
+    servo_loop(&[&["sim", "--out", sim.to_str().unwrap()], &scenario[..]].concat(), &dir);
+    assert_eq!(report(&ipc)["steps"], 100_000);
+    for file in ["trace.csv", "sensing.csv"] {
+        assert!(std::fs::read(ipc.join(file)).unwrap() == std::fs::read(sim.join(file)).unwrap(), "{file}");
+    }
+}
+
 #[test]
 fn realtime_one_second_reports_every_latency_metric_and_accounts_for_every_period() {
     let dir = temp_dir("realtime");

@@ -333,7 +333,7 @@ fn lockstep<D: Driver>(
                     return Err(DriverRunError::ControllerGone { seq: k, waited });
                 }
             }
-            core::hint::spin_loop();
+            crate::rt::lockstep_idle(polls);
         };
         driver.apply(cmd.u_v, cmd.seq, 0.0);
         summary.commands_applied += 1;

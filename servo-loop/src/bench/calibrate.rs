@@ -5,9 +5,10 @@
 use super::peer::{CalibrationWait, PeerResult, RtArgs};
 use super::proc::{MeasureError, Proc};
 use super::stats::{histogram, Dist};
+use crate::child::{Child, Group};
 use monitor::report::RtItem;
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 /// Runs the calibration loop as `servo-loop bench-peer calibrate` and returns what it measured.
@@ -57,9 +58,18 @@ pub struct Cyclictest {
 /// Histogram range given to cyclictest (µs): beyond it, samples count as overflows.
 const CYCLICTEST_HISTOGRAM_US: u64 = 20_000;
 
+/// How long past its `--duration` cyclictest may take to print its histogram and exit.
+const CYCLICTEST_GRACE: Duration = Duration::from_secs(10);
+
 /// Runs `cyclictest` (one thread, the period, the core and priority given, mlockall) for
-/// `duration_s`, if installed; `Ok(None)` when it is not.
-pub fn cyclictest(rt: &RtArgs, period_ns: u64, duration_s: f64) -> Result<Option<Cyclictest>, MeasureError> {
+/// `duration_s`, if installed; `Ok(None)` when it is not. Its output goes to
+/// `log_dir/cyclictest.{out,err}`.
+pub fn cyclictest(
+    log_dir: &Path,
+    rt: &RtArgs,
+    period_ns: u64,
+    duration_s: f64,
+) -> Result<Option<Cyclictest>, MeasureError> {
     let Some(program) = super::machine::find_in_path("cyclictest") else {
         return Ok(None);
     };
@@ -82,19 +92,32 @@ pub fn cyclictest(rt: &RtArgs, period_ns: u64, duration_s: f64) -> Result<Option
         args.push("--mlockall".into());
     }
     let command = format!("cyclictest {}", args.join(" "));
+    let [out_path, err_path] = ["out", "err"].map(|ext| log_dir.join(format!("cyclictest.{ext}")));
+    let file = |path: &Path| {
+        std::fs::File::create(path).map_err(|source| MeasureError::Io { path: path.to_owned(), source })
+    };
     let mut cmd = Command::new(&program);
-    let out = crate::orphan::end_with_parent(&mut cmd)
-        .args(&args)
-        .output()
+    cmd.args(&args).stdin(Stdio::null()).stdout(file(&out_path)?).stderr(file(&err_path)?);
+    let mut child = Child::spawn("cyclictest", &mut cmd, Group::Inherit)
         .map_err(|source| MeasureError::Spawn { what: command.clone(), source })?;
-    if !out.status.success() {
-        return Err(MeasureError::Failed {
-            what: command,
-            status: crate::child::describe(out.status),
-            stderr: String::from_utf8_lossy(&out.stderr).lines().take(4).collect::<Vec<_>>().join("; "),
-        });
+    // It ends by itself after --duration; a cyclictest that does not is killed, not waited on.
+    let limit = Duration::from_secs_f64(duration_s.ceil().max(1.0)) + CYCLICTEST_GRACE;
+    let status = match child.wait_timeout(limit) {
+        Ok(Some(status)) => status,
+        Ok(None) => {
+            child.kill();
+            let stderr = super::proc::tail(&err_path);
+            return Err(MeasureError::Timeout { what: command, expected: "end".into(), limit, stderr });
+        }
+        Err(source) => return Err(MeasureError::Spawn { what: command, source }),
+    };
+    if !status.success() {
+        let stderr = super::proc::tail(&err_path);
+        return Err(MeasureError::Failed { what: command, status: crate::child::describe(status), stderr });
     }
-    let (dist, overflows) = parse_cyclictest(&String::from_utf8_lossy(&out.stdout));
+    let stdout =
+        std::fs::read_to_string(&out_path).map_err(|source| MeasureError::Io { path: out_path, source })?;
+    let (dist, overflows) = parse_cyclictest(&stdout);
     Ok(Some(Cyclictest { dist, overflows, command, rt: cyclictest_rt(rt) }))
 }
 

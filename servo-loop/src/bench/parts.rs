@@ -68,7 +68,7 @@ pub(super) fn cyclictest(bench: &Bench<'_>) -> Row {
     let mut r = row("cyclictest", "cyclictest", "wake-up − absolute deadline");
     let before = CpuSnap::take();
     eprintln!("bench: cyclictest, {} s (if installed)", plan.calibration_s);
-    match calibrate::cyclictest(&bench.plant(true), settings.period_ns, plan.calibration_s) {
+    match calibrate::cyclictest(&bench.logs, &bench.plant(true), settings.period_ns, plan.calibration_s) {
         Ok(Some(Cyclictest { dist, overflows, command, rt })) => {
             r.dist_ns = dist;
             r.rt = rt;

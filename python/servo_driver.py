@@ -199,7 +199,7 @@ DEFAULTS = {
     "disturbance": {"step_v": 0.0, "step_at_s": 2.0},
     "loop": {"watchdog_periods": 3},
     "limits": {"u_max_cmd_v": 10.0},
-    "rt": {"plant_core": 1, "fifo_priority": 80, "lock_memory": True},
+    "rt": {"plant_core": 1, "fifo_priority": 80, "lock_memory": True, "break_us": None},
     # common/src/config/sensing.rs: the exact sensor.
     "sensor": {
         "counts_per_rev": 0,
@@ -766,7 +766,31 @@ def wait_for_monitor(ports: Ports, k: int, monitors: dict) -> bool:
         time.sleep(0.0002)
 
 
-def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
+class TraceBreak:
+    """common::ktrace::TraceBreak: on the first period (from ARMED_FROM_STEP on) whose value
+    exceeds the threshold, one marker line in the armed ftrace instance and the tracer stopped."""
+
+    ARMED_FROM_STEP = 100
+
+    def __init__(self, instance: str, limit_us: int) -> None:
+        self.marker = os.open(os.path.join(instance, "trace_marker"), os.O_WRONLY)
+        self.tracing_on = os.open(os.path.join(instance, "tracing_on"), os.O_WRONLY)
+        self.limit_ns = limit_us * 1000
+        self.fired = False
+
+    def check(self, step: int, metric: str, value_ns: int) -> None:
+        if self.fired or step < self.ARMED_FROM_STEP or value_ns <= self.limit_ns:
+            return
+        self.fired = True
+        line = f"servo-loop break: step={step} metric={metric} value_ns={value_ns} limit_ns={self.limit_ns}\n"
+        try:
+            os.write(self.marker, line.encode())
+            os.write(self.tracing_on, b"0")
+        except OSError:
+            pass  # the capture is lost, not the run
+
+
+def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, brk: TraceBreak | None = None) -> None:
     """Wake on an absolute-deadline grid, publish, apply each command the moment it arrives."""
     dt, steps, u_limit = s["run"]["dt_s"], s["run"]["steps"], s["limits"]["u_max_cmd_v"]
     watchdog = s["loop"]["watchdog_periods"]
@@ -789,6 +813,8 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
         while (wake := monotonic_ns()) < deadline:
             pass
         late = wake - deadline
+        if brk is not None:
+            brk.check(k, "wake_latency", late)
         skipped = (late - 1) // period_ns if late > 0 else 0
         next_deadline = deadline + (skipped + 1) * period_ns
         if sm.periods == 0:
@@ -861,6 +887,8 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary) -> None:
             if monotonic_ns() >= spin_until:
                 sleep_until_ns(last_look)
                 looked_last = True
+        if brk is not None and cmd_rx_ns != NONE:
+            brk.check(k, "io_latency", cmd_rx_ns - wake)
         k += 1
         sm.next_seq = k
 
@@ -873,6 +901,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prefix", default="servo")
     p.add_argument("--duration", type=float, help="run length (s), overriding run.duration_s")
     p.add_argument("--start-timeout", type=float, default=float(DEFAULT_START_TIMEOUT_S), help="how long to wait for the peers (s)")
+    p.add_argument("--break-trace", metavar="DIR", help="the ftrace instance servo-loop run armed for rt.break_us (realtime)")
     p.add_argument("--no-monitor", action="store_true", help="start without waiting for a monitor")
     p.add_argument("--print-layout", action="store_true", help="print the ctypes sample layouts (for the contract test)")
     try:
@@ -931,7 +960,13 @@ def main(argv: list[str] | None = None) -> int:
         # After mlockall, so that every page the mappings bring is locked now, not in period 0.
         sm.rejected += ports.connect_before_first_state()
         if realtime_mode:
-            realtime(plant, ports, s, sm)
+            brk = None
+            if args.break_trace and s["rt"].get("break_us"):
+                try:
+                    brk = TraceBreak(args.break_trace, int(s["rt"]["break_us"]))
+                except OSError as e:
+                    print(f"{PROG}: --break-trace {args.break_trace}: {e}; no capture", file=sys.stderr)
+            realtime(plant, ports, s, sm, brk)
         else:
             lockstep(plant, ports, s, sm, not args.no_monitor)
     except (InputError, RoleHeld) as e:

@@ -45,6 +45,10 @@ pub struct LoopArgs {
     /// How long to wait for the peers at start-up (s).
     #[arg(long, default_value_t = crate::timeouts::DEFAULT_START_TIMEOUT_S)]
     pub start_timeout: f64,
+    /// The ftrace instance `servo-loop run` armed for `[rt] break_us` (realtime): the driver
+    /// stops it on the first breach, the monitor reads it at the end (crate::ktrace).
+    #[arg(long, value_name = "DIR")]
+    pub break_trace: Option<std::path::PathBuf>,
 }
 
 /// Invalid loop arguments.

@@ -21,6 +21,8 @@ pub mod driver;
 pub mod exit;
 pub mod gate;
 #[cfg(feature = "runtime")]
+pub mod ktrace;
+#[cfg(feature = "runtime")]
 pub mod role;
 #[cfg(feature = "runtime")]
 pub mod rt;

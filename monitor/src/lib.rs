@@ -6,6 +6,7 @@
 
 pub mod figures;
 pub mod hlog;
+pub mod ktrace;
 pub mod latency;
 pub mod live;
 pub mod output;

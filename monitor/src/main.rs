@@ -56,6 +56,7 @@ fn main() -> ExitCode {
         start_timeout: args.common.start_timeout(),
         live: args.live,
         record: args.record,
+        break_trace: args.common.break_trace.clone().zip(scenario.rt().break_us),
     };
     let code = match run(&scenario, &opts) {
         Ok((_, report)) => {

@@ -44,6 +44,9 @@ pub struct MonitorOptions {
     pub live: bool,
     /// Write `record.mcap` (`--record`).
     pub record: RecordKind,
+    /// Realtime: the ftrace instance `servo-loop run` armed and `[rt] break_us`; at the end the
+    /// monitor saves and explains what it caught (crate::ktrace).
+    pub break_trace: Option<(PathBuf, u32)>,
 }
 
 /// Why a monitor run failed.
@@ -209,6 +212,9 @@ struct Monitor {
     /// stopped by the same signal, is about to publish its 0 V END_OF_RUN state; record it too,
     /// unless the driver is gone or the grace is over.
     stop_asked: Option<Instant>,
+    /// [`MonitorOptions::break_trace`], and the period it explains a breach against.
+    break_trace: Option<(PathBuf, u32)>,
+    period_ns: u64,
 }
 
 /// Runs the monitor until the driver's end of run or a stop request, then writes the report.
@@ -307,6 +313,8 @@ fn start(scenario: &Scenario, opts: &MonitorOptions) -> Result<Monitor, MonitorR
         last_frame: Instant::now(),
         mode,
         stop_asked: None,
+        break_trace: opts.break_trace.clone().filter(|_| opts.mode == Mode::Realtime),
+        period_ns: scenario.period_ns(),
     })
 }
 
@@ -386,6 +394,12 @@ impl Monitor {
         }
         let mut report = self.recorder.report(self.mode, loop_s);
         self.status.fill(&mut report);
+        if let Some((dir, break_us)) = &self.break_trace {
+            match crate::ktrace::read_instance(dir, out, self.period_ns, *break_us) {
+                Ok(k) => report.kernel_trace = Some(k),
+                Err(e) => eprintln!("monitor: the kernel trace: {e}"),
+            }
+        }
         if let Some(writer) = self.record.take() {
             let end = RecordEnd {
                 statuses: self.status.texts(),

@@ -539,6 +539,7 @@ impl Recorder {
             processes: BTreeMap::new(),
             record: None,
             monitor_cpu_s: None,
+            kernel_trace: None,
         }
     }
 }

@@ -197,6 +197,10 @@ pub struct Report {
     /// (absent for `sim`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub monitor_cpu_s: Option<f64>,
+    /// `[rt] break_us` armed a kernel trace: whether a period breached it, and what held the
+    /// loop's core before (absent when not armed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kernel_trace: Option<crate::ktrace::KernelTrace>,
 }
 
 impl Report {
@@ -251,6 +255,17 @@ impl Report {
                 "  deadline misses {}, lost {}, rejected {}, stale-command states {}, stale-state commands {}, overruns {}\n",
                 c.deadline_misses, c.lost_samples, c.rejected_samples, c.stale_command_states, c.stale_state_commands, c.overruns
             );
+        }
+        if let Some(k) = &self.kernel_trace {
+            match (k.step, &k.metric, k.value_us) {
+                (Some(step), Some(metric), Some(v)) => {
+                    out += &format!(
+                        "  kernel trace: step {step}, {metric} {v:.0} µs > {} µs: {}\n",
+                        k.break_us, k.verdict
+                    );
+                }
+                _ => out += &format!("  kernel trace: armed at {} µs, {}\n", k.break_us, k.verdict),
+            }
         }
         out
     }

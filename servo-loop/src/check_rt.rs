@@ -136,6 +136,7 @@ mod tests {
             controller_core: Some(0),
             fifo_priority: 80,
             lock_memory: true,
+            break_us: None,
         };
         let opts = CheckOptions { scenario: "t".into(), rt };
         let items = check(&opts);

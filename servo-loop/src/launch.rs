@@ -48,6 +48,40 @@ pub(crate) struct LaunchOptions {
     pub(crate) start_timeout_s: f64,
 }
 
+impl LaunchOptions {
+    /// Realtime with `[rt] break_us`: arms the run's kernel trace, or says in one line why
+    /// not and goes on without it.
+    fn arm_trace(&self) -> Option<crate::ktrace::ArmedTrace> {
+        let us = self.scenario.rt().break_us?;
+        if self.mode != Mode::Realtime {
+            eprintln!("servo-loop: rt.break_us = {us}: no kernel trace in lockstep (a period has no deadline there)");
+            return None;
+        }
+        let rt = self.scenario.rt();
+        let cores: Vec<usize> = [rt.plant_core, rt.controller_core].into_iter().flatten().collect();
+        let tag = format!(
+            "{}-{}",
+            std::process::id(),
+            self.prefix.replace(|c: char| !c.is_ascii_alphanumeric(), "_")
+        );
+        match crate::ktrace::arm(&tag, &cores) {
+            Ok(armed) => {
+                eprintln!(
+                    "servo-loop: kernel trace armed ({}; cores {cores:?}): the first period over {us} µs stops it",
+                    armed.events.len()
+                );
+                Some(armed)
+            }
+            Err(why) => {
+                eprintln!(
+                    "servo-loop: rt.break_us = {us}: no kernel trace ({why}); the run goes on without it"
+                );
+                None
+            }
+        }
+    }
+}
+
 /// Why a launch failed.
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
@@ -132,6 +166,11 @@ pub struct RunArgs {
     /// PlotJuggler and `servo-loop replay`; `none`: no record.
     #[arg(long, value_enum, default_value = "mcap")]
     pub record: monitor::record::RecordKind,
+    /// Realtime, as root: arm a kernel trace (sched, irq, timer events on the loop's cores);
+    /// the first period whose wake latency or io_latency exceeds N µs stops it, and the report
+    /// names what held the loop's core (DIR/trace.txt; docs/jitter.md). Sets `rt.break_us`.
+    #[arg(long, value_name = "N")]
+    pub break_us: Option<u32>,
 }
 
 /// Why `servo-loop run` failed.
@@ -162,6 +201,9 @@ impl common::exit::Fault for RunError {
 pub fn main(args: &RunArgs, bin_dir: &Path) -> Result<(), RunError> {
     let l = &args.loop_args;
     let mut scenario = args.set.apply(Scenario::load(&l.scenario).map_err(LoopArgsError::from)?)?;
+    if let Some(us) = args.break_us {
+        scenario = scenario.with_overrides(&[("rt.break_us", &us.to_string())])?;
+    }
     if let Some(d) = l.duration {
         scenario = scenario.with_duration(d).map_err(LoopArgsError::from)?;
     }
@@ -221,13 +263,15 @@ fn process_names(opts: &LaunchOptions) -> [&'static str; 3] {
 }
 
 fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
-    let mut children = spawn_children(opts)?;
+    // Armed before the loop starts, removed after every process has ended.
+    let trace = opts.arm_trace();
+    let mut children = spawn_children(opts, trace.as_ref().map(crate::ktrace::ArmedTrace::dir))?;
     supervise(opts, &mut children)
 }
 
 /// Checks the binaries and the `--driver` command, writes `DIR/scenario.toml` and starts the
 /// three processes, in [`process_names`] order.
-fn spawn_children(opts: &LaunchOptions) -> Result<Children, LaunchError> {
+fn spawn_children(opts: &LaunchOptions, break_trace: Option<&Path>) -> Result<Children, LaunchError> {
     let io = |path: &Path| {
         let path = path.to_owned();
         move |source| LaunchError::Io { path, source }
@@ -235,12 +279,15 @@ fn spawn_children(opts: &LaunchOptions) -> Result<Children, LaunchError> {
     // Absolute: a driver that changes its working directory still finds them.
     let out = std::path::absolute(&opts.out).map_err(io(&opts.out))?;
     let scenario_file = out.join("scenario.toml");
-    let loop_args = [
+    let mut loop_args = vec![
         ("scenario", scenario_file.to_string_lossy().into_owned()),
         ("mode", opts.mode.name().to_owned()),
         ("axis", opts.axis.clone()),
         ("prefix", opts.prefix.clone()),
     ];
+    if let Some(dir) = break_trace {
+        loop_args.push(("break-trace", dir.to_string_lossy().into_owned()));
+    }
     // Checked before anything is written or started.
     let driver = match &opts.driver {
         Some(line) => {

@@ -489,6 +489,7 @@ fn the_driver_kit_connects_every_port_before_state_0() {
         rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
         u_limit_v: 10.0,
         inject: None,
+        break_trace: None,
     };
     let mut driver = MapCheckingDriver { services, at_state_0: None };
     let summary = run_driver(&mut driver, &opts).expect("the loop runs");

@@ -307,11 +307,22 @@ pub struct RtConfig {
     pub fifo_priority: i32,
     /// Lock all memory (mlockall) in the loop processes.
     pub lock_memory: bool,
+    /// Realtime: the first period whose wake latency or io_latency exceeds this (µs) stops the
+    /// kernel trace `servo-loop run` armed, and the report names what held the loop's core
+    /// (docs/jitter.md); absent = no trace.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub break_us: Option<u32>,
 }
 
 impl Default for RtConfig {
     fn default() -> Self {
-        Self { plant_core: Some(1), controller_core: Some(0), fifo_priority: 80, lock_memory: true }
+        Self {
+            plant_core: Some(1),
+            controller_core: Some(0),
+            fifo_priority: 80,
+            lock_memory: true,
+            break_us: None,
+        }
     }
 }
 
@@ -563,6 +574,9 @@ impl Scenario {
         let rt = &file.rt;
         let prio = f64::from(rt.fifo_priority);
         check("rt.fifo_priority", prio, (0..=99).contains(&rt.fifo_priority), "must be 0 (off) to 99")?;
+        if let Some(b) = rt.break_us {
+            check("rt.break_us", f64::from(b), b >= 1, "must be at least 1 µs")?;
+        }
 
         let dl = &file.delay;
         let max_delay_us = MAX_DELAY_PERIODS * r.dt_s * 1e6;

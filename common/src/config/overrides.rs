@@ -47,8 +47,8 @@ pub const ALIASES: [(&str, &[&str]); 18] = [
 ];
 
 /// Keys a scenario file may hold that are absent (`None`) by default, so not in its TOML.
-pub const OPTIONAL_KEYS: [&str; 4] =
-    ["amplifier.u_max_v", "rt.plant_core", "rt.controller_core", "delay.from_hlog"];
+pub const OPTIONAL_KEYS: [&str; 5] =
+    ["amplifier.u_max_v", "rt.plant_core", "rt.controller_core", "rt.break_us", "delay.from_hlog"];
 
 /// Why a scenario key cannot be set. Each message names the key, the value and the rule.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

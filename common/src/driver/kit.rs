@@ -5,6 +5,7 @@
 use super::{Driver, Injection};
 use crate::cli::Mode;
 use crate::gate::{CommandGate, CommandVerdict, GateMode};
+use crate::ktrace::{BreachMetric, TraceBreak};
 use crate::role::{self, Role};
 use crate::rt::{apply_rt, monotonic_ns, wait_until_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
 use crate::sample::{CommandSample, Flags, StateSample, NONE};
@@ -43,6 +44,9 @@ pub struct DriverOptions {
     pub u_limit_v: f64,
     /// Corrupt some published states on purpose (tests and demos), or `None`.
     pub inject: Option<Injection>,
+    /// Realtime: the armed ftrace instance and `[rt] break_us`, the threshold whose first
+    /// breach stops it (crate::ktrace), or `None`.
+    pub break_trace: Option<(std::path::PathBuf, u32)>,
 }
 
 impl DriverOptions {
@@ -72,6 +76,7 @@ impl DriverOptions {
             rt: RtSettings::for_loop(rt, rt.plant_core, args.mode, realtime),
             u_limit_v: scenario.limits().u_max_cmd_v,
             inject: None,
+            break_trace: args.break_trace.clone().zip(rt.break_us).filter(|_| realtime),
         }
     }
 }
@@ -97,6 +102,8 @@ pub struct DriverSummary {
     pub next_seq: u64,
     /// States corrupted on purpose ([`DriverOptions::inject`]).
     pub injected: u64,
+    /// The breach that stopped the armed kernel trace ([`DriverOptions::break_trace`]).
+    pub trace_break: Option<crate::ktrace::Breach>,
 }
 
 impl DriverSummary {
@@ -401,6 +408,13 @@ fn realtime<D: Driver>(
     let strategy = WaitStrategy::Hybrid { spin_margin_ns: period_ns / 5 };
     let mut gate =
         CommandGate::new(GateMode::Realtime { watchdog_periods: opts.watchdog_periods }, opts.u_limit_v);
+    let mut trace_break = opts.break_trace.as_ref().and_then(|(instance, limit_us)| {
+        TraceBreak::open(instance, *limit_us)
+            .map_err(|e| {
+                eprintln!("{}: --break-trace {}: {e}; no capture", opts.node_name, instance.display())
+            })
+            .ok()
+    });
     let mut k = 0u64;
     let mut cmd_rx_ns = NONE;
     while k < opts.steps {
@@ -409,6 +423,11 @@ fn realtime<D: Driver>(
             return Ok(());
         }
         let tick = clock.wait(strategy);
+        if let Some(b) = &mut trace_break {
+            if b.check(k, BreachMetric::WakeLatency, tick.wake_ns.saturating_sub(tick.deadline_ns)) {
+                summary.trace_break = b.fired();
+            }
+        }
         // The first state is seq 0 whatever start-up cost: there is nothing to catch up yet.
         let overrun = tick.overrun_periods > 0 && summary.periods > 0;
         if overrun {
@@ -492,6 +511,12 @@ fn realtime<D: Driver>(
                 looked_last = true;
             } else {
                 core::hint::spin_loop();
+            }
+        }
+        // From the wake-up: a little more than the monitor's io_latency (from the publish).
+        if let (Some(b), true) = (&mut trace_break, cmd_rx_ns != NONE) {
+            if b.check(k, BreachMetric::IoLatency, cmd_rx_ns.saturating_sub(read_ns)) {
+                summary.trace_break = b.fired();
             }
         }
         k += 1;
@@ -631,6 +656,7 @@ mod tests {
             rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
             u_limit_v: 10.0,
             inject: None,
+            break_trace: None,
         };
         let summary = run_driver(&mut Still, &opts).expect("the loop runs");
         assert_eq!(summary.commands_applied, 20);

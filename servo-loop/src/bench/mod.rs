@@ -99,6 +99,10 @@ pub struct BenchArgs {
     /// Length of each calibration loop and of the loop run, in seconds.
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Arm a kernel trace for the realtime loop run (as `run --break-us`): the first period
+    /// over N µs stops it and the loop's report names what held its core (`rt.break_us`).
+    #[arg(long, value_name = "N")]
+    pub break_us: Option<u32>,
 }
 
 /// Invalid `bench` arguments, or a bench that could not run.
@@ -107,6 +111,9 @@ pub enum BenchMainError {
     /// The scenario did not load.
     #[error(transparent)]
     Scenario(#[from] common::config::ScenarioLoadError),
+    /// `--break-us` broke the scenario's rules.
+    #[error("--break-us: {0}")]
+    BreakUs(#[from] common::config::ScenarioOverrideError),
     /// `--duration` is not a positive number of seconds.
     #[error("--duration = {0} (must be finite and > 0)")]
     Duration(f64),
@@ -124,7 +131,7 @@ pub enum BenchMainError {
 impl common::exit::Fault for BenchMainError {
     /// The arguments were at fault (exit code 2) rather than the run (1).
     fn is_input(&self) -> bool {
-        matches!(self, Self::Scenario(_) | Self::Duration(_))
+        matches!(self, Self::Scenario(_) | Self::Duration(_) | Self::BreakUs(_))
     }
 }
 
@@ -132,7 +139,10 @@ impl common::exit::Fault for BenchMainError {
 /// `DIR/bench.json` and `DIR/bench.txt`; fails if a part failed.
 pub fn main(args: &BenchArgs, exe: &std::io::Result<PathBuf>) -> Result<(), BenchMainError> {
     let exe = exe.as_ref().map_err(|e| BenchMainError::Exe(e.to_string()))?.clone();
-    let scenario = Scenario::load(&args.scenario)?;
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(us) = args.break_us {
+        scenario = scenario.with_overrides(&[("rt.break_us", &us.to_string())])?;
+    }
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
             return Err(BenchMainError::Duration(d));
@@ -150,6 +160,9 @@ pub fn main(args: &BenchArgs, exe: &std::io::Result<PathBuf>) -> Result<(), Benc
     }
     if let Some(d) = args.duration {
         command += &format!(" --duration {d}");
+    }
+    if let Some(us) = args.break_us {
+        command += &format!(" --break-us {us}");
     }
     let opts = BenchOptions {
         exe,

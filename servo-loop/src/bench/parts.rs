@@ -191,6 +191,7 @@ pub(super) fn realtime_loop(bench: &Bench<'_>) -> (Vec<Row>, Option<LoopSummary>
                 cpu: run.cpu.clone(),
                 cpu_window_s: run.cpu_window_s,
                 out: run.out.display().to_string(),
+                kernel_trace: run.report.kernel_trace.clone(),
             })
         }
         Err(e) => {

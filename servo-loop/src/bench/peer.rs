@@ -185,6 +185,22 @@ pub enum PeerRole {
         #[arg(long)]
         mib: usize,
     },
+    /// A real-time hog: a thread named `servo-hog` under SCHED_FIFO on one core that spins for
+    /// `spin-ms` every `every-ms`, until the parent is gone (the kernel-trace test's culprit).
+    Hog {
+        /// The core.
+        #[arg(long)]
+        core: usize,
+        /// Its SCHED_FIFO priority (above the loop's, to take the core from it).
+        #[arg(long, default_value_t = 90)]
+        priority: i32,
+        /// How long each spin lasts (ms).
+        #[arg(long, default_value_t = 3.0)]
+        spin_ms: f64,
+        /// How often a spin starts (ms).
+        #[arg(long, default_value_t = 200.0)]
+        every_ms: f64,
+    },
 }
 
 /// What a measuring peer prints at the end.
@@ -292,7 +308,40 @@ pub fn run(role: &PeerRole) -> Result<(), PeerError> {
         }
         PeerRole::Offline { rt, scenario, repeats } => super::offline::peer(rt, scenario, *repeats),
         PeerRole::Load { core, mib } => load(*core, *mib),
+        PeerRole::Hog { core, priority, spin_ms, every_ms } => hog(*core, *priority, *spin_ms, *every_ms),
     }
+}
+
+/// [`PeerRole::Hog`]: the spinning thread has a name of its own, so that a trace names it.
+fn hog(core: usize, priority: i32, spin_ms: f64, every_ms: f64) -> Result<(), PeerError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let (tx, rx) = std::sync::mpsc::channel();
+    let thread = {
+        let stop = Arc::clone(&stop);
+        let spin_ns = (spin_ms * 1e6) as u64;
+        let every_ns = (every_ms * 1e6).max(1.0) as u64;
+        std::thread::Builder::new().name("servo-hog".into()).spawn(move || {
+            let settings = RtSettings { core: Some(core), fifo_priority: Some(priority), lock_memory: false };
+            let _ = tx.send(apply_rt(&settings));
+            let mut clock = PeriodicClock::new(monotonic_ns() + every_ns, every_ns);
+            while !stop.load(Ordering::Relaxed) {
+                let tick = clock.wait(WaitStrategy::Sleep);
+                while monotonic_ns() < tick.wake_ns + spin_ns {
+                    std::hint::spin_loop();
+                }
+            }
+        })
+    }
+    .map_err(|source| PeerError::Io { what: "hog thread", source })?;
+    let report = rx.recv().unwrap_or_default();
+    announce_ready(&rt_items("hog", &report))?;
+    let parent = Parent::now();
+    while !parent.is_gone() {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    stop.store(true, Ordering::Relaxed);
+    let _ = thread.join();
+    Ok(())
 }
 
 /// The calibration loop: the plant's clock (`PeriodicClock`, absolute deadlines on a fixed

@@ -47,6 +47,9 @@ pub struct LoopSummary {
     pub cpu_window_s: f64,
     /// Its report folder.
     pub out: String,
+    /// `--break-us`: what the kernel trace caught (absent when not armed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kernel_trace: Option<monitor::ktrace::KernelTrace>,
 }
 
 /// Everything one bench measured (`bench.json`).
@@ -206,6 +209,9 @@ pub fn table(r: &BenchReport) -> String {
                 l.cpu.iter().map(|c| format!("{} {:.0} %", c.process, c.percent_of_core)).collect();
             let _ =
                 writeln!(out, "loop CPU (% of one core, over {:.1} s): {}", l.cpu_window_s, cpu.join(", "));
+        }
+        if let Some(k) = &l.kernel_trace {
+            let _ = writeln!(out, "loop kernel trace (--break-us {}): {}", k.break_us, k.verdict);
         }
         let _ = writeln!(out, "loop report folder: {}", l.out);
     }

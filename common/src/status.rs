@@ -76,9 +76,11 @@ impl StatusReporter {
         self.send(&json_lines(&self.process, report));
     }
 
-    /// Publishes the run's counters.
+    /// Publishes the run's counters, and the process's CPU time so far (`cpu_us`: the monitor
+    /// tells the loop's own use of its cores from everyone else's with it).
     pub fn counters(&self, counters: &[(&str, u64)]) {
-        self.send(&counters_line(&self.process, counters));
+        let cpu = [("cpu_us", crate::rt::process_cpu_ns() / 1000)];
+        self.send(&counters_line(&self.process, &[counters, &cpu[..]].concat()));
     }
 
     fn send(&self, text: &str) {

@@ -4,6 +4,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod cpustat;
 pub mod figures;
 pub mod hlog;
 pub mod ktrace;

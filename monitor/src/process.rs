@@ -215,6 +215,8 @@ struct Monitor {
     /// [`MonitorOptions::break_trace`], and the period it explains a breach against.
     break_trace: Option<(PathBuf, u32)>,
     period_ns: u64,
+    /// Realtime: steal and everyone else's CPU on the loop's cores (crate::cpustat).
+    cores: crate::cpustat::CoreSampler,
 }
 
 /// Runs the monitor until the driver's end of run or a stop request, then writes the report.
@@ -315,6 +317,16 @@ fn start(scenario: &Scenario, opts: &MonitorOptions) -> Result<Monitor, MonitorR
         stop_asked: None,
         break_trace: opts.break_trace.clone().filter(|_| opts.mode == Mode::Realtime),
         period_ns: scenario.period_ns(),
+        cores: crate::cpustat::CoreSampler::new(match opts.mode {
+            Mode::Realtime => {
+                let mut cores: Vec<usize> =
+                    [scenario.rt().plant_core, scenario.rt().controller_core].into_iter().flatten().collect();
+                cores.sort_unstable();
+                cores.dedup();
+                cores
+            }
+            Mode::Lockstep => Vec::new(),
+        }),
     })
 }
 
@@ -339,6 +351,7 @@ impl Monitor {
     fn step(&mut self) -> Result<bool, MonitorRunError> {
         self.queues.drain(&self.ports, &mut self.recorder, self.record.as_mut())?;
         self.status.drain(&self.ports.status);
+        self.cores.tick();
         if self.stop_asked.is_none() && common::stop::requested() {
             self.stop_asked = Some(Instant::now());
         }
@@ -394,6 +407,8 @@ impl Monitor {
         }
         let mut report = self.recorder.report(self.mode, loop_s);
         self.status.fill(&mut report);
+        report.cores = std::mem::replace(&mut self.cores, crate::cpustat::CoreSampler::new(Vec::new()))
+            .finish(&pinned_processes(&report), &cpu_us(&report));
         if let Some((dir, break_us)) = &self.break_trace {
             match crate::ktrace::read_instance(dir, out, self.period_ns, *break_us) {
                 Ok(k) => report.kernel_trace = Some(k),
@@ -424,4 +439,20 @@ impl Monitor {
         write_report_files(out, &self.recorder, &report)?;
         Ok((self.recorder, report))
     }
+}
+
+/// The loop processes pinned to each core, from their status reports (`core` applied).
+fn pinned_processes(report: &Report) -> std::collections::BTreeMap<usize, Vec<String>> {
+    let mut by_core: std::collections::BTreeMap<usize, Vec<String>> = std::collections::BTreeMap::new();
+    for item in report.rt.iter().filter(|i| i.setting == "core" && i.applied) {
+        if let Some(core) = item.detail.strip_prefix("core ").and_then(|c| c.trim().parse().ok()) {
+            by_core.entry(core).or_default().push(item.process.clone());
+        }
+    }
+    by_core
+}
+
+/// Each process's CPU time (µs) as its end-of-run status said.
+fn cpu_us(report: &Report) -> std::collections::BTreeMap<String, u64> {
+    report.processes.iter().filter_map(|(name, c)| Some((name.clone(), *c.get("cpu_us")?))).collect()
 }

@@ -540,6 +540,7 @@ impl Recorder {
             record: None,
             monitor_cpu_s: None,
             kernel_trace: None,
+            cores: Vec::new(),
         }
     }
 }

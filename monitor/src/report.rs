@@ -201,6 +201,10 @@ pub struct Report {
     /// loop's core before (absent when not armed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kernel_trace: Option<crate::ktrace::KernelTrace>,
+    /// Realtime: per loop core, the hypervisor's steal and everyone else's CPU there, over the
+    /// run and per second (empty otherwise).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cores: Vec<crate::cpustat::CoreUse>,
 }
 
 impl Report {
@@ -254,6 +258,20 @@ impl Report {
             out += &format!(
                 "  deadline misses {}, lost {}, rejected {}, stale-command states {}, stale-state commands {}, overruns {}\n",
                 c.deadline_misses, c.lost_samples, c.rejected_samples, c.stale_command_states, c.stale_state_commands, c.overruns
+            );
+        }
+        for c in &self.cores {
+            let others = c.others_ms.zip(c.others_pct).map_or_else(
+                || "others not known".to_owned(),
+                |(ms, pct)| format!("others {ms:.0} ms ({pct:.1} %)"),
+            );
+            out += &format!(
+                "  core {} ({}): steal {:.0} ms ({:.1} %, worst second {:.0} ms), {others}\n",
+                c.core,
+                if c.processes.is_empty() { "-".to_owned() } else { c.processes.join(", ") },
+                c.steal_ms,
+                c.steal_pct,
+                c.steal_per_s_ms.iter().copied().fold(0.0, f64::max)
             );
         }
         if let Some(k) = &self.kernel_trace {

@@ -164,6 +164,24 @@ fn realtime_one_second_reports_every_latency_metric_and_accounts_for_every_perio
     for file in ["trace.csv", "scenario.toml", "tracking.png"] {
         assert!(out.join(file).is_file(), "{file}");
     }
+    // The machine's share, per loop core: steal and everyone else's CPU, beside the tails.
+    // Where the pinning was refused there is no core to speak of; where it took, each pinned
+    // process's core has its own use, from the process's CPU time.
+    let pinned: Vec<&serde_json::Value> = r["rt"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|i| i["setting"] == "core" && i["applied"] == true)
+        .collect();
+    let cores = r["cores"].as_array().map_or(&[][..], Vec::as_slice);
+    for item in pinned {
+        let core: u64 = item["detail"].as_str().unwrap().trim_start_matches("core ").parse().unwrap();
+        let c =
+            cores.iter().find(|c| c["core"] == core).unwrap_or_else(|| panic!("core {core} in {cores:?}"));
+        assert!(c["processes"].as_array().unwrap().contains(&item["process"]), "{c}");
+        assert!(c["loop_ms"].as_f64().unwrap() > 0.0, "{}'s own CPU time: {c}", item["process"]);
+        assert!(c["steal_ms"].as_f64().unwrap() >= 0.0 && c["others_ms"].as_f64().unwrap() >= 0.0, "{c}");
+    }
 }
 
 fn start_by_hand(order: [&str; 3], dir: &Path, prefix: &str) {

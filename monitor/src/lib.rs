@@ -7,6 +7,7 @@
 pub mod cpustat;
 pub mod figures;
 pub mod hlog;
+pub mod jitterhist;
 pub mod ktrace;
 pub mod latency;
 pub mod live;

@@ -72,6 +72,18 @@ pub fn write_latency_files(dir: &Path, recorder: &Recorder, report: &Report) -> 
     set.write_hlog(&dir.join("latency.hlog"), &report.scenario, &report.mode)?;
     let txt = dir.join("latency.txt");
     std::fs::write(&txt, crate::table::latency_text(set, report)).map_err(io(&txt))?;
+    if let Some(j) = recorder.jitter() {
+        // The layouts cyclictest's and jitterdebugger's users read (docs/jitter.md).
+        let files = [
+            ("wake_latency.hist", j.wake.cyclictest_text()),
+            ("period_error.hist", j.period_error.cyclictest_text()),
+            ("jitterdebugger.json", format!("{:#}\n", j.wake.jitterdebugger_json())),
+        ];
+        for (name, text) in files {
+            let path = dir.join(name);
+            std::fs::write(&path, text).map_err(io(&path))?;
+        }
+    }
     if set.is_empty() {
         return Ok(());
     }

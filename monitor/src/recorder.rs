@@ -6,6 +6,7 @@
 //! row k is complete when state k+1 arrives, because that state carries what the amplifier
 //! applied over `[t_k, t_k+1)`.
 
+use crate::jitterhist::JitterHists;
 use crate::latency::{LatencySet, Metric};
 use crate::report::{Counters, EstimatesReport, InputReport, Report, SensingReport, Tracking, Truth, Wall};
 use crate::trace::TraceRow;
@@ -101,6 +102,8 @@ pub struct Recorder {
     watchdog_ns: u64,
     periods_since_command: Option<u64>,
     in_safe_spell: bool,
+    /// Realtime: the 1 µs histograms of wake latency and signed period error.
+    jitter: Option<Box<JitterHists>>,
 }
 
 impl Rows {
@@ -236,6 +239,7 @@ impl Recorder {
             watchdog_ns: u64::from(scenario.loop_config().watchdog_periods) * scenario.period_ns(),
             periods_since_command: None,
             in_safe_spell: false,
+            jitter: None,
         }
     }
 
@@ -244,6 +248,13 @@ impl Recorder {
     /// It also picks the stale limit of the restart rule: the controller's, for the mode.
     pub fn set_realtime(&mut self, realtime: bool) {
         self.realtime = realtime;
+        // Reserved now, before the loop: recording into them does not allocate.
+        self.jitter = realtime.then(Box::default);
+    }
+
+    /// Realtime: the 1 µs histograms of wake latency and signed period error.
+    pub fn jitter(&self) -> Option<&JitterHists> {
+        self.jitter.as_deref()
     }
 
     /// The silence after which a lower `seq` is a restarted driver ([`is_restart`]): the
@@ -397,11 +408,17 @@ impl Recorder {
     fn record_state_timing(&mut self, s: &StateSample) {
         if s.t_deadline_ns != 0 && s.t_wake_ns != 0 {
             self.latency.record(Metric::WakeLatency, s.t_wake_ns.saturating_sub(s.t_deadline_ns), s.seq);
+            if let Some(j) = &mut self.jitter {
+                j.wake.record(s.t_wake_ns.saturating_sub(s.t_deadline_ns) as i64, s.seq);
+            }
         }
         let Some(prev) = &self.prev_state else { return };
         if self.realtime && s.t_publish_ns != 0 && prev.t_publish_ns != 0 && s.seq == prev.seq + 1 {
             let gap = s.t_publish_ns.saturating_sub(prev.t_publish_ns);
             self.latency.record(Metric::PeriodJitter, gap.abs_diff(self.period_ns), s.seq);
+            if let Some(j) = &mut self.jitter {
+                j.period_error.record(gap as i64 - self.period_ns as i64, s.seq);
+            }
         }
         // Step 0 is start-up (first touch of every page and cache line of the IPC path): its
         // round trip says nothing about the loop.
@@ -540,6 +557,7 @@ impl Recorder {
             record: None,
             monitor_cpu_s: None,
             kernel_trace: None,
+            period_error_us: self.jitter.as_ref().map(|j| j.period_error.signed_summary()),
             cores: Vec::new(),
         }
     }

@@ -205,6 +205,10 @@ pub struct Report {
     /// run and per second (empty otherwise).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cores: Vec<crate::cpustat::CoreUse>,
+    /// Realtime: the signed period error (publication spacing − period), early and late, from
+    /// its 1 µs histogram (`period_error.hist`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub period_error_us: Option<crate::jitterhist::SignedSummary>,
 }
 
 impl Report {

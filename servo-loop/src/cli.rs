@@ -1,7 +1,7 @@
 //! `servo-loop`'s command line: one subcommand each, its arguments the library's own (each
 //! module's `…Args`); the binary dispatches them.
 
-use crate::{bench, check_rt, conform, faults, launch, paper, replay, scenarios, sim, study};
+use crate::{bench, check_rt, conform, faults, identify, launch, paper, replay, scenarios, sim, study};
 use clap::{Parser, Subcommand};
 
 /// `servo-loop`'s arguments.
@@ -62,6 +62,11 @@ pub enum Command {
     /// of DIR/record.mcap (open loop), beside the recorded ones: whatif.csv and whatif.png.
     /// Compares nothing: exit 0, or 2 no readable record or a bad --set. (Was `replay --set`.)
     Whatif(replay::whatif::WhatIfArgs),
+    /// Identify the drive from DIR/record.mcap: J, B, Coulomb friction, the deadzone d₊ d₋ and
+    /// the loop delay, with 95 % intervals, validated on the held-out last 30 %; writes
+    /// identified.toml (the paper's law for that drive), identify.json and identify.png.
+    /// Exit 0, or 2 a record it cannot identify from (the parameter is named).
+    Identify(identify::IdentifyArgs),
     /// List the built-in scenarios.
     Scenarios,
     /// Print a built-in scenario as TOML, to copy and edit.

@@ -8,6 +8,7 @@ pub mod cli;
 pub mod conform;
 pub(crate) mod driver_command;
 pub mod faults;
+pub mod identify;
 pub mod launch;
 pub mod orphan;
 pub mod paper;

@@ -9,7 +9,7 @@
 
 use clap::Parser as _;
 use servo_loop::cli::{Cli, Command};
-use servo_loop::{bench, check_rt, conform, faults, launch, paper, replay, scenarios, sim, study};
+use servo_loop::{bench, check_rt, conform, faults, identify, launch, paper, replay, scenarios, sim, study};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -36,6 +36,7 @@ fn main() -> ExitCode {
         Command::Faults(args) => exit(faults::run(&args, &bin_dir)),
         Command::Replay(args) => exit(replay::main(&args)),
         Command::Whatif(args) => exit(replay::whatif::main(&args)),
+        Command::Identify(args) => exit(identify::main(&args)),
         Command::Scenarios => {
             scenarios::list();
             ExitCode::SUCCESS

@@ -2,7 +2,9 @@
 //! subcommands share: a scenario by name or file, with `--set KEY=VALUE` applied.
 
 use common::config::overrides::parse_assignment;
-use common::config::{Scenario, ScenarioFile, ScenarioLoadError, ScenarioOverrideError, BUILTIN_NAMES};
+use common::config::{
+    Scenario, ScenarioFile, ScenarioLoadError, ScenarioOverrideError, BUILTIN_NAMES, IDENTIFICATION_NAMES,
+};
 
 /// `--set KEY=VALUE`, repeatable (`sim`, `run`).
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -43,10 +45,11 @@ pub(crate) fn load_with(name: &str, set: &SetArgs) -> Result<Scenario, ScenarioA
     Ok(set.apply(Scenario::load(name)?)?)
 }
 
-/// `servo-loop scenarios`: one line per built-in scenario, its name and description.
-#[allow(clippy::expect_used, reason = "every name of BUILTIN_NAMES resolves (unit-tested)")]
+/// `servo-loop scenarios`: one line per built-in scenario, its name and description (the
+/// paper's, then the identification ones).
+#[allow(clippy::expect_used, reason = "every built-in name resolves (unit-tested)")]
 pub fn list() {
-    for name in BUILTIN_NAMES {
+    for name in BUILTIN_NAMES.iter().chain(&IDENTIFICATION_NAMES) {
         let file = ScenarioFile::builtin(name).expect("built-in names resolve");
         println!("{name:<24} {}", file.description);
     }

@@ -408,6 +408,15 @@ pub const BUILTIN_NAMES: [&str; 7] = [
     "encoder-16k-observer",
 ];
 
+/// The built-in identification scenarios (docs/identify.md), listed after [`BUILTIN_NAMES`]:
+/// excitations closed around a PD, for `servo-loop identify`. Not in `paper`'s set.
+pub const IDENTIFICATION_NAMES: [&str; 2] = ["identify", "identify-ramps"];
+
+/// Whether `name` is a built-in scenario (the paper's or an identification one).
+pub fn is_builtin(name: &str) -> bool {
+    BUILTIN_NAMES.contains(&name) || IDENTIFICATION_NAMES.contains(&name)
+}
+
 /// The most steps one run may have (10⁹: a day at 10 kHz is 8.6·10⁸).
 pub const MAX_STEPS: f64 = 1e9;
 
@@ -446,6 +455,7 @@ impl ScenarioFile {
                 f.sensor = SensorConfig::encoder_16k();
                 f.observer.kind = ObserverKind::Kalman;
             }
+            "identify" | "identify-ramps" => identification(&mut f),
             _ => return None,
         }
         Some(f)
@@ -469,6 +479,53 @@ impl ScenarioFile {
         // Serialising plain structs of numbers, strings and enums cannot fail.
         toml::to_string(self).unwrap_or_default()
     }
+}
+
+/// The identification built-ins (docs/identify.md, "Excitation"): a PD (no adaptation, no
+/// precompensator: the deadzone must show in the data) tracking slow ramps across the deadzone
+/// both ways, and for `identify` a chirp on top. Stated bounds: |θd| ≤ 1.3 rad (`identify`) or
+/// 1.3 rad (`identify-ramps`), a state beyond |θ| = 2 rad sends the controller safe
+/// (`limits.theta_max_rad`), the amplifier limit is ±2 V and the PD stays well inside it (the
+/// largest |u| of the emulator's run is in the identification test).
+fn identification(f: &mut ScenarioFile) {
+    f.reference = Trajectory {
+        offset_rad: 0.0,
+        a1_rad: 0.0,
+        a2_rad: 0.0,
+        ramp_rad_s: 1.0,
+        ramp_period_s: 4.0,
+        ..Trajectory::default()
+    };
+    if f.name == "identify" {
+        f.description =
+            "identification: ramps of +-1 rad/s across the deadzone and a 0.3 rad 0.4-2 Hz chirp, under a PD"
+                .into();
+        // 5 s·(0.4 + 2)/2 = 6 whole turns of phase: the chirp is continuous where it repeats.
+        f.reference.chirp_a_rad = 0.3;
+        f.reference.chirp_f0_hz = 0.4;
+        f.reference.chirp_f1_hz = 2.0;
+        f.reference.chirp_period_s = 5.0;
+    } else {
+        f.description =
+            "identification, gentle: ramps of +-0.5 rad/s and a slow 0.3 rad sine, under a PD".into();
+        f.reference.ramp_rad_s = 0.5;
+        f.reference.ramp_period_s = 8.0;
+        f.reference.a1_rad = 0.3;
+        f.reference.w1_rad_s = 4.0;
+    }
+    f.controller.law = LawKind::Pd;
+    f.controller.k_d = 0.2;
+    f.controller.lambda_per_s = 20.0;
+    f.amplifier.u_max_v = Some(2.0);
+    f.limits.theta_max_rad = 2.0;
+    // The emulator's truth to recover: the paper's plant with some Coulomb friction, read
+    // through a 16384-count encoder with noise (a real drive brings its own).
+    f.plant.coulomb_v = 0.03;
+    f.sensor = SensorConfig { noise_rad: 2e-4, seed: 1, ..SensorConfig::encoder_16k() };
+    // A differenced 16k encoder is ±3.8 rad/s a count at 10 kHz: low-passed, the PD's k_d·θ̇
+    // stays a dither of ~0.1 V instead of saturating the amplifier.
+    f.observer.kind = ObserverKind::Lowpass;
+    f.observer.tau_s = 2e-3;
 }
 
 fn check(field: &'static str, value: f64, ok: bool, rule: &'static str) -> Result<(), InvalidField> {
@@ -512,6 +569,12 @@ impl Scenario {
         non_negative("reference.w1_rad_s", t.w1_rad_s)?;
         finite("reference.a2_rad", t.a2_rad)?;
         non_negative("reference.w2_rad_s", t.w2_rad_s)?;
+        finite("reference.ramp_rad_s", t.ramp_rad_s)?;
+        positive("reference.ramp_period_s", t.ramp_period_s)?;
+        finite("reference.chirp_a_rad", t.chirp_a_rad)?;
+        non_negative("reference.chirp_f0_hz", t.chirp_f0_hz)?;
+        non_negative("reference.chirp_f1_hz", t.chirp_f1_hz)?;
+        positive("reference.chirp_period_s", t.chirp_period_s)?;
 
         let p = &file.plant;
         positive("plant.j", p.j)?;
@@ -590,7 +653,7 @@ impl Scenario {
     pub fn builtin(name: &str) -> Result<Self, ScenarioLoadError> {
         let file = ScenarioFile::builtin(name).ok_or_else(|| ScenarioLoadError::UnknownName {
             name: name.to_owned(),
-            known: BUILTIN_NAMES.join(", "),
+            known: BUILTIN_NAMES.iter().chain(&IDENTIFICATION_NAMES).copied().collect::<Vec<_>>().join(", "),
         })?;
         Ok(Self::validate(file)?)
     }
@@ -598,7 +661,7 @@ impl Scenario {
     /// A built-in name, or a path to a TOML file (anything ending in `.toml` or that exists).
     pub fn load(name_or_path: &str) -> Result<Self, ScenarioLoadError> {
         let path = Path::new(name_or_path);
-        if name_or_path.ends_with(".toml") || (path.is_file() && !BUILTIN_NAMES.contains(&name_or_path)) {
+        if name_or_path.ends_with(".toml") || (path.is_file() && !is_builtin(name_or_path)) {
             let text = std::fs::read_to_string(path)
                 .map_err(|source| ScenarioLoadError::Read { path: name_or_path.to_owned(), source })?;
             let mut file = ScenarioFile::from_toml(&text, name_or_path)?;
@@ -717,7 +780,7 @@ mod tests {
 
     #[test]
     fn every_builtin_is_valid_and_round_trips_through_toml() {
-        for name in BUILTIN_NAMES {
+        for name in BUILTIN_NAMES.iter().chain(&IDENTIFICATION_NAMES) {
             let s = Scenario::builtin(name).expect(name);
             assert_eq!(s.steps(), 100_000);
             let again = ScenarioFile::from_toml(&s.file().to_toml(), name).expect("reparse");
@@ -752,6 +815,8 @@ mod tests {
             ("[delay]\nfixed_us = 100001.0", "delay.fixed_us"),
             ("[delay]\nfixed_us = 5.0\nfrom_hlog = \"run/latency.hlog\"", "delay.fixed_us"),
             ("[delay]\nfrom_hlog = \"\"", "delay.from_hlog"),
+            ("[reference]\nramp_period_s = 0.0", "reference.ramp_period_s"),
+            ("[reference]\nchirp_f1_hz = -1.0", "reference.chirp_f1_hz"),
         ];
         for (text, field) in table {
             assert_eq!(field_of(text).as_deref(), Ok(*field), "{text}");
@@ -772,7 +837,7 @@ mod tests {
     #[test]
     fn unknown_name_lists_the_known_ones() {
         let msg = Scenario::load("paper-nope").unwrap_err().to_string();
-        for name in BUILTIN_NAMES {
+        for name in BUILTIN_NAMES.iter().chain(&IDENTIFICATION_NAMES) {
             assert!(msg.contains(name), "{msg}");
         }
     }

@@ -115,6 +115,9 @@ pub struct Fit {
     pub omega_noise_rad_s: f64,
     /// Gauss–Newton reassignments at the final delay.
     pub iterations: usize,
+    /// The first period of every window fitted (each `Settings::window` long), for a check
+    /// that refits the same windows (python/identify_check.py).
+    pub window_starts: Vec<usize>,
 }
 
 /// The velocity smoother: at each period the least-squares slope of θ over a centred window
@@ -541,6 +544,7 @@ pub fn fit(
         residual_rms: (ssr / w.len() as f64).sqrt(),
         omega_noise_rad_s: omega_noise,
         iterations,
+        window_starts: w.iter().map(|x| x.start).collect(),
     })
 }
 

@@ -99,3 +99,69 @@ fn the_95_percent_intervals_cover_the_truth_in_at_least_90_percent_of_50_seeded_
         assert_eq!(within[p], runs as usize, "{}: within tolerance in {}/{runs}", NAMES[p], within[p]);
     }
 }
+
+/// The closed-loop what-if against the identified plant, for changes of λ, k_d, k*, Φ and the
+/// σ-modification k, beside the same change run on the emulator (the truth): RMS e within
+/// 10 %, max |e| within 20 %.
+#[test]
+fn the_closed_loop_whatif_predicts_the_emulator() {
+    use servo_loop::identify::output::identified_scenario;
+    use servo_loop::identify::whatif::{against_identified, from_record_start, predict};
+    let id_scenario = Scenario::builtin("identify").unwrap();
+    let id = identify(&offline_record(&id_scenario), &id_scenario).unwrap();
+    let identified = identified_scenario(&id_scenario, &id, std::path::Path::new("identify"));
+    // The paper's law on the same emulator (the `identify` built-in's plant and sensor).
+    let mut f = ScenarioFile::builtin("encoder-16k").unwrap();
+    f.plant.coulomb_v = 0.03;
+    f.sensor.noise_rad = 2e-4;
+    f.sensor.seed = 1;
+    let adaptive = Scenario::validate(f).unwrap();
+    let record = offline_record(&adaptive);
+    let changes: [&[(&str, &str)]; 9] = [
+        &[],
+        &[("controller.lambda_per_s", "5")],
+        &[("controller.lambda_per_s", "20")],
+        &[("controller.k_d", "0.05")],
+        &[("controller.k_d", "0.3")],
+        &[("controller.k_star_v", "1.0")],
+        &[("controller.phi_rad_s", "0.0005")],
+        &[("controller.phi_rad_s", "0.02")],
+        &[("controller.sigma_k", "5")],
+    ];
+    println!("second half of the run (after the initial transient); the whole run's Δ in brackets");
+    println!(
+        "| change | rms e predicted | rms e emulator | Δ | max abs e predicted | max abs e emulator | Δ |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let mut worst = (0.0f64, 0.0f64);
+    for set in changes {
+        let predicted = predict(&against_identified(&adaptive, &record, &identified, set).unwrap()).unwrap();
+        let truth =
+            predict(&Scenario::validate(from_record_start(&adaptive, &record, set).unwrap()).unwrap())
+                .unwrap();
+        let d_rms = predicted.rms_e_late / truth.rms_e_late - 1.0;
+        let d_max = predicted.max_abs_e_late / truth.max_abs_e_late - 1.0;
+        let d_rms_all = predicted.rms_e / truth.rms_e - 1.0;
+        let d_max_all = predicted.max_abs_e / truth.max_abs_e - 1.0;
+        let name = if set.is_empty() { "none".to_owned() } else { format!("{}={}", set[0].0, set[0].1) };
+        println!(
+            "| {name} | {:.5} | {:.5} | {:+.1} % ({:+.1} %) | {:.5} | {:.5} | {:+.1} % ({:+.1} %) |",
+            predicted.rms_e_late,
+            truth.rms_e_late,
+            d_rms * 100.0,
+            d_rms_all * 100.0,
+            predicted.max_abs_e_late,
+            truth.max_abs_e_late,
+            d_max * 100.0,
+            d_max_all * 100.0
+        );
+        worst =
+            (worst.0.max(d_rms.abs()).max(d_rms_all.abs()), worst.1.max(d_max.abs()).max(d_max_all.abs()));
+    }
+    assert!(
+        worst.0 < 0.10 && worst.1 < 0.20,
+        "worst: rms {:.1} %, max {:.1} %",
+        worst.0 * 100.0,
+        worst.1 * 100.0
+    );
+}

@@ -11,6 +11,7 @@ pub mod fit;
 pub mod output;
 pub mod simulate;
 pub mod synth;
+pub mod whatif;
 
 use crate::replay::{self, ReplayError};
 use common::config::{LawKind, Scenario};

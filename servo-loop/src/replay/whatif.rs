@@ -179,6 +179,12 @@ pub struct WhatIfArgs {
     /// Where the what-if files go (default: DIR).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Closed loop: run the `--set` controller against this identified plant (an
+    /// `identified.toml` of `servo-loop identify`: its J, B, Coulomb friction, deadzone and
+    /// delay), from the record's initial state: a model's prediction of the tracking, beside the
+    /// recorded one; whatif-closed.json.
+    #[arg(long, value_name = "IDENTIFIED_TOML")]
+    pub plant: Option<PathBuf>,
 }
 
 /// `servo-loop whatif DIR --set …`: the commands the `--set` controller would have sent on the
@@ -191,11 +197,60 @@ pub fn main(args: &WhatIfArgs) -> Result<(), ReplayError> {
         .map(|s| common::config::overrides::parse_assignment(s))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| ReplayError::Set(e.to_string()))?;
+    if let Some(plant) = &args.plant {
+        return closed_loop(args, &pairs, plant);
+    }
     let (path, record, scenario) = super::load(&args.dir, &pairs)?;
     let w = what_if(&record, &scenario);
     let folder = args.out.clone().unwrap_or_else(|| path.parent().map(PathBuf::from).unwrap_or_default());
     let title = format!("{} what-if {}", scenario.name(), args.set.join(" "));
     let (csv, png) = write(&folder, &w, &title)?;
     print!("{}", text(&w, &args.set, &csv, &png));
+    Ok(())
+}
+
+/// `whatif --plant`: the closed-loop prediction against the identified plant.
+fn closed_loop(args: &WhatIfArgs, pairs: &[(&str, &str)], plant: &Path) -> Result<(), ReplayError> {
+    use crate::identify::whatif::{against_identified, predict, recorded_tracking};
+    let (path, record, recorded) = super::load(&args.dir, &[])?;
+    let identified = Scenario::load(&plant.display().to_string())
+        .map_err(|e| ReplayError::Set(format!("--plant: {e}")))?;
+    let scenario =
+        against_identified(&recorded, &record, identified.file(), pairs).map_err(ReplayError::Set)?;
+    let predicted = predict(&scenario);
+    let before = recorded_tracking(&record);
+    let folder = args.out.clone().unwrap_or_else(|| path.parent().map(PathBuf::from).unwrap_or_default());
+    std::fs::create_dir_all(&folder)
+        .map_err(|e| ReplayError::Write { path: folder.clone(), message: e.to_string() })?;
+    let json_path = folder.join("whatif-closed.json");
+    let body = serde_json::json!({
+        "note": "a prediction from the identified model (plant, deadzone, delay of --plant), not a measurement",
+        "record": path.display().to_string(),
+        "plant": plant.display().to_string(),
+        "set": args.set,
+        "recorded": before,
+        "predicted": predicted,
+    });
+    std::fs::write(&json_path, body.to_string())
+        .map_err(|e| ReplayError::Write { path: json_path.clone(), message: e.to_string() })?;
+    let fmt = |t: Option<crate::identify::whatif::Tracking>| {
+        t.map_or("-".to_owned(), |t| {
+            format!(
+                "rms e {:.6} rad, max |e| {:.6} rad; second half: rms e {:.6}, max |e| {:.6}",
+                t.rms_e, t.max_abs_e, t.rms_e_late, t.max_abs_e_late
+            )
+        })
+    };
+    println!(
+        "what-if, closed loop: {} against the plant identified in {}",
+        args.set.join(" "),
+        plant.display()
+    );
+    println!(
+        "  PREDICTION from the identified model (J, B, T_c, d+, d-, delay), from the record's initial state:"
+    );
+    println!("  recorded:   {}", fmt(before));
+    println!("  predicted:  {}", fmt(predicted));
+    println!("  wrote {}", json_path.display());
     Ok(())
 }

@@ -1,21 +1,24 @@
-//! The fit, pure: eq. (8) with Coulomb friction and the deadzone of eq. (1), integrated over
-//! windows of the record so that no acceleration is ever differentiated out of the counts:
+//! The fit, pure: eq. (8) with Coulomb friction and the deadzone of eq. (1), weighted over
+//! windows of the record by a modulating function φ that vanishes with its slope at both ends,
+//! so that integrating by parts moves every derivative off the measured angle onto φ:
 //!
 //! ```text
-//! J·(ω̂(b) − ω̂(a)) + B·(θ(b) − θ(a)) + T_c·∫ₐᵇ sgn ω̂ dt = ∫ₐᵇ D_d(u(t − τ)) dt
+//! J·∫φ''·θ dt − B·∫φ'·θ dt + T_c·∫φ·sgn θ̂̇ dt = ∫φ·D_d(u(t − τ)) dt
 //! ```
 //!
-//! `θ` is the measured angle, `ω̂` the smoothed velocity at the window's two ends only, `u` the
-//! applied voltage held over each period, and `D_d(u) = u − d₊` above d₊, `u − d₋` at or
-//! below d₋, zero between. Given which side of the deadzone each period is on, the window
-//! equation is linear in J, B, T_c, d₊, d₋ (the sides' counts are d₊'s and d₋'s regressors):
-//! one linear least squares. Which side each period is on depends on d₊, d₋ themselves, so the
-//! sides are assigned from the current estimate and the least squares solved again — a
-//! Gauss–Newton step on the piecewise-linear model — until the assignment no longer changes.
-//! The loop delay τ (fractional periods: the voltage of a period is `f·u[k−m−1] + (1−f)·u[k−m]`
-//! for τ = m + f) enters nonlinearly and is found by a profile search of the residual over τ.
-//! The covariance is the sandwich over all six (Newey–West, since neighbouring windows share
-//! an end's ω̂), and the 95 % intervals are ±1.96 σ.
+//! `θ` is the measured angle (encoder counts: no velocity or acceleration is differentiated out
+//! of them), `θ̂̇` a smoothed velocity used only for the sign of the friction and to leave out
+//! windows where the axis stood still, `u` the commanded voltage held over each period, and
+//! `D_d(u) = u − d₊` above d₊, `u − d₋` at or below d₋, zero between. Given which side of the
+//! deadzone each period is on, every window's equation is linear in J, B, T_c, d₊, d₋ (the
+//! sides' φ-weights are d₊'s and d₋'s regressors): one linear least squares. Which side each
+//! period is on depends on d₊, d₋ themselves, so the sides are assigned from the current
+//! estimate and the least squares solved again — a Gauss–Newton step on the piecewise-linear
+//! model — until the assignment no longer lowers the residual. The loop delay τ (fractional
+//! periods: over period k the voltage is `u[k−m−1]` for the first f of it and `u[k−m]` after,
+//! τ = m + f) enters nonlinearly and is found by a profile search of the residual over τ. The
+//! covariance of all six is the sandwich at the optimum (HC3, disjoint windows), and the 95 %
+//! intervals use Student's t.
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 use std::ops::Range;

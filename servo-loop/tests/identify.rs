@@ -20,9 +20,15 @@ fn the_identify_scenario_gives_the_emulators_plant_within_tolerance() {
     // The excitation keeps to its stated bounds: |θ| < 2 rad, |u| inside the ±2 V amplifier.
     let theta_max = record.states.iter().map(|s| s.sample.theta_true_rad.abs()).fold(0.0, f64::max);
     let u_max = record.commands.iter().map(|c| c.sample.u_v.abs()).fold(0.0, f64::max);
-    let safe = record.states.iter().filter(|s| s.sample.flags.contains(Flags::SAFE_OUTPUT)).count();
+    let safe = record
+        .states
+        .iter()
+        .filter(|s| {
+            s.sample.flags.contains(Flags::SAFE_OUTPUT) && !s.sample.flags.contains(Flags::END_OF_RUN)
+        })
+        .count();
     println!("identify scenario: max |θ| {theta_max:.3} rad, max |u| {u_max:.3} V, safe states {safe}");
-    assert!(theta_max < 2.0 && u_max < 2.0, "bounds: |θ| {theta_max}, |u| {u_max}");
+    assert!(theta_max < 2.0 && u_max < 2.0 && safe == 0, "bounds: |θ| {theta_max}, |u| {u_max}, safe {safe}");
     let id = identify(&record, &scenario).unwrap();
     let truth = id.truth.unwrap().as_array();
     let est = id.fit.plant.as_array();
@@ -164,4 +170,21 @@ fn the_closed_loop_whatif_predicts_the_emulator() {
         worst.0 * 100.0,
         worst.1 * 100.0
     );
+}
+
+/// A command applied 250 µs (2.5 periods) after its state was sampled: the delay by fit finds
+/// it, and the plant is as accurate as without.
+#[test]
+fn a_fixed_loop_delay_is_found_by_the_fit() {
+    let mut f = ScenarioFile::builtin("identify").unwrap();
+    f.delay.fixed_us = 250.0;
+    let scenario = Scenario::validate(f).unwrap();
+    let id = identify(&offline_record(&scenario), &scenario).unwrap();
+    let (est, truth) = (id.fit.plant.as_array(), id.truth.unwrap().as_array());
+    println!("delay {:.4} periods, ci {:?}", est[5], id.fit.ci95[5]);
+    assert!((est[5] - 2.5).abs() < 0.25, "delay {} periods, truth 2.5", est[5]);
+    for i in 0..5 {
+        let rel = (est[i] - truth[i]) / truth[i];
+        assert!(rel.abs() < TOLERANCE[i], "{}: {} vs {} ({:+.2} %)", NAMES[i], est[i], truth[i], rel * 100.0);
+    }
 }

@@ -35,6 +35,9 @@ fn identify_writes_a_scenario_that_runs_and_every_figure() {
         assert!(lo < x && x < hi, "{p}: {e}");
     }
     assert!(json["online_estimates"]["j"].is_number(), "{}", json["online_estimates"]);
+    // The benchmark figures, printed and in the file: identifying against reading the record.
+    assert!(json["timing_s"]["identify"].is_number() && json["timing_s"]["read_record"].is_number());
+    assert!(json["validation"]["nrmse_velocity"].as_f64().unwrap() < 0.1, "{}", json["validation"]);
     // The scenario loads, with the law's projection ranges the intervals of J and B.
     let identified = Scenario::load(rec.join("identified.toml").to_str().unwrap()).unwrap();
     let c = identified.controller();

@@ -7,6 +7,36 @@ use common::deadzone::saturate;
 use common::sample::{Flags, NONE};
 use monitor::record::Record;
 
+/// The longest run of periods without a state whose θ is interpolated (linearly, between the
+/// states either side): over 1 ms at 20 rad/s² the chord is off by 2.5·10⁻⁶ rad, a hundredth
+/// of a 16k count. Longer gaps stay NaN and their windows are left out.
+pub const MAX_INTERPOLATED_PERIODS: usize = 10;
+
+/// Fills runs of at most `max` NaN between two finite values linearly; returns how many.
+pub fn interpolate_short_gaps(x: &mut [f64], max: usize) -> usize {
+    let mut filled = 0;
+    let mut k = 0;
+    while k < x.len() {
+        if x[k].is_nan() {
+            let start = k;
+            while k < x.len() && x[k].is_nan() {
+                k += 1;
+            }
+            let len = k - start;
+            if start > 0 && k < x.len() && len <= max {
+                let (a, b) = (x[start - 1], x[k]);
+                for (i, v) in x[start..k].iter_mut().enumerate() {
+                    *v = a + (b - a) * (i + 1) as f64 / (len + 1) as f64;
+                }
+                filled += len;
+            }
+        } else {
+            k += 1;
+        }
+    }
+    filled
+}
+
 /// The series of one record, one entry per period.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Samples {
@@ -14,7 +44,8 @@ pub struct Samples {
     pub dt_s: f64,
     /// The `seq` of the first period.
     pub first_seq: u64,
-    /// Measured θ (rad): `count·2π/counts_per_rev` with an encoder, else the state's θ.
+    /// Measured θ (rad): `count·2π/counts_per_rev` with an encoder, else the state's θ; NaN
+    /// for a period without a state.
     pub theta_rad: Vec<f64>,
     /// The voltage the controller commanded for the period, through the scenario's amplifier
     /// limit (V); a period without a command keeps the voltage held before (what a driver does
@@ -28,6 +59,13 @@ pub struct Samples {
     pub velocity_measured: bool,
     /// Periods with no command.
     pub missing_commands: usize,
+    /// Periods with no state (skipped by realtime overruns).
+    pub missing_states: usize,
+    /// States flagged `STALE_COMMAND`: the period's command had not arrived when the next state
+    /// was read (a realtime deadline miss); the constant-delay model cannot follow those.
+    pub stale_command_states: usize,
+    /// Of those, the ones in short gaps (≤ [`MAX_INTERPOLATED_PERIODS`]) whose θ is interpolated.
+    pub interpolated_states: usize,
     /// The sensor-to-actuator latency per the clock stamps (µs): mean, max; `None` when the
     /// record has none (an offline record).
     pub stamped_delay_us: Option<(f64, f64)>,
@@ -41,13 +79,21 @@ pub enum SamplesError {
     /// No states.
     #[error("the record holds {0} states: nothing to identify")]
     TooShort(usize),
-    /// A gap in the states.
-    #[error("the states are not contiguous: seq {after} is followed by {next} (a realtime record with skipped periods); identify needs every period")]
-    Gap {
-        /// The state before the gap.
+    /// States out of order (a restarted driver starts its seq again).
+    #[error("the states' seq do not increase: {after} is followed by {next} (a restarted driver?); identify one run at a time")]
+    NotIncreasing {
+        /// The state before.
         after: u64,
         /// The next one.
         next: u64,
+    },
+    /// Most periods have no state.
+    #[error("{missing} of {periods} periods have no state (skipped by overruns): too few to identify from")]
+    MostlyMissing {
+        /// Periods without a state.
+        missing: usize,
+        /// Periods from the first state to the last.
+        periods: usize,
     },
     /// A state that is not finite.
     #[error("state seq {0} is not finite (θ or its count): a faulty record")]
@@ -62,12 +108,19 @@ pub fn samples(record: &Record, scenario: &Scenario) -> Result<Samples, SamplesE
         return Err(SamplesError::TooShort(states.len()));
     }
     for pair in states.windows(2) {
-        if pair[1].seq != pair[0].seq + 1 {
-            return Err(SamplesError::Gap { after: pair[0].seq, next: pair[1].seq });
+        if pair[1].seq <= pair[0].seq {
+            return Err(SamplesError::NotIncreasing { after: pair[0].seq, next: pair[1].seq });
         }
     }
     let first_seq = states[0].seq;
-    let n = states.len();
+    // One entry per period from the first state to the last: a period the record has no state
+    // of (a realtime overrun: the driver skipped it) is NaN, and the fit leaves out the windows
+    // that hold one.
+    let n = (states[states.len() - 1].seq - first_seq + 1) as usize;
+    let missing_states = n - states.len();
+    if missing_states * 2 > n {
+        return Err(SamplesError::MostlyMissing { missing: missing_states, periods: n });
+    }
     let mut commanded = vec![f64::NAN; n];
     for c in &record.commands {
         let c = &c.sample;
@@ -90,7 +143,7 @@ pub fn samples(record: &Record, scenario: &Scenario) -> Result<Samples, SamplesE
             held
         })
         .collect();
-    let mut theta_rad = Vec::with_capacity(n);
+    let mut theta_rad = vec![f64::NAN; n];
     for s in &states {
         let theta = if s.counts_per_rev > 0 {
             s.encoder_count as f64 * core::f64::consts::TAU / f64::from(s.counts_per_rev)
@@ -100,10 +153,15 @@ pub fn samples(record: &Record, scenario: &Scenario) -> Result<Samples, SamplesE
         if !theta.is_finite() {
             return Err(SamplesError::NotFinite(s.seq));
         }
-        theta_rad.push(theta);
+        theta_rad[(s.seq - first_seq) as usize] = theta;
     }
+    let interpolated_states = interpolate_short_gaps(&mut theta_rad, MAX_INTERPOLATED_PERIODS);
     let omega_true_rad_s = if states.iter().all(|s| s.flags.contains(Flags::TRUE_STATE)) {
-        states.iter().map(|s| s.omega_true_rad_s).collect()
+        let mut w = vec![f64::NAN; n];
+        for s in &states {
+            w[(s.seq - first_seq) as usize] = s.omega_true_rad_s;
+        }
+        w
     } else {
         Vec::new()
     };
@@ -135,7 +193,24 @@ pub fn samples(record: &Record, scenario: &Scenario) -> Result<Samples, SamplesE
         counts_per_rev: states[0].counts_per_rev,
         velocity_measured: !states[0].flags.contains(Flags::VELOCITY_NOT_MEASURED),
         missing_commands: missing,
+        missing_states,
+        interpolated_states,
+        stale_command_states: states.iter().filter(|s| s.flags.contains(Flags::STALE_COMMAND)).count(),
         stamped_delay_us,
         online_estimates,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn short_gaps_are_interpolated_long_ones_kept() {
+        let n = f64::NAN;
+        let mut x = [0.0, n, n, 3.0, n, n, n, n, 8.0, n];
+        assert_eq!(interpolate_short_gaps(&mut x, 3), 2);
+        assert_eq!(&x[..4], &[0.0, 1.0, 2.0, 3.0]);
+        assert!(x[4..8].iter().all(|v| v.is_nan()) && x[9].is_nan(), "{x:?}");
+    }
 }

@@ -112,6 +112,8 @@ pub struct Fit {
     pub windows: usize,
     /// Windows left out: the axis stood still in them (Coulomb friction at rest is not T_c).
     pub windows_stuck: usize,
+    /// Windows left out: a period in them has no state (a realtime overrun).
+    pub windows_gap: usize,
     /// RMS of the window residuals (V·s).
     pub residual_rms: f64,
     /// The smoothed velocity's noise σ, estimated from the counts (rad/s).
@@ -154,18 +156,19 @@ fn smoother_sigma(theta_sigma: f64, dt_s: f64, half: usize) -> f64 {
 /// is negligible over a few ms), corrected for the mean's own share.
 pub fn position_noise(theta: &[f64], half: usize) -> f64 {
     let n = theta.len();
-    if n < 2 * half + 2 {
-        return 0.0;
-    }
     let m = 2 * half + 1;
-    let mut sum: f64 = theta[..m].iter().sum();
-    let mut sq = 0.0;
-    let mut count = 0usize;
-    for k in half..n - half - 1 {
-        let mean = sum / m as f64;
-        sq += (theta[k] - mean).powi(2);
-        count += 1;
-        sum += theta[k + half + 1] - theta[k - half];
+    let (mut sq, mut count) = (0.0, 0usize);
+    // Every 8th period is plenty for one σ; windows with a missing period (NaN) are skipped.
+    for k in (half..n.saturating_sub(half)).step_by(8) {
+        let mean = theta[k - half..=k + half].iter().sum::<f64>() / m as f64;
+        let d = theta[k] - mean;
+        if d.is_finite() {
+            sq += d * d;
+            count += 1;
+        }
+    }
+    if count == 0 {
+        return 0.0;
     }
     (sq / count as f64 * m as f64 / (m as f64 - 1.0)).sqrt()
 }
@@ -214,7 +217,8 @@ fn phi_integral(t: f64, len: f64) -> f64 {
     0.5 * t - 0.5 * (w * t).sin() / w
 }
 
-/// The fixed parts of every window of `range`, and how many were left out as stuck.
+/// The fixed parts of every window of `range`, and how many were left out as stuck and for a
+/// missing period.
 fn windows(
     theta: &[f64],
     omega_hat: &[f64],
@@ -222,9 +226,9 @@ fn windows(
     range: Range<usize>,
     s: &Settings,
     eps: f64,
-) -> (Vec<Window>, usize) {
+) -> (Vec<Window>, usize, usize) {
     let mut out = Vec::new();
-    let mut stuck = 0;
+    let (mut stuck, mut gaps) = (0, 0);
     let mut a = range.start;
     // A run of |ω̂| < ε longer than the smoother's span is standing still, not a crossing.
     let longest_slow = 2 * s.smooth_half + 1;
@@ -249,7 +253,10 @@ fn windows(
                     run = 0;
                 }
                 let mid = 0.5 * (omega_hat[k] + omega_hat[k + 1]);
-                let sgn = if mid > 0.0 {
+                // NaN next to a missing period: the window is left out below.
+                let sgn = if mid.is_nan() {
+                    f64::NAN
+                } else if mid > 0.0 {
                     1.0
                 } else if mid < 0.0 {
                     -1.0
@@ -259,7 +266,9 @@ fn windows(
                 c += sgn * (phi_integral(t + dt_s, len) - phi_integral(t, len));
             }
         }
-        if worst > longest_slow {
+        if !(j.is_finite() && bb.is_finite() && c.is_finite()) {
+            gaps += 1;
+        } else if worst > longest_slow {
             stuck += 1;
         } else {
             out.push(Window { start: a, end: b, j, b: bb, c });
@@ -269,7 +278,7 @@ fn windows(
         // data evenly but their neighbour terms made the sandwich indefinite: tried, dropped.)
         a = b + 1;
     }
-    (out, stuck)
+    (out, stuck, gaps)
 }
 
 /// The Jacobian rows (∂r/∂ of the six) and the residuals of every window at `p`.
@@ -481,10 +490,10 @@ pub fn fit(
     let eps = (6.0 * omega_noise).max(1e-3);
     let inner =
         range.start.max(s.smooth_half + 2)..range.end.min(theta.len().saturating_sub(s.smooth_half + 1));
-    let (w, stuck) = windows(theta, omega_hat, dt_s, inner, s, eps);
+    let (w, stuck, gaps) = windows(theta, omega_hat, dt_s, inner, s, eps);
     let needed = 12;
     if w.len() < needed {
-        return Err(FitError::TooFewWindows { usable: w.len(), total: w.len() + stuck, needed });
+        return Err(FitError::TooFewWindows { usable: w.len(), total: w.len() + stuck + gaps, needed });
     }
     check_directions(&w, u, omega_hat, eps)?;
     let zero = Plant { j: 0.0, b: 0.0, coulomb_v: 0.0, d_plus_v: 0.0, d_minus_v: 0.0, delay_periods: 0.0 };
@@ -504,7 +513,7 @@ pub fn fit(
         tau += 0.5;
     }
     let (mut p, mut ssr, mut iterations) =
-        best.ok_or(FitError::TooFewWindows { usable: w.len(), total: w.len() + stuck, needed })?;
+        best.ok_or(FitError::TooFewWindows { usable: w.len(), total: w.len() + stuck + gaps, needed })?;
     let (mut lo, mut hi) =
         ((p.delay_periods - 0.5).max(-1.0), (p.delay_periods + 0.5).min(s.max_delay_periods));
     let golden = 0.618_033_988_749_895;
@@ -544,6 +553,7 @@ pub fn fit(
         ci95,
         windows: w.len(),
         windows_stuck: stuck,
+        windows_gap: gaps,
         residual_rms: (ssr / w.len() as f64).sqrt(),
         omega_noise_rad_s: omega_noise,
         iterations,

@@ -118,7 +118,9 @@ pub fn identify(record: &Record, scenario: &Scenario) -> Result<Identification, 
     let omega_hat = fit::smooth_velocity(&samples.theta_rad, samples.dt_s, settings.smooth_half);
     let split = (n as f64 * FIT_FRACTION) as usize;
     let fit = fit::fit(&samples.theta_rad, &omega_hat, &samples.u_v, samples.dt_s, 0..split, &settings)?;
-    let from = split;
+    // The held-out part starts at its first period with a state and a velocity.
+    let from =
+        (split..n).find(|&k| samples.theta_rad[k].is_finite() && omega_hat[k].is_finite()).unwrap_or(split);
     let (th, om) = simulate::open_loop(
         &fit.plant,
         &samples.u_v,

@@ -102,11 +102,13 @@ fn json(recorded: &Scenario, id: &Identification, source: &Path, read_s: f64) ->
         "velocity": "estimated from the angle: centred least-squares slope (see settings.smooth_half); the drive's own velocity is not used",
         "velocity_measured_by_drive": s.velocity_measured,
         "missing_commands": s.missing_commands,
+        "missing_states": s.missing_states,
+        "interpolated_states": s.interpolated_states,
         "deadzone_slope": "1 (not identifiable: a slope scales J, B, T_c and the break points alike)",
         "parameters": params,
         "delay_us": { "fit": est[5] * s.dt_s * 1e6, "fit_ci95": [id.fit.ci95[5][0] * s.dt_s * 1e6, id.fit.ci95[5][1] * s.dt_s * 1e6],
             "timestamps_mean_max": s.stamped_delay_us.map(|(m, x)| [m, x]) },
-        "fit": { "periods": [0, id.validation.from], "windows": id.fit.windows, "windows_stuck": id.fit.windows_stuck,
+        "fit": { "periods": [0, id.validation.from], "windows": id.fit.windows, "windows_stuck": id.fit.windows_stuck, "windows_gap": id.fit.windows_gap,
             "residual_rms": id.fit.residual_rms, "omega_noise_rad_s": id.fit.omega_noise_rad_s, "iterations": id.fit.iterations,
             "window_starts": id.fit.window_starts },
         "settings": id.settings,
@@ -190,14 +192,24 @@ pub fn text(source: &Path, id: &Identification, read_s: f64, files: &Files) -> S
     let s = &id.samples;
     let _ = writeln!(
         out,
-        "identify {}: {} periods of {} µs, fitted on the first {:.0} %, {} windows ({} stuck, left out)",
+        "identify {}: {} periods of {} µs ({} without a state, {} of them interpolated), fitted on the first {:.0} %, {} windows ({} stuck and {} with a missing period left out)",
         source.display(),
         s.theta_rad.len(),
         s.dt_s * 1e6,
+        s.missing_states,
+        s.interpolated_states,
         super::FIT_FRACTION * 100.0,
         id.fit.windows,
-        id.fit.windows_stuck
+        id.fit.windows_stuck,
+        id.fit.windows_gap
     );
+    if s.stale_command_states * 100 > s.theta_rad.len() {
+        let _ = writeln!(
+            out,
+            "  warning: {} states flagged STALE_COMMAND: commands arrived after their period, a varying delay the constant-delay model cannot follow; expect a poorer fit (see the validation)",
+            s.stale_command_states
+        );
+    }
     let est = id.fit.plant.as_array();
     let truth = id.truth.map(|t| t.as_array());
     let _ = writeln!(

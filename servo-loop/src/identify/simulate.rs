@@ -38,15 +38,22 @@ pub fn open_loop(
     (th, om)
 }
 
-/// rms(model − measured) / std(measured): 0 is a perfect model, 1 no better than the mean.
+/// rms(model − measured) / std(measured) over the periods where both are finite (a period
+/// without a state is NaN): 0 is a perfect model, 1 no better than the mean.
 pub fn nrmse(model: &[f64], measured: &[f64]) -> f64 {
-    let n = model.len().min(measured.len());
-    if n == 0 {
+    let pairs: Vec<(f64, f64)> = model
+        .iter()
+        .zip(measured)
+        .map(|(a, b)| (*a, *b))
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .collect();
+    if pairs.is_empty() {
         return f64::NAN;
     }
-    let mean = measured[..n].iter().sum::<f64>() / n as f64;
-    let var = measured[..n].iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-    let err = model[..n].iter().zip(&measured[..n]).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / n as f64;
+    let n = pairs.len() as f64;
+    let mean = pairs.iter().map(|p| p.1).sum::<f64>() / n;
+    let var = pairs.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>() / n;
+    let err = pairs.iter().map(|p| (p.0 - p.1).powi(2)).sum::<f64>() / n;
     (err / var).sqrt()
 }
 

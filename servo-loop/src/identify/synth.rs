@@ -7,7 +7,7 @@
 
 use common::config::Scenario;
 use common::driver::Driver;
-use common::sample::NONE;
+use common::sample::{Flags, NONE};
 use common::validate::is_valid_command;
 use controller::{Reply, Supervisor};
 use monitor::record::{Record, RecordedCommand, RecordedState, METADATA_SCENARIO};
@@ -49,7 +49,10 @@ pub fn offline_record(scenario: &Scenario) -> Record {
     let t_end = scenario.t_of_step(steps);
     let _ = driver.read(steps, t_end);
     driver.apply(0.0, NONE, 0.0);
-    states.push(RecordedState { sample: driver.read(steps, t_end).state(steps, t_end), publisher: 1 });
+    // The driver's end of run, flagged as `run_driver` flags it.
+    let mut last = driver.read(steps, t_end).state(steps, t_end);
+    last.flags |= Flags::END_OF_RUN | Flags::SAFE_OUTPUT;
+    states.push(RecordedState { sample: last, publisher: 1 });
     let mut info = BTreeMap::new();
     info.insert("scenario.toml".to_owned(), scenario.file().to_toml());
     info.insert("name".to_owned(), scenario.name().to_owned());

@@ -23,7 +23,8 @@ pub struct Files {
 /// The scenario of the paper's law on the identified drive: the record's period, sensor,
 /// observer, amplifier limit and real-time settings; the identified plant and deadzone (for the
 /// emulator, and the law's starting estimates); the projection ranges the 95 % intervals of J
-/// and B; the paper's gains and reference; the identified delay as the offline `[delay]`.
+/// and B; the paper's gains and reference; the identified delay as the offline `[delay]` when
+/// its interval excludes zero.
 pub fn identified_scenario(recorded: &Scenario, id: &Identification, source: &Path) -> ScenarioFile {
     let p = &id.fit.plant;
     let ci = &id.fit.ci95;
@@ -57,7 +58,10 @@ pub fn identified_scenario(recorded: &Scenario, id: &Identification, source: &Pa
         d_minus_hat0_v: p.d_minus_v.min(0.0),
         ..ControllerConfig::default()
     };
-    f.delay.fixed_us = (p.delay_periods.max(0.0) * recorded.dt_s() * 1e6 * 1e3).round() / 1e3;
+    // The delay only where it is told from zero (its interval above 0): a lockstep record's
+    // ≈ 0 ± 0.3 periods would otherwise turn `sim` into the delayed loop for nothing.
+    let delay = if ci[5][0] > 0.0 { p.delay_periods } else { 0.0 };
+    f.delay.fixed_us = (delay * recorded.dt_s() * 1e6 * 1e3).round() / 1e3;
     f
 }
 

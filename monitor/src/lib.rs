@@ -4,8 +4,10 @@
 
 #![forbid(unsafe_code)]
 
+pub mod cpustat;
 pub mod figures;
 pub mod hlog;
+pub mod ktrace;
 pub mod latency;
 pub mod live;
 pub mod output;

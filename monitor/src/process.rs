@@ -44,6 +44,9 @@ pub struct MonitorOptions {
     pub live: bool,
     /// Write `record.mcap` (`--record`).
     pub record: RecordKind,
+    /// Realtime: the ftrace instance `servo-loop run` armed and `[rt] break_us`; at the end the
+    /// monitor saves and explains what it caught (crate::ktrace).
+    pub break_trace: Option<(PathBuf, u32)>,
 }
 
 /// Why a monitor run failed.
@@ -209,6 +212,11 @@ struct Monitor {
     /// stopped by the same signal, is about to publish its 0 V END_OF_RUN state; record it too,
     /// unless the driver is gone or the grace is over.
     stop_asked: Option<Instant>,
+    /// [`MonitorOptions::break_trace`], and the period it explains a breach against.
+    break_trace: Option<(PathBuf, u32)>,
+    period_ns: u64,
+    /// Realtime: steal and everyone else's CPU on the loop's cores (crate::cpustat).
+    cores: crate::cpustat::CoreSampler,
 }
 
 /// Runs the monitor until the driver's end of run or a stop request, then writes the report.
@@ -307,6 +315,18 @@ fn start(scenario: &Scenario, opts: &MonitorOptions) -> Result<Monitor, MonitorR
         last_frame: Instant::now(),
         mode,
         stop_asked: None,
+        break_trace: opts.break_trace.clone().filter(|_| opts.mode == Mode::Realtime),
+        period_ns: scenario.period_ns(),
+        cores: crate::cpustat::CoreSampler::new(match opts.mode {
+            Mode::Realtime => {
+                let mut cores: Vec<usize> =
+                    [scenario.rt().plant_core, scenario.rt().controller_core].into_iter().flatten().collect();
+                cores.sort_unstable();
+                cores.dedup();
+                cores
+            }
+            Mode::Lockstep => Vec::new(),
+        }),
     })
 }
 
@@ -331,6 +351,7 @@ impl Monitor {
     fn step(&mut self) -> Result<bool, MonitorRunError> {
         self.queues.drain(&self.ports, &mut self.recorder, self.record.as_mut())?;
         self.status.drain(&self.ports.status);
+        self.cores.tick();
         if self.stop_asked.is_none() && common::stop::requested() {
             self.stop_asked = Some(Instant::now());
         }
@@ -386,6 +407,14 @@ impl Monitor {
         }
         let mut report = self.recorder.report(self.mode, loop_s);
         self.status.fill(&mut report);
+        report.cores = std::mem::replace(&mut self.cores, crate::cpustat::CoreSampler::new(Vec::new()))
+            .finish(&pinned_processes(&report), &cpu_us(&report));
+        if let Some((dir, break_us)) = &self.break_trace {
+            match crate::ktrace::read_instance(dir, out, self.period_ns, *break_us) {
+                Ok(k) => report.kernel_trace = Some(k),
+                Err(e) => eprintln!("monitor: the kernel trace: {e}"),
+            }
+        }
         if let Some(writer) = self.record.take() {
             let end = RecordEnd {
                 statuses: self.status.texts(),
@@ -410,4 +439,20 @@ impl Monitor {
         write_report_files(out, &self.recorder, &report)?;
         Ok((self.recorder, report))
     }
+}
+
+/// The loop processes pinned to each core, from their status reports (`core` applied).
+fn pinned_processes(report: &Report) -> std::collections::BTreeMap<usize, Vec<String>> {
+    let mut by_core: std::collections::BTreeMap<usize, Vec<String>> = std::collections::BTreeMap::new();
+    for item in report.rt.iter().filter(|i| i.setting == "core" && i.applied) {
+        if let Some(core) = item.detail.strip_prefix("core ").and_then(|c| c.trim().parse().ok()) {
+            by_core.entry(core).or_default().push(item.process.clone());
+        }
+    }
+    by_core
+}
+
+/// Each process's CPU time (µs) as its end-of-run status said.
+fn cpu_us(report: &Report) -> std::collections::BTreeMap<String, u64> {
+    report.processes.iter().filter_map(|(name, c)| Some((name.clone(), *c.get("cpu_us")?))).collect()
 }

@@ -539,6 +539,8 @@ impl Recorder {
             processes: BTreeMap::new(),
             record: None,
             monitor_cpu_s: None,
+            kernel_trace: None,
+            cores: Vec::new(),
         }
     }
 }

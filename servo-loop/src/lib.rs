@@ -9,6 +9,7 @@ pub mod conform;
 pub(crate) mod driver_command;
 pub mod faults;
 pub mod identify;
+pub mod ktrace;
 pub mod launch;
 pub mod orphan;
 pub mod paper;

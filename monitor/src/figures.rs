@@ -287,3 +287,50 @@ pub fn timeline(
     }
     write_png(path, WIDTH, HEIGHT, &charts)
 }
+
+/// `latency-hist.png`, as OSADL plots a latency histogram: the number of periods (log axis)
+/// against µs in 1 µs bins, the worst case in the title. Above, the driver's wake latency; below, the signed
+/// period error (early left of 0, late right).
+pub fn latency_histograms(
+    path: &Path,
+    title: &str,
+    hists: &crate::jitterhist::JitterHists,
+) -> Result<(), PlotError> {
+    // One impulse per non-empty bin (gnuplot's `with impulses`): a line through sparse bins
+    // would draw counts between them that are not there, and hide an isolated worst case.
+    let line = |h: &crate::jitterhist::LinearHist| -> Vec<(f64, f64)> {
+        h.nonzero()
+            .flat_map(|(us, c)| {
+                let x = us as f64 + 0.5;
+                [(x, 0.5), (x, c as f64), (f64::NAN, f64::NAN)]
+            })
+            .collect()
+    };
+    let (wake, error) = (line(&hists.wake), line(&hists.period_error));
+    let worst = hists.wake.signed_summary().max_us;
+    let pe = hists.period_error.signed_summary();
+    let wake_title = format!("{title}: wake latency, worst {worst:.0} µs");
+    let error_title = format!("signed period error, {:.0} to {:+.0} µs", pe.min_us, pe.max_us);
+    let wake_series =
+        [Series { label: "wake latency", points: &wake, color: metric_color(Metric::WakeLatency) }];
+    let error_series =
+        [Series { label: "period error", points: &error, color: metric_color(Metric::PeriodJitter) }];
+    let chart = |title, x_label, series| Chart {
+        title,
+        x_label,
+        y_label: "periods",
+        series,
+        x_scale: Scale::Linear,
+        y_scale: Scale::Log10,
+        y_range: None,
+    };
+    write_png(
+        path,
+        WIDTH,
+        760,
+        &[
+            chart(&wake_title, "wake-up − deadline (µs)", &wake_series),
+            chart(&error_title, "state spacing − period (µs)", &error_series),
+        ],
+    )
+}

@@ -83,6 +83,10 @@ pub fn write_latency_files(dir: &Path, recorder: &Recorder, report: &Report) -> 
             let path = dir.join(name);
             std::fs::write(&path, text).map_err(io(&path))?;
         }
+        if j.wake.count() > 0 {
+            let title = format!("{} ({})", report.scenario, report.mode);
+            figures::latency_histograms(&dir.join("latency-hist.png"), &title, j)?;
+        }
     }
     if set.is_empty() {
         return Ok(());

@@ -157,6 +157,7 @@ fn realtime_writes_the_histograms_in_cyclictests_and_jitterdebuggers_layouts() {
     let overflows: u64 =
         ours.lines().find_map(|l| l.strip_prefix("# Histogram Overflows: ")).unwrap().parse().unwrap();
     assert_eq!(total + overflows, wake_count, "every wake-up of report.json is in the file");
+    assert!(out.join("latency-hist.png").is_file(), "the OSADL-style plot");
     let signed = std::fs::read_to_string(out.join("period_error.hist")).unwrap();
     assert!(histfile_shape(&signed).1 && signed.contains("\n-00001 "), "signed bins, early ones too");
     let pe = &r["period_error_us"];

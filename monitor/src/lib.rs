@@ -5,6 +5,7 @@
 #![forbid(unsafe_code)]
 
 pub mod figures;
+pub mod foxglove;
 pub mod hlog;
 pub mod latency;
 pub mod live;

@@ -36,6 +36,8 @@ struct Args {
     /// memory (docs/record-format.md); `none`: no record.
     #[arg(long, value_enum, default_value = "mcap")]
     record: monitor::record::RecordKind,
+    #[command(flatten)]
+    foxglove: monitor::foxglove::FoxgloveArgs,
 }
 
 /// The name in every message of this process.
@@ -56,6 +58,7 @@ fn main() -> ExitCode {
         start_timeout: args.common.start_timeout(),
         live: args.live,
         record: args.record,
+        foxglove: args.foxglove.options(),
     };
     let code = match run(&scenario, &opts) {
         Ok((_, report)) => {

@@ -3,11 +3,12 @@
 //! trace every second, and reports its progress (read only by a lockstep driver). It never
 //! publishes anything the loop waits for in realtime, so it can never slow the loop.
 
+use crate::foxglove::{FoxgloveFeed, FoxgloveOptions, FoxgloveStartError};
 use crate::live::{LiveFrame, LiveStartError, LiveView, Phase, LIVE_INTERVAL};
 use crate::output::{write_report_files, OutputWriteError};
 use crate::record::proto::publisher_key;
 use crate::record::{
-    RecordEnd, RecordInfo, RecordKind, RecordWriteError, RecordWriter, RecordedCommand, RecordedState,
+    Full, RecordEnd, RecordInfo, RecordKind, RecordWriteError, RecordWriter, RecordedCommand, RecordedState,
     RECORD_FILE,
 };
 use crate::status::StatusBook;
@@ -44,6 +45,8 @@ pub struct MonitorOptions {
     pub live: bool,
     /// Write `record.mcap` (`--record`).
     pub record: RecordKind,
+    /// Serve the live view for Foxglove (`--foxglove`).
+    pub foxglove: Option<FoxgloveOptions>,
 }
 
 /// Why a monitor run failed.
@@ -64,6 +67,9 @@ pub enum MonitorRunError {
     /// The record could not be started.
     #[error(transparent)]
     Record(#[from] RecordWriteError),
+    /// The Foxglove server could not start.
+    #[error(transparent)]
+    Foxglove(#[from] FoxgloveStartError),
 }
 
 impl common::exit::Fault for MonitorRunError {
@@ -77,6 +83,8 @@ impl common::exit::Fault for MonitorRunError {
 
 /// How often the monitor drains its buffers.
 const DRAIN_INTERVAL_NS: u64 = 1_000_000;
+/// How often the Foxglove server is sent the report (latency, counters, estimates).
+const FOXGLOVE_REPORT_INTERVAL: Duration = Duration::from_secs(1);
 /// How often the trace reaches the file.
 const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
 /// A state whose command has not come while this many newer states wait is recorded as
@@ -114,12 +122,17 @@ impl Queues {
         ports: &Ports,
         recorder: &mut Recorder,
         mut record: Option<&mut RecordWriter>,
+        mut live: Option<&mut FoxgloveFeed>,
     ) -> Result<(), MonitorRunError> {
         while let Some(sample) = ports.states.receive()? {
             let s = *sample;
             // Every state as it came, before any check: the record is what crossed the memory.
+            let recorded = RecordedState { sample: s, publisher: publisher_key(sample.origin().value()) };
             if let Some(r) = record.as_deref_mut() {
-                r.offer_state(RecordedState { sample: s, publisher: publisher_key(sample.origin().value()) });
+                r.offer_state(recorded);
+            }
+            if let Some(f) = live.as_deref_mut() {
+                f.offer_state(recorded);
             }
             // A state the controller would reject is not the plant's: never recorded. (A `seq`
             // that does not increase is the recorder's to reject.)
@@ -137,11 +150,12 @@ impl Queues {
         // state was, so it is here already unless it is truly late.
         while let Some(sample) = ports.commands.receive()? {
             let c = *sample;
+            let recorded = RecordedCommand { sample: c, publisher: publisher_key(sample.origin().value()) };
             if let Some(r) = record.as_deref_mut() {
-                r.offer_command(RecordedCommand {
-                    sample: c,
-                    publisher: publisher_key(sample.origin().value()),
-                });
+                r.offer_command(recorded);
+            }
+            if let Some(f) = live.as_deref_mut() {
+                f.offer_command(recorded);
             }
             if c.layout_version != LAYOUT_VERSION {
                 recorder.counters_mut().rejected_samples += 1;
@@ -202,6 +216,9 @@ struct Monitor {
     flushed_rows: usize,
     last_flush: Instant,
     record: Option<RecordWriter>,
+    foxglove: Option<FoxgloveFeed>,
+    /// When the Foxglove server was last offered the report (once a second).
+    last_report: Instant,
     live: Option<LiveView>,
     last_frame: Instant,
     mode: &'static str,
@@ -264,11 +281,29 @@ fn start(scenario: &Scenario, opts: &MonitorOptions) -> Result<Monitor, MonitorR
                 axis: opts.names.axis().to_owned(),
                 prefix: opts.names.prefix().to_owned(),
             },
+            // Lockstep keeps every sample: its driver waits for our progress, which the drain
+            // sends only once the writer holds what it took. Realtime never waits.
+            match opts.mode {
+                Mode::Lockstep => Full::Wait,
+                Mode::Realtime => Full::Drop,
+            },
         )?),
         RecordKind::None => None,
     };
     let mut recorder = Recorder::new(scenario, opts.trace_every);
     recorder.set_realtime(opts.mode == Mode::Realtime);
+    let foxglove = match &opts.foxglove {
+        Some(fox) => {
+            let info = std::collections::HashMap::from([
+                ("scenario".to_owned(), scenario.name().to_owned()),
+                ("mode".to_owned(), opts.mode.name().to_owned()),
+                ("axis".to_owned(), opts.names.axis().to_owned()),
+                ("scenario.toml".to_owned(), scenario.file().to_toml()),
+            ]);
+            Some(FoxgloveFeed::start(fox, opts.names.axis(), recorder.latency().dt_s(), info)?)
+        }
+        None => None,
+    };
     // Dropped on every way out: the terminal is always given back.
     let live = if opts.live { Some(LiveView::start()?) } else { None };
     let mode = opts.mode.name();
@@ -303,6 +338,8 @@ fn start(scenario: &Scenario, opts: &MonitorOptions) -> Result<Monitor, MonitorR
         flushed_rows: 0,
         last_flush: Instant::now(),
         record,
+        foxglove,
+        last_report: Instant::now(),
         live,
         last_frame: Instant::now(),
         mode,
@@ -329,7 +366,7 @@ impl Monitor {
     /// lockstep driver reads; the trace flushed once a second; a live frame offered. Returns
     /// whether the run is over (the driver's end of run, or a stop and its grace).
     fn step(&mut self) -> Result<bool, MonitorRunError> {
-        self.queues.drain(&self.ports, &mut self.recorder, self.record.as_mut())?;
+        self.queues.drain(&self.ports, &mut self.recorder, self.record.as_mut(), self.foxglove.as_mut())?;
         self.status.drain(&self.ports.status);
         if self.stop_asked.is_none() && common::stop::requested() {
             self.stop_asked = Some(Instant::now());
@@ -358,6 +395,12 @@ impl Monitor {
         }
         if done {
             return Ok(true);
+        }
+        if let Some(fox) =
+            self.foxglove.as_mut().filter(|_| self.last_report.elapsed() >= FOXGLOVE_REPORT_INTERVAL)
+        {
+            fox.offer_report(self.recorder.report(self.mode, self.queues.loop_s()));
+            self.last_report = Instant::now();
         }
         if let Some(view) = self.live.as_ref().filter(|_| self.last_frame.elapsed() >= LIVE_INTERVAL) {
             let phase = if self.recorder.steps() == 0 { Phase::Waiting } else { Phase::Running };
@@ -405,6 +448,9 @@ impl Monitor {
                 }
                 Err(e) => eprintln!("monitor: {e}"),
             }
+        }
+        if let Some(fox) = self.foxglove.take() {
+            report.foxglove = Some(fox.finish());
         }
         report.monitor_cpu_s = Some(common::rt::process_cpu_ns() as f64 * 1e-9);
         write_report_files(out, &self.recorder, &report)?;

@@ -538,6 +538,7 @@ impl Recorder {
             rt: Vec::new(),
             processes: BTreeMap::new(),
             record: None,
+            foxglove: None,
             monitor_cpu_s: None,
         }
     }

@@ -192,6 +192,9 @@ pub struct Report {
     /// What `record.mcap` holds (absent without a record: `sim`, `--record none`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub record: Option<crate::record::RecordCounts>,
+    /// The Foxglove live server's per-topic counts (`--foxglove`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub foxglove: Option<crate::foxglove::FoxgloveCounts>,
     /// The monitor process's CPU time (s, every thread's) from its start until its loop and
     /// record were done, before the report files and plots: what monitoring the run cost
     /// (absent for `sim`).

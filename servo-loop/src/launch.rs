@@ -44,6 +44,8 @@ pub(crate) struct LaunchOptions {
     pub(crate) driver: Option<String>,
     /// What the monitor records beside the report (`--record`): `record.mcap` or nothing.
     pub(crate) record: monitor::record::RecordKind,
+    /// The monitor's Foxglove live server (`--foxglove`, `--foxglove-every`).
+    pub(crate) foxglove: monitor::foxglove::FoxgloveArgs,
     /// How long plant-sim, controller and monitor wait for their peers at start-up (s).
     pub(crate) start_timeout_s: f64,
 }
@@ -132,6 +134,9 @@ pub struct RunArgs {
     /// PlotJuggler and `servo-loop replay`; `none`: no record.
     #[arg(long, value_enum, default_value = "mcap")]
     pub record: monitor::record::RecordKind,
+    #[command(flatten)]
+    /// `--foxglove ADDR:PORT`, `--foxglove-every N`: the monitor's live server.
+    pub foxglove: monitor::foxglove::FoxgloveArgs,
 }
 
 /// Why `servo-loop run` failed.
@@ -181,6 +186,7 @@ pub fn main(args: &RunArgs, bin_dir: &Path) -> Result<(), RunError> {
         live: args.live,
         driver: args.driver.clone(),
         record: args.record,
+        foxglove: args.foxglove.clone(),
         start_timeout_s: l.start_timeout,
     })?;
     println!("  wrote {}", args.out.display());
@@ -281,6 +287,7 @@ fn spawn_children(opts: &LaunchOptions) -> Result<Children, LaunchError> {
         if name == "monitor" {
             cmd.arg("--out").arg(&out).args(["--trace-every", &opts.trace_every.to_string(), "--summary"]);
             cmd.args(["--record", opts.record.name()]);
+            cmd.args(opts.foxglove.to_args());
             if opts.live {
                 cmd.arg("--live");
             }

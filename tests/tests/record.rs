@@ -246,3 +246,96 @@ fn a_what_if_replay_writes_another_controllers_commands_beside_the_recorded_ones
     let (code, text) = replay(&out, &["--set", "controller.lambda_per_s=20"]);
     assert_eq!(code, 2, "{text}");
 }
+
+/// A spinning thread per core until dropped: the CPU hog.
+struct Hog(std::sync::Arc<std::sync::atomic::AtomicBool>, Vec<std::thread::JoinHandle<()>>);
+
+impl Hog {
+    fn start() -> Self {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        let threads = (0..cores)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    while !stop.load(Ordering::Relaxed) {
+                        std::hint::spin_loop();
+                    }
+                })
+            })
+            .collect();
+        Self(stop, threads)
+    }
+}
+
+impl Drop for Hog {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.1.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+#[test]
+fn a_lockstep_record_under_a_cpu_hog_keeps_every_sample_and_replays() {
+    // A channel of 512 samples (not 32 768) so that a writer slowed by the hog falls behind
+    // within a 1 s run: without back-pressure, 3 runs of 3 dropped thousands of samples.
+    let dir = temp_dir("record-lockstep-hog");
+    let _hog = Hog::start();
+    for run in 0..3 {
+        let out = dir.join(format!("run{run}"));
+        let prefix = unique_prefix(&format!("hog{run}"));
+        let out_s = out.to_str().unwrap();
+        let args = ["run", "--scenario", "paper-adaptive", "--mode", "lockstep", "--duration", "1"];
+        let args = [&args[..], &["--out", out_s, "--prefix", &prefix]].concat();
+        let mut p = Proc::spawn_env("servo-loop", &args, &[("SERVO_RECORD_RING_SLOTS", "512")], &dir);
+        let status = p.wait(RUN_LIMIT);
+        let err = std::fs::read_to_string(dir.join("servo-loop.err")).unwrap_or_default();
+        assert!(status.success(), "run {run}: {status}\n{err}");
+        let rec = &report(&out)["record"];
+        assert_eq!(
+            (rec["dropped_states"].as_u64(), rec["dropped_commands"].as_u64()),
+            (Some(0), Some(0)),
+            "run {run}: {rec}"
+        );
+        assert_eq!(
+            (rec["states"].as_u64(), rec["commands"].as_u64()),
+            (Some(10_001), Some(10_000)),
+            "run {run}: {rec}"
+        );
+        let text = assert_replays(&out, &format!("run {run}"));
+        assert!(text.contains("compared 10000 commands"), "{text}");
+    }
+}
+
+#[test]
+fn a_record_rewritten_by_pypi_mcap_with_its_zstd_default_replays() {
+    let Some(py) = python() else { return };
+    let dir = temp_dir("record-zstd");
+    let out = run_loop(&dir, "lockstep", "lockstep", "1", &[]);
+    let rewritten = dir.join("rewritten");
+    std::fs::create_dir_all(&rewritten).unwrap();
+    let o = Command::new(&py)
+        .arg(repo("python/rewrite_record.py"))
+        .arg(out.join("record.mcap"))
+        .arg(rewritten.join("record.mcap"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "rewrite_record.py: {}", String::from_utf8_lossy(&o.stderr));
+    // It is zstd: the chunk header's compression string is in the file, lz4's is not.
+    let bytes = std::fs::read(rewritten.join("record.mcap")).unwrap();
+    let has = |s: &[u8]| bytes.windows(s.len()).any(|w| w == s);
+    assert!(has(b"zstd") && !has(b"lz4"), "PyPI mcap's default is zstd");
+    let text = assert_replays(&rewritten, "zstd");
+    assert!(text.contains("compared 10000 commands"), "{text}");
+    let a = monitor::record::read_record(&out.join("record.mcap")).unwrap();
+    let b = monitor::record::read_record(&rewritten.join("record.mcap")).unwrap();
+    assert_eq!(b.truncated, None);
+    assert_eq!(
+        (a.states.len(), a.commands.len(), a.statuses.len()),
+        (b.states.len(), b.commands.len(), b.statuses.len())
+    );
+    assert_eq!(a.metadata, b.metadata);
+}

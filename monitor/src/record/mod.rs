@@ -9,7 +9,7 @@ pub mod writer;
 
 pub use proto::{RecordedCommand, RecordedState};
 pub use read::{read_record, Record, RecordReadError};
-pub use writer::{write_record, RecordEnd, RecordFile, RecordInfo, RecordWriteError, RecordWriter};
+pub use writer::{write_record, Full, RecordEnd, RecordFile, RecordInfo, RecordWriteError, RecordWriter};
 
 /// The record's file name in a run's output folder.
 pub const RECORD_FILE: &str = "record.mcap";
@@ -76,6 +76,10 @@ pub struct RecordCounts {
     pub dropped_states: u64,
     /// Commands not in the record, for the same reason.
     pub dropped_commands: u64,
+    /// Lockstep only: how often the drain found the writer's channel full and waited for it
+    /// (the back-pressure that keeps every sample; 0 in realtime, which drops instead).
+    #[serde(default)]
+    pub writer_waits: u64,
     /// The file's size (bytes).
     pub bytes: u64,
 }

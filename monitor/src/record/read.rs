@@ -7,7 +7,7 @@ use super::proto::{
     COMMAND_FIELDS, PACKAGE, STATE_FIELDS,
 };
 use super::METADATA_SCENARIO;
-use mcap::read::{ChunkFlattener, Options};
+use mcap::read::{ChunkReader, LinearReader, Options};
 use mcap::records::Record as McapRecord;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -59,7 +59,7 @@ pub enum RecordReadError {
         source: mcap::McapError,
     },
     /// Chunks compressed with what this build does not read (the monitor writes lz4).
-    #[error("{path}: its chunks are compressed with {format}; servo-loop reads lz4 or uncompressed records (the monitor writes lz4): rewrite it with one of those")]
+    #[error("{path}: its chunks are compressed with {format}; servo-loop reads lz4, zstd or uncompressed records (the monitor writes lz4): rewrite it with one of those")]
     Compression {
         /// The path.
         path: PathBuf,
@@ -87,80 +87,169 @@ enum Kind {
     Other,
 }
 
-/// Reads `path`.
+/// A chunk larger than this once decompressed is refused, not allocated: the monitor's are
+/// about 1 MiB (the mcap crate's default chunk size), other tools' a few MiB.
+const CHUNK_LIMIT: u64 = 1 << 30;
+
+/// What reading a record has found so far.
+struct Reading<'p> {
+    path: &'p Path,
+    out: Record,
+    schemas: HashMap<u16, String>,
+    channels: HashMap<u16, (Kind, String)>,
+    index: u64,
+    state_words: [u64; STATE_FIELDS.len()],
+    command_words: [u64; COMMAND_FIELDS.len()],
+}
+
+/// Why reading stopped at a record.
+enum Stop {
+    /// The file cannot be read as a record at all.
+    Fail(RecordReadError),
+    /// The file ends here (a killed monitor's cut-off chunk): what came before is kept.
+    Truncated(String),
+}
+
+/// Reads `path`. Chunks compressed with lz4 (the monitor's), zstd (the MCAP CLI's and PyPI
+/// `mcap`'s default) or not at all.
 pub fn read_record(path: &Path) -> Result<Record, RecordReadError> {
     let bytes =
         std::fs::read(path).map_err(|source| RecordReadError::Io { path: path.to_owned(), source })?;
-    let mut out = Record::default();
-    let records = ChunkFlattener::new_with_options(&bytes, Options::IgnoreEndMagic.into())
+    let mut r = Reading {
+        path,
+        out: Record::default(),
+        schemas: HashMap::new(),
+        channels: HashMap::new(),
+        index: 0,
+        state_words: [0; STATE_FIELDS.len()],
+        command_words: [0; COMMAND_FIELDS.len()],
+    };
+    // The file's records with chunks as they are: `ChunkFlattener` would unpack them, but only
+    // with the codecs the mcap crate was built with, and its zstd is zstd's C library (a longer
+    // build): zstd chunks are unpacked here by ruzstd, in Rust.
+    let records = LinearReader::new_with_options(&bytes, Options::IgnoreEndMagic.into())
         .map_err(|source| RecordReadError::NotMcap { path: path.to_owned(), source })?;
-    let mut schemas: HashMap<u16, String> = HashMap::new();
-    let mut channels: HashMap<u16, (Kind, String)> = HashMap::new();
-    let mut index = 0u64;
-    let mut state_words = [0u64; STATE_FIELDS.len()];
-    let mut command_words = [0u64; COMMAND_FIELDS.len()];
+    let mut zstd = ruzstd::decoding::FrameDecoder::new();
+    let mut unpacked = Vec::new();
     for (n, record) in records.enumerate() {
-        let record = match record {
-            Ok(r) => r,
-            Err(e) if n == 0 => return Err(RecordReadError::NotMcap { path: path.to_owned(), source: e }),
-            Err(mcap::McapError::UnsupportedCompression(format)) => {
-                return Err(RecordReadError::Compression { path: path.to_owned(), format })
+        let taken = match record {
+            Err(e) if n == 0 => {
+                Err(Stop::Fail(RecordReadError::NotMcap { path: path.to_owned(), source: e }))
             }
-            Err(e) => {
-                out.truncated = Some(e.to_string());
+            Err(e) => Err(Stop::Truncated(e.to_string())),
+            Ok(McapRecord::Chunk { header, data }) => r.chunk(header, &data, &mut zstd, &mut unpacked),
+            Ok(record) => r.take(record).map_err(Stop::Fail),
+        };
+        match taken {
+            Ok(()) => {}
+            Err(Stop::Fail(e)) => return Err(e),
+            Err(Stop::Truncated(why)) => {
+                r.out.truncated = Some(why);
                 break;
             }
+        }
+    }
+    Ok(r.out)
+}
+
+impl Reading<'_> {
+    /// The records of one chunk, unpacked.
+    fn chunk(
+        &mut self,
+        header: mcap::records::ChunkHeader,
+        data: &[u8],
+        zstd: &mut ruzstd::decoding::FrameDecoder,
+        unpacked: &mut Vec<u8>,
+    ) -> Result<(), Stop> {
+        let path = self.path;
+        let truncated = |e: mcap::McapError| match e {
+            mcap::McapError::UnsupportedCompression(format) => {
+                Stop::Fail(RecordReadError::Compression { path: path.to_owned(), format })
+            }
+            e => Stop::Truncated(e.to_string()),
         };
+        let records: Vec<McapRecord<'_>> = if header.compression == "zstd" {
+            if header.uncompressed_size > CHUNK_LIMIT {
+                return Err(Stop::Truncated(format!(
+                    "a chunk's uncompressed_size is {} bytes, over the {CHUNK_LIMIT} this reader takes",
+                    header.uncompressed_size
+                )));
+            }
+            unpacked.clear();
+            // Exactly the size the chunk declares: a frame that decodes to more is an error.
+            unpacked.reserve_exact(header.uncompressed_size as usize);
+            zstd.decode_all_to_vec(data, unpacked)
+                .map_err(|e| Stop::Truncated(format!("a zstd chunk does not decode: {e}")))?;
+            if unpacked.len() as u64 != header.uncompressed_size {
+                return Err(Stop::Truncated(format!(
+                    "a zstd chunk decodes to {} bytes, its uncompressed_size says {}",
+                    unpacked.len(),
+                    header.uncompressed_size
+                )));
+            }
+            LinearReader::sans_magic(unpacked).collect::<Result<_, _>>().map_err(truncated)?
+        } else {
+            ChunkReader::new(header, data).map_err(truncated)?.collect::<Result<_, _>>().map_err(truncated)?
+        };
+        for record in records {
+            self.take(record).map_err(Stop::Fail)?;
+        }
+        Ok(())
+    }
+
+    /// One record outside a chunk or unpacked from one.
+    fn take(&mut self, record: McapRecord<'_>) -> Result<(), RecordReadError> {
+        let out = &mut self.out;
         match record {
             McapRecord::Schema { header, .. } => {
-                schemas.insert(header.id, header.name);
+                self.schemas.insert(header.id, header.name);
             }
             McapRecord::Channel(c) => {
-                let kind = match schemas.get(&c.schema_id).map(String::as_str) {
+                let kind = match self.schemas.get(&c.schema_id).map(String::as_str) {
                     Some(s) if s == format!("{PACKAGE}.State") => Kind::State,
                     Some(s) if s == format!("{PACKAGE}.Command") => Kind::Command,
                     Some(s) if s == format!("{PACKAGE}.Status") => Kind::Status,
                     _ => Kind::Other,
                 };
-                channels.insert(c.id, (kind, c.topic));
+                self.channels.insert(c.id, (kind, c.topic));
             }
             McapRecord::Message { header, data } => {
-                let Some((kind, topic)) = channels.get(&header.channel_id) else { continue };
+                let Some((kind, topic)) = self.channels.get(&header.channel_id) else { return Ok(()) };
                 let decode_error = |source| RecordReadError::Decode {
-                    path: path.to_owned(),
-                    index,
+                    path: self.path.to_owned(),
+                    index: self.index,
                     topic: topic.clone(),
                     source,
                 };
                 match kind {
                     Kind::State => {
-                        decode(&STATE_FIELDS, &data, &mut state_words).map_err(decode_error)?;
-                        out.states.push(state_of_words(&state_words));
+                        decode(&STATE_FIELDS, &data, &mut self.state_words).map_err(decode_error)?;
+                        out.states.push(state_of_words(&self.state_words));
                     }
                     Kind::Command => {
-                        decode(&COMMAND_FIELDS, &data, &mut command_words).map_err(decode_error)?;
-                        out.commands.push(command_of_words(&command_words));
+                        decode(&COMMAND_FIELDS, &data, &mut self.command_words).map_err(decode_error)?;
+                        out.commands.push(command_of_words(&self.command_words));
                     }
                     Kind::Status => {
                         out.statuses.push((header.log_time, decode_status(&data).map_err(decode_error)?))
                     }
                     Kind::Other => {}
                 }
-                index += 1;
+                self.index += 1;
             }
             McapRecord::Metadata(m) => {
                 out.metadata.insert(m.name, m.metadata);
             }
             _ => {}
         }
+        Ok(())
     }
-    Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::record::writer::{RecordEnd, RecordInfo, RecordWriter};
+    use crate::record::writer::{Full, RecordEnd, RecordInfo, RecordWriter};
     use common::sample::{CommandSample, Flags, StateSample};
 
     fn temp(name: &str) -> PathBuf {
@@ -181,7 +270,7 @@ mod tests {
 
     /// `n` states and commands written through the monitor's writer.
     fn write(path: &Path, n: u64) -> Vec<(RecordedState, RecordedCommand)> {
-        let mut w = RecordWriter::start(path, &info()).expect("starts");
+        let mut w = RecordWriter::start(path, &info(), Full::Drop).expect("starts");
         let mut written = Vec::new();
         for k in 0..n {
             let mut s = StateSample { seq: k, t_publish_ns: 1_000 + 10 * k, ..StateSample::zeroed() };
@@ -225,6 +314,35 @@ mod tests {
         assert_eq!(r.scenario_toml(), Some("name = \"t\"\n"));
         assert_eq!(r.info("mode"), Some("lockstep"));
         assert_eq!(r.metadata["record"]["states"], "2000");
+    }
+
+    /// `n` states and commands offered as fast as they come through a channel of 8 slots.
+    fn offer_fast(path: &Path, full: Full, n: u64) -> crate::record::RecordCounts {
+        let mut w = RecordWriter::start_with(path, &info(), full, 8).expect("starts");
+        for k in 0..n {
+            let s = StateSample { seq: k, ..StateSample::zeroed() };
+            let c = CommandSample { seq: k, ..CommandSample::zeroed() };
+            w.offer_state(RecordedState { sample: s, publisher: 1 });
+            w.offer_command(RecordedCommand { sample: c, publisher: 2 });
+        }
+        w.finish(RecordEnd::default()).expect("finishes")
+    }
+
+    #[test]
+    fn a_waiting_writer_keeps_every_sample_and_a_dropping_one_counts_what_it_drops() {
+        let path = temp("wait");
+        let counts = offer_fast(&path, Full::Wait, 5_000);
+        assert_eq!(
+            (counts.states, counts.commands, counts.dropped_states, counts.dropped_commands),
+            (5_000, 5_000, 0, 0)
+        );
+        let r = read_record(&path).expect("reads");
+        assert_eq!(r.states.iter().map(|s| s.sample.seq).collect::<Vec<_>>(), (0..5_000).collect::<Vec<_>>());
+        let path = temp("drop");
+        let counts = offer_fast(&path, Full::Drop, 5_000);
+        assert_eq!(counts.states + counts.dropped_states, 5_000, "{counts:?}");
+        assert_eq!(counts.commands + counts.dropped_commands, 5_000, "{counts:?}");
+        assert_eq!(counts.writer_waits, 0, "realtime never waits");
     }
 
     #[test]

@@ -1,8 +1,12 @@
 //! `record.mcap`'s writer: a thread of its own, fed by the monitor's drain through a bounded
 //! channel allocated once at start-up. The drain only copies a sample into a free slot
-//! ([`RecordWriter::offer_state`]) and never waits: with the channel full (the disk stalls for
-//! longer than [`RING_SLOTS`] samples take) a sample is dropped from the record and counted, the
-//! loop and the rest of the monitor go on. The thread wakes every [`WAKE_INTERVAL`] and takes
+//! ([`RecordWriter::offer_state`]). In realtime it never waits: with the channel full (the disk
+//! stalls for longer than [`RING_SLOTS`] samples take) a sample is dropped from the record and
+//! counted, the loop and the rest of the monitor go on. In lockstep ([`Full::Wait`]) there is no
+//! deadline to keep and the loop runs as fast as IPC allows, faster than the writer: the drain
+//! waits for a free slot, so the monitor's progress report (sent after the drain) counts only
+//! samples the writer holds, and the lockstep driver, which waits for that progress, waits for
+//! the writer too. Nothing is dropped. The thread wakes every [`WAKE_INTERVAL`] and takes
 //! what is waiting, so the drain never has a sleeping thread to wake (no system call per
 //! sample), and ends a chunk every [`CHUNK_INTERVAL`]: a killed monitor loses at most that.
 
@@ -23,10 +27,27 @@ use std::time::{Duration, Instant};
 
 /// Samples the channel holds: 1.6 s of a 10 kHz loop's states and commands.
 pub const RING_SLOTS: usize = 32_768;
+/// Overrides [`RING_SLOTS`] (a positive number): a small channel makes a slow writer, and so
+/// lockstep's back-pressure and realtime's counted drops, show in a short test run.
+pub const RING_SLOTS_ENV: &str = "SERVO_RECORD_RING_SLOTS";
 /// How often the writer thread takes what is waiting.
 pub const WAKE_INTERVAL: Duration = Duration::from_millis(5);
 /// How often a chunk is ended and reaches the file, whatever its size.
 pub const CHUNK_INTERVAL: Duration = Duration::from_secs(1);
+
+/// What [`RecordWriter::offer_state`] does when the channel is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Full {
+    /// Drop the sample, counted (realtime: the monitor must never fall behind the loop).
+    Drop,
+    /// Wait for a free slot (lockstep: the driver waits for the monitor's progress anyway).
+    Wait,
+}
+
+/// How long a lockstep drain sleeps between two tries at a full channel: a fraction of the
+/// writer's [`WAKE_INTERVAL`], short beside the driver's `MONITOR_STALL_LIMIT`. A sleep, not
+/// the channel's blocking `send`: that allocates its waiter on first use, in the counted loop.
+const FULL_RETRY: Duration = Duration::from_micros(100);
 
 /// What the run is, for the record's metadata.
 #[derive(Debug, Clone)]
@@ -81,6 +102,9 @@ pub enum RecordWriteError {
         /// Its error.
         source: mcap::McapError,
     },
+    /// [`RING_SLOTS_ENV`] is not a positive number.
+    #[error("{RING_SLOTS_ENV}={0:?}: must be a positive whole number of samples")]
+    RingSlots(String),
     /// The writer thread could not start, or panicked.
     #[error("the record's writer thread failed: {0}")]
     Thread(String),
@@ -93,6 +117,9 @@ pub struct RecordWriter {
     thread: Option<JoinHandle<Result<RecordCounts, RecordWriteError>>>,
     dropped_states: u64,
     dropped_commands: u64,
+    full: Full,
+    /// How often a lockstep drain found the channel full and waited.
+    waits: u64,
 }
 
 struct Channels {
@@ -103,18 +130,41 @@ struct Channels {
 
 impl RecordWriter {
     /// Creates `path` (MCAP header, schemas, channels, the scenario as metadata) and starts the
-    /// writer thread.
-    pub fn start(path: &Path, info: &RecordInfo) -> Result<Self, RecordWriteError> {
+    /// writer thread; `full` says what a full channel does to a sample. The channel holds
+    /// [`RING_SLOTS`] samples, or [`RING_SLOTS_ENV`]'s.
+    pub fn start(path: &Path, info: &RecordInfo, full: Full) -> Result<Self, RecordWriteError> {
+        let slots = match std::env::var(RING_SLOTS_ENV) {
+            Ok(v) => v.parse().ok().filter(|&n: &usize| n > 0).ok_or(RecordWriteError::RingSlots(v))?,
+            Err(_) => RING_SLOTS,
+        };
+        Self::start_with(path, info, full, slots)
+    }
+
+    /// [`RecordWriter::start`] with a channel of `slots` samples.
+    pub(crate) fn start_with(
+        path: &Path,
+        info: &RecordInfo,
+        full: Full,
+        slots: usize,
+    ) -> Result<Self, RecordWriteError> {
         let file = RecordFile::create(path, info)?;
-        let (tx, rx) = sync_channel(RING_SLOTS);
+        let (tx, rx) = sync_channel(slots);
         let thread = std::thread::Builder::new()
             .name("record-writer".to_owned())
             .spawn(move || write_loop(file, &rx))
             .map_err(|e| RecordWriteError::Thread(e.to_string()))?;
-        Ok(Self { tx: Some(tx), thread: Some(thread), dropped_states: 0, dropped_commands: 0 })
+        Ok(Self {
+            tx: Some(tx),
+            thread: Some(thread),
+            dropped_states: 0,
+            dropped_commands: 0,
+            full,
+            waits: 0,
+        })
     }
 
-    /// Offers a state to the record; never waits (a full channel drops it, counted).
+    /// Offers a state to the record: with the channel full, drops it (counted) or waits, as
+    /// [`Full`] says.
     #[inline]
     pub fn offer_state(&mut self, state: RecordedState) {
         if !self.offer(Item::State(state)) {
@@ -122,7 +172,7 @@ impl RecordWriter {
         }
     }
 
-    /// Offers a command to the record; never waits.
+    /// Offers a command to the record, as [`RecordWriter::offer_state`].
     #[inline]
     pub fn offer_command(&mut self, command: RecordedCommand) {
         if !self.offer(Item::Command(command)) {
@@ -130,16 +180,27 @@ impl RecordWriter {
         }
     }
 
-    fn offer(&self, item: Item) -> bool {
-        match &self.tx {
-            Some(tx) => match tx.try_send(item) {
-                Ok(()) => true,
-                // Full: the writer is behind. Disconnected: it stopped on an error, which
-                // `finish` reports. Either way the sample is not in the record.
-                Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => false,
-            },
-            None => false,
+    fn offer(&mut self, item: Item) -> bool {
+        let Some(tx) = &self.tx else { return false };
+        let mut item = item;
+        loop {
+            match tx.try_send(item) {
+                Ok(()) => return true,
+                Err(TrySendError::Full(back)) if self.full == Full::Wait => {
+                    self.waits += 1;
+                    item = back;
+                    std::thread::sleep(FULL_RETRY);
+                }
+                // Full in realtime: the writer is behind. Disconnected: it stopped on an
+                // error, which `finish` reports. Either way the sample is not in the record.
+                Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => return false,
+            }
         }
+    }
+
+    /// How often a lockstep drain waited for the writer ([`Full::Wait`]).
+    pub const fn waits(&self) -> u64 {
+        self.waits
     }
 
     /// Samples dropped so far because the writer was behind: (states, commands).
@@ -161,6 +222,7 @@ impl RecordWriter {
         let mut counts = thread.join().map_err(|_| RecordWriteError::Thread("it panicked".into()))??;
         counts.dropped_states = dropped.0;
         counts.dropped_commands = dropped.1;
+        counts.writer_waits = self.waits;
         Ok(counts)
     }
 }

@@ -2,7 +2,8 @@
 """A headless Foxglove WebSocket client (protocol `foxglove.sdk.v1`, written here on PyPI
 `websockets`): connects to `monitor --foxglove`, subscribes to the given topics, decodes every
 message with the protobuf schema the server advertised, and prints one JSON line per message
-({"topic", "log_time", "fields", "f64_bits"}: each double's bits) until the server closes or `--seconds` pass.
+({"topic", "log_time", "fields", "f64_bits"}: each double's bits) until the server closes or `--seconds` pass; and the server's parameters (the scenario) as one
+{"parameters": [...]} line.
 
     python3 python/foxglove_client.py ws://127.0.0.1:8765 /servo/x/state /servo/x/command
 
@@ -38,6 +39,11 @@ async def run(url, topics, seconds, ready):
             async for frame in ws:
                 if isinstance(frame, str):
                     msg = json.loads(frame)
+                    if msg.get("op") == "parameterValues":
+                        print(json.dumps({"parameters": msg["parameters"]}), flush=True)
+                    if msg.get("op") == "serverInfo" and "parameters" in msg.get("capabilities", []):
+                        # The scenario, as the server's read-only parameters (all of them).
+                        await ws.send(json.dumps({"op": "getParameters", "parameterNames": [], "id": "scenario"}))
                     if msg.get("op") != "advertise":
                         continue
                     subs = []

@@ -13,6 +13,7 @@
 //! topic at once (then the stream).
 
 use std::net::SocketAddr;
+#[cfg(feature = "foxglove")]
 use std::time::Duration;
 
 #[cfg(not(feature = "foxglove"))]
@@ -135,7 +136,10 @@ mod server {
     };
     use crate::record::{topic, Topic};
     use crate::Report;
-    use foxglove::websocket::{ChannelView, Client, ServerListener};
+    use foxglove::websocket::{
+        AnyClient, ChannelView, Client, GetParametersResponder, Parameter, ParameterHandler, ParameterType,
+        ParameterValue, ServerListener, SetParametersResponder,
+    };
     use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
     use std::collections::HashMap;
     use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError, TrySendError};
@@ -183,6 +187,70 @@ mod server {
         }
     }
 
+    /// The scenario as read-only parameters (`run.dt_s`, `plant.j`, …): a get answers them, a set
+    /// changes nothing and answers the values as they are (the run's scenario is fixed).
+    struct ScenarioParameters(Vec<Parameter>);
+
+    impl ScenarioParameters {
+        /// Every key of the scenario's TOML, `section.key`, with its value.
+        fn of(scenario_toml: &str) -> Self {
+            fn value(v: &toml::Value) -> Option<ParameterValue> {
+                Some(match v {
+                    toml::Value::Float(f) => ParameterValue::Float64(*f),
+                    toml::Value::Integer(i) => ParameterValue::Integer(*i),
+                    toml::Value::Boolean(b) => ParameterValue::Bool(*b),
+                    toml::Value::String(s) => ParameterValue::String(s.clone()),
+                    toml::Value::Array(a) => ParameterValue::Array(a.iter().filter_map(value).collect()),
+                    _ => return None,
+                })
+            }
+            fn walk(prefix: &str, t: &toml::Table, out: &mut Vec<Parameter>) {
+                for (k, v) in t {
+                    let name = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    match v {
+                        toml::Value::Table(inner) => walk(&name, inner, out),
+                        v => {
+                            let r#type = matches!(v, toml::Value::Float(_)).then_some(ParameterType::Float64);
+                            out.push(Parameter { name, r#type, value: value(v) });
+                        }
+                    }
+                }
+            }
+            let mut out = Vec::new();
+            if let Ok(t) = scenario_toml.parse::<toml::Table>() {
+                walk("", &t, &mut out);
+            }
+            Self(out)
+        }
+
+        fn named(&self, names: &[String]) -> Vec<Parameter> {
+            self.0.iter().filter(|p| names.is_empty() || names.contains(&p.name)).cloned().collect()
+        }
+    }
+
+    impl ParameterHandler for ScenarioParameters {
+        fn get(
+            &self,
+            _client: AnyClient,
+            names: Vec<String>,
+            _request_id: Option<String>,
+            responder: GetParametersResponder,
+        ) {
+            responder.respond(self.named(&names));
+        }
+
+        fn set(
+            &self,
+            _client: AnyClient,
+            parameters: Vec<Parameter>,
+            _request_id: Option<String>,
+            responder: SetParametersResponder,
+        ) {
+            let names: Vec<String> = parameters.into_iter().map(|p| p.name).collect();
+            responder.respond(self.named(&names));
+        }
+    }
+
     impl FoxgloveFeed {
         /// Starts the server on `opts.addr` for `axis` and its thread; `server_info` is advertised
         /// to every client (the scenario, the mode). Says on stderr where it listens.
@@ -194,6 +262,8 @@ mod server {
         ) -> Result<Self, FoxgloveStartError> {
             let ctx = Context::new();
             let pending = Arc::new(Pending::default());
+            let parameters =
+                Arc::new(ScenarioParameters::of(server_info.get("scenario.toml").map_or("", String::as_str)));
             let server = WebSocketServer::new()
                 .name("servo-loop monitor")
                 .bind(opts.addr.ip().to_string(), opts.addr.port())
@@ -201,6 +271,7 @@ mod server {
                 .server_info(server_info)
                 .message_backlog_size(CLIENT_BACKLOG)
                 .listener(pending.clone())
+                .parameter_handler(parameters)
                 .start_blocking()
                 .map_err(|source| FoxgloveStartError::Server { addr: opts.addr, source })?;
             let port = server.port();

@@ -94,8 +94,12 @@ fn a_foxglove_client_receives_the_decimated_state_and_command_streams_equal_to_t
     let text = std::fs::read_to_string(dir.join("client.jsonl")).unwrap();
     let (mut got_states, mut got_commands) =
         (std::collections::HashSet::new(), std::collections::HashSet::new());
+    let mut parameters = None;
     for line in text.lines() {
         let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        if let Some(p) = v.get("parameters") {
+            parameters = Some(p.clone());
+        }
         let Some(topic) = v["topic"].as_str() else { continue };
         let f = &v["fields"];
         let seq = f["seq"].as_u64().unwrap();
@@ -124,4 +128,8 @@ fn a_foxglove_client_receives_the_decimated_state_and_command_streams_equal_to_t
     assert!(fox["sent"]["state"].as_u64().unwrap() >= got_states.len() as u64, "{fox}");
     assert!(fox["sent"]["command"].as_u64().unwrap() >= got_commands.len() as u64, "{fox}");
     assert!(fox["sent"]["latency"].as_u64().unwrap() >= 5, "once a second: {fox}");
+    // The scenario, as read-only parameters.
+    let parameters = parameters.expect("the server answered getParameters");
+    let dt = parameters.as_array().unwrap().iter().find(|p| p["name"] == "run.dt_s");
+    assert_eq!(dt.map(|p| p["value"].as_f64()), Some(Some(1e-4)), "{parameters}");
 }

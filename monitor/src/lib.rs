@@ -6,6 +6,7 @@
 
 pub mod cpustat;
 pub mod figures;
+pub mod foxglove;
 pub mod hlog;
 pub mod jitterhist;
 pub mod ktrace;

@@ -36,6 +36,8 @@ struct Args {
     /// memory (docs/record-format.md); `none`: no record.
     #[arg(long, value_enum, default_value = "mcap")]
     record: monitor::record::RecordKind,
+    #[command(flatten)]
+    foxglove: monitor::foxglove::FoxgloveArgs,
 }
 
 /// The name in every message of this process.
@@ -57,6 +59,7 @@ fn main() -> ExitCode {
         live: args.live,
         record: args.record,
         break_trace: args.common.break_trace.clone().zip(scenario.rt().break_us),
+        foxglove: args.foxglove.options(),
     };
     let code = match run(&scenario, &opts) {
         Ok((_, report)) => {

@@ -555,6 +555,7 @@ impl Recorder {
             rt: Vec::new(),
             processes: BTreeMap::new(),
             record: None,
+            foxglove: None,
             monitor_cpu_s: None,
             kernel_trace: None,
             period_error_us: self.jitter.as_ref().map(|j| j.period_error.signed_summary()),

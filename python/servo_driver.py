@@ -636,6 +636,9 @@ class Summary:
             "commands_rejected": self.rejected,
             "watchdog_trips": self.watchdog_trips,
             "overrun_periods": self.overrun_periods,
+            # This process's CPU time so far, as the kit's StatusReporter adds it (the monitor
+            # tells the loop's use of its core from everyone else's with it).
+            "cpu_us": time.process_time_ns() // 1000,
         }
 
 

@@ -3,7 +3,8 @@
 //! much the loop's own processes used, and how much everything else did — over the run and per
 //! second. Beside the tails, it says at once whether a bad run was the loop's or the machine's.
 //!
-//! `/proc/stat` counts in clock ticks (10 ms here): figures are good to a tick per second.
+//! `/proc/stat` counts in clock ticks (10 ms here): figures are good to a tick per second. The
+//! readings are taken on a thread of their own, off the monitor's drain.
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -46,10 +47,13 @@ pub struct CoreUse {
     pub steal_ms: f64,
     /// `steal_ms` as % of the run.
     pub steal_pct: f64,
-    /// Used by the loop's processes pinned here (ms), from their own CPU time; `None` when one
-    /// did not report it.
+    /// Everything that ran on the core over the run (ms): user, nice, system, irq, softirq.
+    pub busy_ms: f64,
+    /// Used by the loop's processes pinned here (ms): their whole CPU time, start-up included
+    /// (before the pinning and this count began), so `others_ms` is a lower bound; `None`
+    /// when one did not report it.
     pub loop_ms: Option<f64>,
-    /// Used by everything else on the core (ms): busy time less the loop's.
+    /// Used by everything else on the core (ms): busy time less the loop's, at least 0.
     pub others_ms: Option<f64>,
     /// `others_ms` as % of the run.
     pub others_pct: Option<f64>,
@@ -57,63 +61,60 @@ pub struct CoreUse {
     pub steal_per_s_ms: Vec<f64>,
 }
 
-/// Samples `/proc/stat` at the start, once a second and at the end of a run.
+/// Samples `/proc/stat` at the start, once a second and at the end of a run, on a thread of
+/// its own: reading and parsing the file allocates, which the monitor's drain must not.
 #[derive(Debug)]
 pub struct CoreSampler {
     cores: Vec<usize>,
-    start: Option<(Instant, BTreeMap<usize, CoreTicks>)>,
-    last: Option<(Instant, BTreeMap<usize, CoreTicks>)>,
-    per_second: Vec<BTreeMap<usize, u64>>,
+    thread: Option<(std::sync::mpsc::Sender<()>, std::thread::JoinHandle<Samples>)>,
 }
+
+/// What the sampling thread saw: the first reading and when, and the steal per second.
+type Samples = Option<(Instant, BTreeMap<usize, CoreTicks>, Vec<BTreeMap<usize, u64>>)>;
 
 fn read() -> BTreeMap<usize, CoreTicks> {
     std::fs::read_to_string("/proc/stat").map(|t| parse_proc_stat(&t)).unwrap_or_default()
 }
 
 impl CoreSampler {
-    /// For these cores (the loop's pinned ones); nothing is sampled without any.
-    pub fn new(cores: Vec<usize>) -> Self {
-        Self { cores, start: None, last: None, per_second: Vec::new() }
-    }
-
-    /// Called from the monitor's drain: the first call starts; later ones sample once a second
-    /// (a read of /proc/stat, off the loop's path).
-    pub fn tick(&mut self) {
-        if self.cores.is_empty() {
-            return;
+    /// Starts sampling these cores (the loop's pinned ones); nothing runs without any.
+    pub fn start(cores: Vec<usize>) -> Self {
+        if cores.is_empty() {
+            return Self { cores, thread: None };
         }
-        let now = Instant::now();
-        match &self.last {
-            None => {
-                let t = read();
-                self.start = Some((now, t.clone()));
-                self.last = Some((now, t));
+        let (stop, stopped) = std::sync::mpsc::channel::<()>();
+        let watched = cores.clone();
+        let thread = std::thread::Builder::new().name("cpustat".into()).spawn(move || -> Samples {
+            // Not the loop's thread: its readings allocate, and are not counted as the loop's.
+            common::alloc_count::exempt_this_thread();
+            let start = (Instant::now(), read());
+            let mut prev = start.1.clone();
+            let mut per_second = Vec::new();
+            // A second between readings, or the stop (sent, or the sender dropped).
+            while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) =
+                stopped.recv_timeout(std::time::Duration::from_secs(1))
+            {
+                let now = read();
+                per_second.push(watched.iter().map(|&c| (c, delta(&prev, &now, c).steal)).collect());
+                prev = now;
             }
-            Some((at, _)) if now.duration_since(*at).as_secs_f64() >= 1.0 => self.sample(now),
-            Some(_) => {}
-        }
+            Some((start.0, start.1, per_second))
+        });
+        Self { cores, thread: thread.ok().map(|t| (stop, t)) }
     }
 
-    fn sample(&mut self, now: Instant) {
-        let t = read();
-        if let Some((_, prev)) = &self.last {
-            let steal = self.cores.iter().map(|&c| (c, delta(prev, &t, c).steal)).collect();
-            self.per_second.push(steal);
-        }
-        self.last = Some((now, t));
-    }
-
-    /// The run's figures: `processes` maps each core to the loop processes pinned there,
-    /// `cpu_us` each process to its CPU time (from its status report).
+    /// Stops the sampling and returns the run's figures: `processes` maps each core to the loop
+    /// processes pinned there, `cpu_us` each process to its CPU time (its status report's).
     pub fn finish(
         mut self,
         processes: &BTreeMap<usize, Vec<String>>,
         cpu_us: &BTreeMap<String, u64>,
     ) -> Vec<CoreUse> {
-        let Some((t0, start)) = self.start.take() else { return Vec::new() };
-        let now = Instant::now();
+        let Some((stop, thread)) = self.thread.take() else { return Vec::new() };
+        let _ = stop.send(());
+        let Ok(Some((t0, start, per_second))) = thread.join() else { return Vec::new() };
         let end = read();
-        let wall_s = now.duration_since(t0).as_secs_f64().max(1e-9);
+        let wall_s = t0.elapsed().as_secs_f64().max(1e-9);
         let ms = |ticks: u64| ticks as f64 * 1e3 / TICKS_PER_S;
         self.cores
             .iter()
@@ -128,11 +129,11 @@ impl CoreSampler {
                     processes: names,
                     steal_ms: ms(d.steal),
                     steal_pct: 100.0 * ms(d.steal) * 1e-3 / wall_s,
+                    busy_ms: ms(d.busy),
                     loop_ms,
                     others_ms,
                     others_pct: others_ms.map(|o| 100.0 * o * 1e-3 / wall_s),
-                    steal_per_s_ms: self
-                        .per_second
+                    steal_per_s_ms: per_second
                         .iter()
                         .map(|s| ms(s.get(&core).copied().unwrap_or(0)))
                         .collect(),
@@ -161,9 +162,12 @@ mod tests {
     }
 
     #[test]
-    fn a_sampler_without_cores_reports_nothing() {
-        let mut s = CoreSampler::new(Vec::new());
-        s.tick();
-        assert!(s.finish(&BTreeMap::new(), &BTreeMap::new()).is_empty());
+    fn a_sampler_without_cores_reports_nothing_and_one_with_a_core_reports_it() {
+        assert!(CoreSampler::start(Vec::new()).finish(&BTreeMap::new(), &BTreeMap::new()).is_empty());
+        let names = BTreeMap::from([(0, vec!["p".to_owned()])]);
+        let use_ = CoreSampler::start(vec![0]).finish(&names, &BTreeMap::from([("p".to_owned(), 5)]));
+        assert_eq!(use_.len(), 1);
+        assert_eq!((use_[0].core, use_[0].loop_ms), (0, Some(0.005)));
+        assert!(use_[0].others_ms.unwrap() <= use_[0].busy_ms);
     }
 }

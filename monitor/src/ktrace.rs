@@ -101,8 +101,8 @@ pub struct TaskTime {
     /// Of that, time while one of the loop's tasks was runnable and waited for this core (µs):
     /// what it took from the loop.
     pub held_us: f64,
-    /// One of the loop's own processes: the driver (the task that wrote the marker), the
-    /// controller or the monitor.
+    /// One of the loop's own processes: the driver (the task that wrote the marker) or the
+    /// controller.
     pub is_loop: bool,
 }
 
@@ -127,7 +127,7 @@ pub struct KernelTrace {
     /// The step that breached.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub step: Option<u64>,
-    /// `wake_latency` or `io_latency`.
+    /// `wake_latency` or `io_latency` (as the driver measures it: from its wake-up).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub metric: Option<String>,
     /// Its value (µs).
@@ -205,7 +205,7 @@ pub fn explain(text: &str, period_ns: u64, break_us: u32) -> Option<KernelTrace>
     irqs.sort_by(|a, b| b.us.total_cmp(&a.us));
     let window_us = (end - start) as f64 * 1e-3;
     let silent_us = longest_silence(&events, cpu, start, end) as f64 * 1e-3;
-    let mut verdict = verdict(&tasks, &irqs, window_us, value_ns as f64 * 1e-3);
+    let mut verdict = verdict(&tasks, &irqs, window_us, value_ns as f64 * 1e-3, cpu);
     // A busy core takes a timer tick every tick period: silent for longer than one and a half,
     // it was not running at all. (Shorter silences say nothing: a spinning task makes none.)
     let tick_us = tick_period(&events, cpu).map(|ns| ns as f64 * 1e-3);
@@ -370,8 +370,9 @@ fn longest_silence(events: &[Event<'_>], cpu: usize, start: u64, end: u64) -> u6
     times.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0)
 }
 
-/// The loop's own processes, by the names `servo-loop run` starts them with.
-const LOOP_COMMS: [&str; 3] = ["plant-sim", "controller", "monitor"];
+/// The loop's own processes, by the names `servo-loop run` starts them with. Not the monitor:
+/// it only listens, and when it takes the loop's core it is as much a culprit as anyone.
+const LOOP_COMMS: [&str; 2] = ["plant-sim", "controller"];
 
 /// Hard and soft interrupts on `cpu` within [start, end], from their entry/exit pairs.
 fn irq_times(events: &[Event<'_>], cpu: usize, start: u64, end: u64) -> Vec<IrqTime> {
@@ -415,7 +416,7 @@ fn irq_times(events: &[Event<'_>], cpu: usize, start: u64, end: u64) -> Vec<IrqT
 /// The sentence. First, a task that ran while one of the loop's tasks waited for its core
 /// (held it for a fifth of the breach or more); then an idle core (the wake-up itself came
 /// late); then interrupts; then the loop's own time.
-fn verdict(tasks: &[TaskTime], irqs: &[IrqTime], window_us: f64, value_us: f64) -> String {
+fn verdict(tasks: &[TaskTime], irqs: &[IrqTime], window_us: f64, value_us: f64, cpu: usize) -> String {
     let holder = tasks
         .iter()
         .filter(|t| !t.is_loop && t.task.pid != 0)
@@ -427,7 +428,9 @@ fn verdict(tasks: &[TaskTime], irqs: &[IrqTime], window_us: f64, value_us: f64) 
             t.task.comm, t.task.pid, t.policy, t.cpu, t.held_us, window_us
         );
     }
-    let idle: f64 = tasks.iter().filter(|t| t.task.pid == 0).map(|t| t.run_us).sum();
+    // Idle on the driver's core only: another core idles while the loop runs fine here, and
+    // the driver's own sleep to its last look is idle time of a late answer's window.
+    let idle: f64 = tasks.iter().filter(|t| t.task.pid == 0 && t.cpu == cpu).map(|t| t.run_us).sum();
     if idle >= 0.5 * value_us {
         return format!(
             "nothing ran: the core was idle for {idle:.0} µs of the {window_us:.0} µs and the loop's wake-up \

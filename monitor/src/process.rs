@@ -354,7 +354,7 @@ fn start(scenario: &Scenario, opts: &MonitorOptions) -> Result<Monitor, MonitorR
         stop_asked: None,
         break_trace: opts.break_trace.clone().filter(|_| opts.mode == Mode::Realtime),
         period_ns: scenario.period_ns(),
-        cores: crate::cpustat::CoreSampler::new(match opts.mode {
+        cores: crate::cpustat::CoreSampler::start(match opts.mode {
             Mode::Realtime => {
                 let mut cores: Vec<usize> =
                     [scenario.rt().plant_core, scenario.rt().controller_core].into_iter().flatten().collect();
@@ -388,7 +388,6 @@ impl Monitor {
     fn step(&mut self) -> Result<bool, MonitorRunError> {
         self.queues.drain(&self.ports, &mut self.recorder, self.record.as_mut(), self.foxglove.as_mut())?;
         self.status.drain(&self.ports.status);
-        self.cores.tick();
         if self.stop_asked.is_none() && common::stop::requested() {
             self.stop_asked = Some(Instant::now());
         }
@@ -450,7 +449,7 @@ impl Monitor {
         }
         let mut report = self.recorder.report(self.mode, loop_s);
         self.status.fill(&mut report);
-        report.cores = std::mem::replace(&mut self.cores, crate::cpustat::CoreSampler::new(Vec::new()))
+        report.cores = std::mem::replace(&mut self.cores, crate::cpustat::CoreSampler::start(Vec::new()))
             .finish(&pinned_processes(&report), &cpu_us(&report));
         if let Some((dir, break_us)) = &self.break_trace {
             match crate::ktrace::read_instance(dir, out, self.period_ns, *break_us) {

@@ -68,7 +68,8 @@ fn allocations_are_loans(line: &str) -> bool {
 #[test]
 fn no_process_allocates_in_its_loop_beyond_iceoryx2s_box_per_loan() {
     let mut allocating = loops_that_allocate("paper", "paper-adaptive", "lockstep", "1");
-    allocating.extend(loops_that_allocate("paper", "paper-adaptive", "realtime", "0.5"));
+    // Past a second: the monitor's once-a-second work (CPU sampling) falls inside the run.
+    allocating.extend(loops_that_allocate("paper", "paper-adaptive", "realtime", "1.5"));
     for observer in ["difference", "lowpass", "kalman"] {
         let toml = format!(
             "[sensor]\ncounts_per_rev = 16384\nvelocity = \"none\"\nnoise_rad = 1e-4\ndelay_periods = 3\n\

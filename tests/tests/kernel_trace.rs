@@ -10,9 +10,9 @@ use std::time::Duration;
 /// Runs, each with its own hog: "10 out of 10", as the issue asks.
 const RUNS: usize = 10;
 
-/// The threshold (µs): the hog's 5 ms spins breach it by far; the machine's own hiccups
-/// (steal, other tasks) rarely reach it.
-const BREAK_US: &str = "2000";
+/// The threshold (µs): the hog's 20 ms spins breach it by far; the machine's own hiccups
+/// (steal: tens of ms in a bad second here, but in pieces of a few ms) rarely reach it.
+const BREAK_US: &str = "10000";
 
 /// The tid of the hog's thread named `servo-hog`, once it exists.
 fn hog_tid(pid: u32) -> Option<i64> {
@@ -31,7 +31,7 @@ fn a_fifo_hog_on_the_loops_core_is_named_by_the_trace_every_run() {
     for run in 0..RUNS {
         let logs = dir.join(format!("run-{run}"));
         std::fs::create_dir_all(&logs).unwrap();
-        let hog_args = ["bench-peer", "hog", "--core", core, "--spin-ms", "5", "--every-ms", "100"];
+        let hog_args = ["bench-peer", "hog", "--core", core, "--spin-ms", "20", "--every-ms", "100"];
         let mut hog = Proc::spawn("servo-loop", &hog_args, &logs);
         let pid = hog.child.id();
         let mut tid = None;

@@ -117,6 +117,7 @@ fn replay_of_a_lockstep_run_reproduces_every_command_and_an_altered_one_is_named
 
 #[test]
 fn replay_of_a_realtime_run_reproduces_every_command() {
+    let _turn = take_turn();
     let dir = temp_dir("replay-realtime");
     let out = run_loop(&dir, "realtime", "realtime", "2", &[]);
     let r = report(&out);
@@ -159,6 +160,7 @@ fn replay_reproduces_the_safe_answers_to_nan_states() {
 
 #[test]
 fn replay_starts_the_law_afresh_where_the_controller_restarted() {
+    let _turn = take_turn();
     let dir = temp_dir("replay-restart");
     let (out, prefix, mut procs) = start(&dir, "realtime", "4", &[]);
     let record = out.join("record.mcap");
@@ -179,6 +181,7 @@ fn replay_starts_the_law_afresh_where_the_controller_restarted() {
 
 #[test]
 fn a_sigkilled_monitor_leaves_a_record_that_replays_to_its_last_chunk() {
+    let _turn = take_turn();
     let dir = temp_dir("replay-killed");
     let (out, _, mut procs) = start(&dir, "realtime", "3", &[]);
     let record = out.join("record.mcap");
@@ -247,6 +250,15 @@ fn a_what_if_replay_writes_another_controllers_commands_beside_the_recorded_ones
     assert_eq!(code, 2, "{text}");
 }
 
+/// Held by the CPU-hog test and by this file's realtime tests: the hog would starve a realtime
+/// run beside it (the tests of one file run side by side) of the periods it counts on.
+static HOG_OR_REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Takes [`HOG_OR_REALTIME`] (a test that failed holding it does not poison the others).
+fn take_turn() -> std::sync::MutexGuard<'static, ()> {
+    HOG_OR_REALTIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// A spinning thread per core until dropped: the CPU hog.
 struct Hog(std::sync::Arc<std::sync::atomic::AtomicBool>, Vec<std::thread::JoinHandle<()>>);
 
@@ -280,6 +292,7 @@ impl Drop for Hog {
 
 #[test]
 fn a_lockstep_record_under_a_cpu_hog_keeps_every_sample_and_replays() {
+    let _turn = take_turn();
     // A channel of 512 samples (not 32 768) so that a writer slowed by the hog falls behind
     // within a 1 s run: without back-pressure, 3 runs of 3 dropped thousands of samples.
     let dir = temp_dir("record-lockstep-hog");

@@ -116,9 +116,12 @@ pub fn samples(record: &Record, scenario: &Scenario) -> Result<Samples, SamplesE
     // One entry per period from the first state to the last: a period the record has no state
     // of (a realtime overrun: the driver skipped it) is NaN, and the fit leaves out the windows
     // that hold one.
-    let n = (states[states.len() - 1].seq - first_seq + 1) as usize;
+    // Increasing seqs, so `n` ≥ the states' count; a corrupt seq near 2^64 is refused as
+    // mostly missing rather than sizing a buffer from it.
+    let span = states[states.len() - 1].seq - first_seq;
+    let n = usize::try_from(span).ok().and_then(|s| s.checked_add(1)).unwrap_or(usize::MAX);
     let missing_states = n - states.len();
-    if missing_states * 2 > n {
+    if missing_states > n / 2 {
         return Err(SamplesError::MostlyMissing { missing: missing_states, periods: n });
     }
     let mut commanded = vec![f64::NAN; n];

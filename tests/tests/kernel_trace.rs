@@ -10,9 +10,10 @@ use std::time::Duration;
 /// Runs, each with its own hog: "10 out of 10", as the issue asks.
 const RUNS: usize = 10;
 
-/// The threshold (µs): the hog's 20 ms spins breach it by far; the machine's own hiccups
-/// (steal: tens of ms in a bad second here, but in pieces of a few ms) rarely reach it.
-const BREAK_US: &str = "10000";
+/// The threshold (µs): the hog's 60 ms spins breach it by far. The machine's own hiccups must
+/// not reach it first: a 2 ms threshold caught the hypervisor's steal (an idle core, the wake-up
+/// 2.4 ms late) before the hog in 1 run of 10 here, and steals of tens of ms are seen.
+const BREAK_US: &str = "30000";
 
 /// The tid of the hog's thread named `servo-hog`, once it exists.
 fn hog_tid(pid: u32) -> Option<i64> {
@@ -31,7 +32,7 @@ fn a_fifo_hog_on_the_loops_core_is_named_by_the_trace_every_run() {
     for run in 0..RUNS {
         let logs = dir.join(format!("run-{run}"));
         std::fs::create_dir_all(&logs).unwrap();
-        let hog_args = ["bench-peer", "hog", "--core", core, "--spin-ms", "20", "--every-ms", "100"];
+        let hog_args = ["bench-peer", "hog", "--core", core, "--spin-ms", "60", "--every-ms", "200"];
         let mut hog = Proc::spawn("servo-loop", &hog_args, &logs);
         let pid = hog.child.id();
         let mut tid = None;

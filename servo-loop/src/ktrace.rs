@@ -23,8 +23,8 @@ pub const EVENTS: [&str; 9] = [
     "timer:hrtimer_expire_exit",
 ];
 
-/// Ring size per CPU (KiB): at 10 kHz the events above fill about 5 MB a second per core, so
-/// this holds the last second or so before the breach.
+/// Ring size per loop core (KiB): at 10 kHz the events above fill about 5 MB a second per
+/// core, so this holds the last second or so before the breach.
 const BUFFER_KB: u32 = 4096;
 
 /// An armed instance; disarmed and removed when dropped.
@@ -67,10 +67,15 @@ pub fn arm(tag: &str, cores: &[usize]) -> Result<ArmedTrace, String> {
         std::fs::write(armed.dir.join(file), value).map_err(|e| format!("{file} = {value}: {e}"))
     };
     set("tracing_on", "0")?;
-    set("buffer_size_kb", &BUFFER_KB.to_string())?;
     set("trace_clock", "mono")?;
-    if !cores.is_empty() {
+    if cores.is_empty() {
+        set("buffer_size_kb", &BUFFER_KB.to_string())?;
+    } else {
         set("tracing_cpumask", &cpumask(cores))?;
+        // The ring only where the loop runs: a 4 MiB buffer on each of 64 cores is 256 MiB.
+        for c in cores {
+            set(&format!("per_cpu/cpu{c}/buffer_size_kb"), &BUFFER_KB.to_string())?;
+        }
     }
     for event in EVENTS {
         let (system, name) = event.split_once(':').unwrap_or(("", event));

@@ -183,11 +183,14 @@ impl RecordWriter {
     fn offer(&mut self, item: Item) -> bool {
         let Some(tx) = &self.tx else { return false };
         let mut item = item;
+        // One wait per sample that found the channel full, however many retries it took.
+        let mut waited = false;
         loop {
             match tx.try_send(item) {
                 Ok(()) => return true,
                 Err(TrySendError::Full(back)) if self.full == Full::Wait => {
-                    self.waits += 1;
+                    self.waits += u64::from(!waited);
+                    waited = true;
                     item = back;
                     std::thread::sleep(FULL_RETRY);
                 }

@@ -176,15 +176,16 @@ pub fn python() -> Option<String> {
             panic!("CI is set but SERVO_PYTHON is not: .ci/run must install python/requirements.txt")
         }
         _ => {
-            // Straight to stderr, past the test harness's capture, so the skip is seen.
-            use std::io::Write as _;
-            let _ = writeln!(
-                std::io::stderr(),
-                "skipped: SERVO_PYTHON is not set (a python with `pip install -r python/requirements.txt`)"
-            );
+            say("skipped: SERVO_PYTHON is not set (a python with `pip install -r python/requirements.txt`)");
             None
         }
     }
+}
+
+/// One line straight to stderr, past the test harness's capture, so that a skip is seen.
+pub fn say(line: &str) {
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stderr(), "{line}");
 }
 
 /// The Python driver's command line, as one string for `--driver`.

@@ -106,7 +106,7 @@ impl CoreSampler {
     /// Stops the sampling and returns the run's figures: `processes` maps each core to the loop
     /// processes pinned there, `cpu_us` each process to its CPU time (its status report's).
     pub fn finish(
-        mut self,
+        &mut self,
         processes: &BTreeMap<usize, Vec<String>>,
         cpu_us: &BTreeMap<String, u64>,
     ) -> Vec<CoreUse> {

@@ -449,8 +449,7 @@ impl Monitor {
         }
         let mut report = self.recorder.report(self.mode, loop_s);
         self.status.fill(&mut report);
-        report.cores = std::mem::replace(&mut self.cores, crate::cpustat::CoreSampler::start(Vec::new()))
-            .finish(&pinned_processes(&report), &cpu_us(&report));
+        report.cores = self.cores.finish(&pinned_processes(&report), &cpu_us(&report));
         if let Some((dir, break_us)) = &self.break_trace {
             match crate::ktrace::read_instance(dir, out, self.period_ns, *break_us) {
                 Ok(k) => report.kernel_trace = Some(k),

@@ -67,9 +67,7 @@ fn a_fifo_hog_on_the_loops_core_is_named_by_the_trace_every_run() {
         assert!(status.success(), "run {run}: {status}\n{err}");
         if let Some(line) = err.lines().find(|l| l.contains("no kernel trace")) {
             assert_eq!(run, 0, "the trace was armed before: {line}");
-            // Straight to stderr, past the test harness's capture, so the skip is seen.
-            use std::io::Write as _;
-            let _ = writeln!(std::io::stderr(), "skipped: {line}");
+            servo_tests::say(&format!("skipped: {line}"));
             return;
         }
         let r = report(&out);

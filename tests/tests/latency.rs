@@ -6,7 +6,7 @@ use base64::Engine as _;
 use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use hdrhistogram::serialization::Deserializer;
 use hdrhistogram::Histogram;
-use servo_tests::{report, run, temp_dir, unique_prefix, RUN_LIMIT};
+use servo_tests::{report, run, say, temp_dir, unique_prefix, RUN_LIMIT};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -170,10 +170,6 @@ fn realtime_writes_the_histograms_in_cyclictests_and_jitterdebuggers_layouts() {
     assert_eq!(jd["cpu"]["0"]["count"].as_u64(), Some(wake_count));
     assert!(bins <= wake_count, "only the in-range bins are listed");
 
-    let say = |line: &str| {
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stderr(), "{line}");
-    };
     let tool =
         |name: &str, args: &[&str]| std::process::Command::new(name).args(args).current_dir(&dir).output();
     let hist = dir.join("cyclictest.hist");

@@ -102,8 +102,6 @@ pub struct DriverSummary {
     pub next_seq: u64,
     /// States corrupted on purpose ([`DriverOptions::inject`]).
     pub injected: u64,
-    /// The breach that stopped the armed kernel trace ([`DriverOptions::break_trace`]).
-    pub trace_break: Option<crate::ktrace::Breach>,
 }
 
 impl DriverSummary {
@@ -424,9 +422,7 @@ fn realtime<D: Driver>(
         }
         let tick = clock.wait(strategy);
         if let Some(b) = &mut trace_break {
-            if b.check(k, BreachMetric::WakeLatency, tick.wake_ns.saturating_sub(tick.deadline_ns)) {
-                summary.trace_break = b.fired();
-            }
+            b.check(k, BreachMetric::WakeLatency, tick.wake_ns.saturating_sub(tick.deadline_ns));
         }
         // The first state is seq 0 whatever start-up cost: there is nothing to catch up yet.
         let overrun = tick.overrun_periods > 0 && summary.periods > 0;
@@ -515,9 +511,7 @@ fn realtime<D: Driver>(
         }
         // From the wake-up: a little more than the monitor's io_latency (from the publish).
         if let (Some(b), true) = (&mut trace_break, cmd_rx_ns != NONE) {
-            if b.check(k, BreachMetric::IoLatency, cmd_rx_ns.saturating_sub(read_ns)) {
-                summary.trace_break = b.fired();
-            }
+            b.check(k, BreachMetric::IoLatency, cmd_rx_ns.saturating_sub(read_ns));
         }
         k += 1;
         summary.next_seq = k;

@@ -1,0 +1,1 @@
+//! (ESC side: to be written)

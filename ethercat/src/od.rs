@@ -1,0 +1,1 @@
+//! (drive side: to be written)

@@ -175,6 +175,7 @@ pub const fn metric_color(metric: Metric) -> Color {
         Metric::PeriodJitter => Color::Orange,
         Metric::CtrlLatency => Color::Green,
         Metric::Compute => Color::Purple,
+        Metric::CmdLatency => Color::Teal,
         Metric::IoLatency => Color::Red,
     }
 }

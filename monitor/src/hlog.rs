@@ -176,7 +176,7 @@ impl IntervalStore {
 
     /// Stores `histograms` (in [`METRICS`] order) as the current interval, then starts the next
     /// one. No allocation while the reserved room lasts.
-    pub fn snapshot(&mut self, histograms: &[Histogram<u64>; 5]) {
+    pub fn snapshot(&mut self, histograms: &[Histogram<u64>; METRICS.len()]) {
         let first_step = self.current.saturating_mul(self.steps_per_interval);
         let end_step = self.next_boundary();
         for (metric, h) in METRICS.iter().zip(histograms) {
@@ -488,7 +488,7 @@ mod tests {
     fn snapshots_decode_to_the_same_histograms_without_allocating_more_room() {
         let mut store = IntervalStore::new(1e-4, 30_000, &histogram());
         let capacity = store.bytes.capacity();
-        let mut hs: [Histogram<u64>; 5] = std::array::from_fn(|_| histogram());
+        let mut hs: [Histogram<u64>; METRICS.len()] = std::array::from_fn(|_| histogram());
         for round in 0..3u64 {
             for (i, h) in hs.iter_mut().enumerate() {
                 for v in 0..10_000u64 {
@@ -501,9 +501,9 @@ mod tests {
             }
         }
         assert_eq!(store.bytes.capacity(), capacity, "the reserved room sufficed");
-        assert_eq!(store.entries().len(), 15);
+        assert_eq!(store.entries().len(), 3 * METRICS.len());
         assert_eq!(store.dropped(), 0);
-        let e = store.entries()[7];
+        let e = store.entries()[METRICS.len() + 2];
         assert_eq!((e.metric, e.index, e.first_step, e.end_step), (METRICS[2], 1, 10_000, 20_000));
         let h = store.histogram(&e).unwrap();
         assert_eq!(h.len(), 10_000);

@@ -9,8 +9,14 @@ use std::path::Path;
 use std::time::SystemTime;
 
 /// The metrics, in report order.
-pub const METRICS: [Metric; 5] =
-    [Metric::WakeLatency, Metric::PeriodJitter, Metric::CtrlLatency, Metric::Compute, Metric::IoLatency];
+pub const METRICS: [Metric; 6] = [
+    Metric::WakeLatency,
+    Metric::PeriodJitter,
+    Metric::CtrlLatency,
+    Metric::Compute,
+    Metric::CmdLatency,
+    Metric::IoLatency,
+];
 
 /// One latency metric.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,6 +29,9 @@ pub enum Metric {
     CtrlLatency,
     /// Controller receive → command published.
     Compute,
+    /// Command published → received by the plant: with [`Self::CtrlLatency`] and
+    /// [`Self::Compute`], the legs of [`Self::IoLatency`], in the same samples.
+    CmdLatency,
     /// State published → its command received by the plant (sensor to actuator).
     IoLatency,
 }
@@ -35,6 +44,7 @@ impl Metric {
             Self::PeriodJitter => "period_jitter",
             Self::CtrlLatency => "ctrl_latency",
             Self::Compute => "compute",
+            Self::CmdLatency => "cmd_latency",
             Self::IoLatency => "io_latency",
         }
     }
@@ -84,7 +94,7 @@ pub fn us_3sig(ns: u64) -> String {
 }
 
 /// Worst sample per metric in one bin of the timeline (ns; 0 = no sample in the bin).
-pub type TimelineBin = [u64; 5];
+pub type TimelineBin = [u64; METRICS.len()];
 
 /// Length of one timeline bin in sim time (s): fine enough to show a 1–50 ms stall of the host
 /// beside the tracking error it caused (a 1 s interval of the log would hide which one it was).
@@ -97,9 +107,9 @@ const MAX_TIMELINE_BINS: u64 = 200_000;
 /// worst sample per [`TIMELINE_BIN_S`] of sim time, all allocated up front.
 #[derive(Debug, Clone)]
 pub struct LatencySet {
-    total: [Histogram<u64>; 5],
-    interval: [Histogram<u64>; 5],
-    max: [(u64, u64); 5],
+    total: [Histogram<u64>; METRICS.len()],
+    interval: [Histogram<u64>; METRICS.len()],
+    max: [(u64, u64); METRICS.len()],
     intervals: IntervalStore,
     dt_s: f64,
     timeline: Vec<TimelineBin>,
@@ -141,7 +151,7 @@ impl LatencySet {
     }
 
     fn with_histograms(dt_s: f64, steps: u64, histogram: impl Fn() -> Histogram<u64>) -> Self {
-        let total: [Histogram<u64>; 5] = std::array::from_fn(|_| histogram());
+        let total: [Histogram<u64>; METRICS.len()] = std::array::from_fn(|_| histogram());
         let intervals = IntervalStore::new(dt_s, steps, &total[0]);
         let per_bin = (TIMELINE_BIN_S / dt_s).round();
         let per_bin = if per_bin.is_finite() && per_bin >= 1.0 { per_bin as u64 } else { 1 };
@@ -150,10 +160,10 @@ impl LatencySet {
         Self {
             total,
             interval: std::array::from_fn(|_| histogram()),
-            max: [(0, 0); 5],
+            max: [(0, 0); METRICS.len()],
             intervals,
             dt_s,
-            timeline: vec![[0; 5]; usize::try_from(bins).unwrap_or(0)],
+            timeline: vec![[0; METRICS.len()]; usize::try_from(bins).unwrap_or(0)],
             steps_per_bin,
             last_step: None,
             first_wall: None,
@@ -211,7 +221,7 @@ impl LatencySet {
     }
 
     /// The current interval's histograms, in [`METRICS`] order.
-    pub fn interval(&self) -> &[Histogram<u64>; 5] {
+    pub fn interval(&self) -> &[Histogram<u64>; METRICS.len()] {
         &self.interval
     }
 
@@ -372,16 +382,17 @@ mod tests {
         }
         let stored = set.intervals().entries();
         assert_eq!(stored.len(), 3 * METRICS.len());
-        assert_eq!((stored[5].index, stored[5].first_step, stored[5].end_step), (1, 10_000, 20_000));
-        let mut counts = [0u64; 5];
-        let mut intervals = [0usize; 5];
+        let n = METRICS.len();
+        assert_eq!((stored[n].index, stored[n].first_step, stored[n].end_step), (1, 10_000, 20_000));
+        let mut counts = [0u64; METRICS.len()];
+        let mut intervals = [0usize; METRICS.len()];
         for item in set.log_intervals() {
             let (m, first, end, h) = item.unwrap();
             assert!(end > first);
             counts[m.index()] += h.len();
             intervals[m.index()] += 1;
         }
-        assert_eq!(intervals, [4; 5], "3 stored + the current one, per metric");
+        assert_eq!(intervals, [4; METRICS.len()], "3 stored + the current one, per metric");
         for m in METRICS {
             assert_eq!(counts[m.index()], set.histogram(m).len(), "{}", m.name());
         }
@@ -396,7 +407,7 @@ mod tests {
         set.roll_interval(35_000); // nothing from 1 to 35 000
         set.record(Metric::IoLatency, 7_000, 35_000);
         let firsts: Vec<u64> = set.log_intervals().map(|r| r.unwrap().1).collect();
-        assert_eq!(firsts, [0, 0, 0, 0, 0, 30_000, 30_000, 30_000, 30_000, 30_000]);
+        assert_eq!(firsts, [[0; METRICS.len()], [30_000; METRICS.len()]].concat());
     }
 
     #[test]
@@ -413,7 +424,7 @@ mod tests {
         assert_eq!(bins.len(), 3);
         assert_eq!(bins[1][Metric::CtrlLatency.index()], 9_000);
         assert_eq!(bins[2][Metric::IoLatency.index()], 40_000_000);
-        assert_eq!(bins[0], [0; 5]);
+        assert_eq!(bins[0], [0; METRICS.len()]);
         // Past the reserved bins: recorded in the histograms, not in the timeline.
         set.record(Metric::Compute, 1_000, 1_000_000);
         assert_eq!(set.histogram(Metric::Compute).len(), 1);

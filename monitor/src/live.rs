@@ -161,10 +161,13 @@ impl Drop for LiveView {
     }
 }
 
+/// Rows of the latency block: its borders, the header, a row per metric.
+const LATENCY_ROWS: u16 = 2 + 1 + METRICS.len() as u16;
+
 /// Rows the page needs; a taller terminal leaves the rest empty.
 pub const fn page_height() -> u16 {
-    // title 1, latency 2 + 1 + 5, sparkline 5, panels 2 + 12, footer 1
-    1 + 8 + 5 + 14 + 1
+    // title 1, latency 2 + 1 + one row per metric, sparkline 5, panels 2 + 12, footer 1
+    1 + LATENCY_ROWS + 5 + 14 + 1
 }
 
 /// The page's text, one line per row, trailing blanks trimmed (what a test or the scroll-back
@@ -207,7 +210,7 @@ pub fn draw(f: &mut Frame, live: &LiveFrame) {
     let r = &live.report;
     let [title, latency, spark, panels, footer] = Layout::vertical([
         Constraint::Length(1),
-        Constraint::Length(8),
+        Constraint::Length(LATENCY_ROWS),
         Constraint::Length(5),
         Constraint::Length(14),
         Constraint::Length(1),
@@ -452,6 +455,9 @@ mod tests {
         // first at step 500.
         let io = cells(line_of(&page, "io_latency"));
         assert_eq!(io, ["io_latency", "1999", "3.00", "3.00", "3.00", "150", "150", "150", "500"], "{page}");
+        // The third leg of the same samples: io − (ctrl 1 µs + compute 0.5 µs), worst at 500.
+        let cmd = cells(line_of(&page, "cmd_latency"));
+        assert_eq!(cmd, ["cmd_latency", "1999", "1.50", "1.50", "1.50", "148", "148", "148", "500"], "{page}");
         let compute = cells(line_of(&page, "compute"));
         assert_eq!(&compute[..3], ["compute", "2000", "0.50"], "{page}");
         assert_eq!(cells(line_of(&page, "deadline misses")).last(), Some(&"2"), "{page}");

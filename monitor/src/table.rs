@@ -15,6 +15,7 @@ pub const fn meaning(metric: Metric) -> &'static str {
         Metric::PeriodJitter => "|Δ between consecutive state publications − period|",
         Metric::CtrlLatency => "state published → received by the controller",
         Metric::Compute => "controller receive → command published",
+        Metric::CmdLatency => "command published → received by the plant",
         Metric::IoLatency => "state published → its command received by the plant (sensor to actuator)",
     }
 }

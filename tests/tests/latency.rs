@@ -84,12 +84,12 @@ fn lockstep_and_realtime_runs_write_an_interval_log_that_reads_back_with_the_sam
     let dir = temp_dir("latency-files");
     // 2.5 s of lockstep: intervals at 0, 1, 2 s; no period, so no wake_latency nor period_jitter.
     let out = run_loop("lockstep", "2.5", &dir);
-    check_files(&out, &["ctrl_latency", "compute", "io_latency"], 3);
+    check_files(&out, &["ctrl_latency", "compute", "cmd_latency", "io_latency"], 3);
     let txt = std::fs::read_to_string(out.join("latency.txt")).unwrap();
     assert!(txt.contains("not recorded: lockstep has no period"), "{txt}");
 
     let out = run_loop("realtime", "1.5", &dir);
-    check_files(&out, &["wake_latency", "period_jitter", "ctrl_latency", "compute", "io_latency"], 2);
+    check_files(&out, &["wake_latency", "period_jitter", "ctrl_latency", "compute", "cmd_latency", "io_latency"], 2);
 }
 
 #[test]

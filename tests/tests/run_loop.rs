@@ -150,7 +150,7 @@ fn realtime_one_second_reports_every_latency_metric_and_accounts_for_every_perio
     // Every period of the 1 s run (10 000 at 100 µs) is either a recorded step or a period
     // lost to an overrun, and nothing else.
     assert_eq!(steps + lost, 10_000, "steps {steps} + lost {lost}");
-    for metric in ["wake_latency", "period_jitter", "ctrl_latency", "compute", "io_latency"] {
+    for metric in ["wake_latency", "period_jitter", "ctrl_latency", "compute", "cmd_latency", "io_latency"] {
         let m = &r["latency_ns"][metric];
         let count = m["count"].as_u64().unwrap_or(0);
         assert!(count > 0 && count <= steps + 1, "{metric}: count {count} for {steps} steps");

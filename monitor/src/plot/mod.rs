@@ -86,6 +86,8 @@ pub enum Color {
     Orange,
     /// Fifth series.
     Purple,
+    /// Sixth series.
+    Teal,
     /// Secondary / background information.
     Gray,
     /// Emphasis.
@@ -101,6 +103,7 @@ impl Color {
             Color::Green => (44, 160, 44),
             Color::Orange => (255, 127, 14),
             Color::Purple => (148, 103, 189),
+            Color::Teal => (23, 190, 207),
             Color::Gray => (127, 127, 127),
             Color::Black => (0, 0, 0),
         }

@@ -457,7 +457,11 @@ mod tests {
         assert_eq!(io, ["io_latency", "1999", "3.00", "3.00", "3.00", "150", "150", "150", "500"], "{page}");
         // The third leg of the same samples: io − (ctrl 1 µs + compute 0.5 µs), worst at 500.
         let cmd = cells(line_of(&page, "cmd_latency"));
-        assert_eq!(cmd, ["cmd_latency", "1999", "1.50", "1.50", "1.50", "148", "148", "148", "500"], "{page}");
+        assert_eq!(
+            cmd,
+            ["cmd_latency", "1999", "1.50", "1.50", "1.50", "148", "148", "148", "500"],
+            "{page}"
+        );
         let compute = cells(line_of(&page, "compute"));
         assert_eq!(&compute[..3], ["compute", "2000", "0.50"], "{page}");
         assert_eq!(cells(line_of(&page, "deadline misses")).last(), Some(&"2"), "{page}");

@@ -431,7 +431,11 @@ impl Recorder {
             // The third leg, in the same sample: the command answering `prev` came before this
             // state (the monitor feeds state k, command k, state k+1).
             if let Some(cmd) = self.last_cmd.as_ref().filter(|c| c.seq == prev.seq && c.t_publish_ns != 0) {
-                self.latency.record(Metric::CmdLatency, s.t_cmd_rx_ns.saturating_sub(cmd.t_publish_ns), prev.seq);
+                self.latency.record(
+                    Metric::CmdLatency,
+                    s.t_cmd_rx_ns.saturating_sub(cmd.t_publish_ns),
+                    prev.seq,
+                );
             }
             if self.realtime && io > self.period_ns {
                 self.counters.deadline_misses += 1;

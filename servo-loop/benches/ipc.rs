@@ -37,6 +37,7 @@ fn main() -> ExitCode {
         stress: false,
         duration_s: None,
         lockstep_runs: if quick { 1 } else { 5 },
+        loads: Vec::new(),
         command: "cargo bench -p servo-loop --bench ipc".into(),
     };
     match run(&opts) {

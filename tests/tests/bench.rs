@@ -6,10 +6,11 @@ use serde_json::Value;
 use servo_tests::{run, temp_dir, RUN_LIMIT};
 use std::path::Path;
 
-const ROWS: [&str; 13] = [
+const ROWS: [&str; 15] = [
     "calibration_hybrid",
     "calibration_sleep",
     "cyclictest",
+    "jitterdebugger",
     "iceoryx2_busy",
     "iceoryx2_event",
     "uds_busy",
@@ -18,13 +19,16 @@ const ROWS: [&str; 13] = [
     "loop_period_jitter",
     "loop_ctrl_latency",
     "loop_compute",
+    "loop_cmd_latency",
     "loop_io_latency",
     "offline_law_step",
 ];
 
-const RATIOS: [&str; 7] = [
+const RATIOS: [&str; 9] = [
     "wake_p99_over_calibration_p99",
     "io_p50_over_iceoryx2_busy_p50",
+    "io_p50_over_iceoryx2_busy_p50_blocks",
+    "io_p50_over_transport_legs_p50",
     "compute_p50_over_law_step_p50",
     "lockstep_per_step_over_iceoryx2_busy_mean",
     "offline_loop_over_trajectory",
@@ -52,7 +56,7 @@ fn check_rows(doc: &Value) {
         let id = r["id"].as_str().unwrap();
         assert!(r["error"].is_null(), "{id}: {}", r["error"]);
         let d = &r["dist_ns"];
-        if id == "cyclictest" && d.is_null() {
+        if (id == "cyclictest" || id == "jitterdebugger") && d.is_null() {
             assert!(r["note"].as_str().unwrap().contains("not installed"), "{r}");
             continue;
         }
@@ -86,6 +90,37 @@ fn check_rows(doc: &Value) {
         "{offline}"
     );
     assert_eq!(offline["steps"], doc["lockstep"]["runs"][0]["steps"], "the same scenario, the same steps");
+    check_blocks(&doc["blocks"]);
+}
+
+/// The alternated blocks: each measured the raw round trip and the loop; the median ratio is
+/// the median of theirs; the armed runs are compared, or say why not.
+fn check_blocks(b: &Value) {
+    let blocks = b["blocks"].as_array().expect("blocks");
+    assert_eq!(blocks.len(), 3, "--quick: three blocks: {b}");
+    let mut ratios: Vec<f64> = Vec::new();
+    for k in blocks {
+        let (io, ping) = (k["loop_io_p50_ns"].as_u64().unwrap(), k["ping_p50_ns"].as_u64().unwrap());
+        let ratio = k["io_over_ping"].as_f64().unwrap();
+        assert!((ratio - io as f64 / ping as f64).abs() < 1e-9, "{k}");
+        ratios.push(ratio);
+    }
+    ratios.sort_by(f64::total_cmp);
+    let s = &b["io_over_ping"];
+    assert_eq!(s["median"].as_f64().unwrap(), ratios[1], "{s}");
+    assert_eq!((s["min"].as_f64().unwrap(), s["max"].as_f64().unwrap()), (ratios[0], ratios[2]), "{s}");
+    match b["armed"].as_object() {
+        Some(a) => {
+            let aw = &a["armed_wake_p99_us"];
+            assert!(aw["n"].as_u64().unwrap() >= 1, "{b}");
+            assert!(a["within_spread"].is_boolean(), "{b}");
+        }
+        None => {
+            let note = b["armed_note"].as_str().unwrap();
+            assert!(!note.is_empty(), "no armed comparison, and no reason: {b}");
+            servo_tests::say(&format!("bench: no armed comparison: {note}"));
+        }
+    }
 }
 
 /// One test, idle then stressed: run side by side they would load each other.
@@ -93,9 +128,21 @@ fn check_rows(doc: &Value) {
 fn bench_quick_runs_end_to_end_with_every_row_idle_and_under_stress() {
     let dir = temp_dir("bench");
     let idle = dir.join("idle");
-    let doc = bench(&["--out", idle.to_str().unwrap()], &dir);
+    let doc = bench(&["--out", idle.to_str().unwrap(), "--load", "all"], &dir);
     check_rows(&doc);
     assert!(doc["stress"].is_null());
+    // --load all: the idle column, then cpu, io and mem, each with the loop and cyclictest.
+    let loads = doc["loads"].as_array().expect("loads");
+    let names: Vec<&str> = loads.iter().map(|l| l["load"].as_str().unwrap()).collect();
+    assert_eq!(names, ["none", "cpu", "io", "mem"]);
+    for l in loads {
+        assert!(l["errors"].as_array().unwrap().is_empty(), "{l}");
+        assert!(l["loop_wake_ns"]["count"].as_u64().unwrap() > 0, "{l}");
+        assert!(l["loop_io_ns"]["count"].as_u64().unwrap() > 0, "{l}");
+        assert!(l["load"] == "none" || l["command"].is_string(), "{l}");
+    }
+    let table = std::fs::read_to_string(idle.join("bench.txt")).unwrap();
+    assert!(table.contains("under load") && table.contains("alternated blocks"), "{table}");
     assert_eq!(doc["quick"], true);
     for file in ["latency.hlog", "latency.txt", "latency.png", "timeline.png", "report.json"] {
         assert!(idle.join("loop").join(file).is_file(), "loop/{file}");
@@ -133,4 +180,16 @@ fn record_cost_measures_two_monitors_of_one_loop_and_four_alternated_runs() {
     assert_eq!(alt, [true, false, true, false]);
     assert!(printed.contains("extra") && printed.contains("% of one core"), "{printed}");
     assert!(out.join("side-by-side/record/record.mcap").is_file());
+}
+
+/// `--stress` and `--load` would load each other's figures: refused at once, exit code 2.
+#[test]
+fn stress_and_load_together_are_refused_with_exit_2() {
+    let dir = temp_dir("bench-stress-load");
+    let out = dir.join("out");
+    let args = ["bench", "--quick", "--stress", "--load", "cpu", "--out", out.to_str().unwrap()];
+    let (status, err) = run("servo-loop", &args, &dir, RUN_LIMIT);
+    assert_eq!(status.code(), Some(2), "{status}\n{err}");
+    assert!(err.contains("--stress and --load"), "{err}");
+    assert!(!out.join("bench.json").exists(), "nothing ran");
 }

@@ -89,7 +89,11 @@ fn lockstep_and_realtime_runs_write_an_interval_log_that_reads_back_with_the_sam
     assert!(txt.contains("not recorded: lockstep has no period"), "{txt}");
 
     let out = run_loop("realtime", "1.5", &dir);
-    check_files(&out, &["wake_latency", "period_jitter", "ctrl_latency", "compute", "cmd_latency", "io_latency"], 2);
+    check_files(
+        &out,
+        &["wake_latency", "period_jitter", "ctrl_latency", "compute", "cmd_latency", "io_latency"],
+        2,
+    );
 }
 
 #[test]

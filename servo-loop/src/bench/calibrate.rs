@@ -1,6 +1,7 @@
 //! The OS baseline: how late an absolute-deadline sleep wakes on this machine, on the plant's
 //! core at the plant's priority, doing no work — measured by our own calibration loop (the
-//! plant's clock and wait) and by `cyclictest` when it is installed (Debian: `rt-tests`).
+//! plant's clock and wait), and by `cyclictest` (Debian: `rt-tests`) and `jitterdebugger` when
+//! they are installed.
 
 use super::peer::{CalibrationWait, PeerResult, RtArgs};
 use super::proc::{MeasureError, Proc};
@@ -55,6 +56,10 @@ pub struct Cyclictest {
     pub rt: Vec<RtItem>,
 }
 
+/// An OS baseline tool run on the plant's core: (logs, settings, period ns, duration s) →
+/// what it measured, `None` when it is not installed.
+pub type OsTool = fn(&Path, &RtArgs, u64, f64) -> Result<Option<Cyclictest>, MeasureError>;
+
 /// Histogram range given to cyclictest (µs): beyond it, samples count as overflows.
 const CYCLICTEST_HISTOGRAM_US: u64 = 20_000;
 
@@ -92,33 +97,121 @@ pub fn cyclictest(
         args.push("--mlockall".into());
     }
     let command = format!("cyclictest {}", args.join(" "));
-    let [out_path, err_path] = ["out", "err"].map(|ext| log_dir.join(format!("cyclictest.{ext}")));
+    let stdout = run_tool("cyclictest", &program, &args, &command, log_dir, duration_s)?;
+    let (dist, overflows) = parse_cyclictest(&stdout);
+    Ok(Some(Cyclictest { dist, overflows, command, rt: cyclictest_rt(rt) }))
+}
+
+/// Runs an OS baseline tool that ends by itself after `duration_s`, its output in
+/// `log_dir/NAME.{out,err}`; returns its standard output. One that does not end is killed.
+fn run_tool(
+    name: &str,
+    program: &Path,
+    args: &[String],
+    command: &str,
+    log_dir: &Path,
+    duration_s: f64,
+) -> Result<String, MeasureError> {
+    let [out_path, err_path] = ["out", "err"].map(|ext| log_dir.join(format!("{name}.{ext}")));
     let file = |path: &Path| {
         std::fs::File::create(path).map_err(|source| MeasureError::Io { path: path.to_owned(), source })
     };
-    let mut cmd = Command::new(&program);
-    cmd.args(&args).stdin(Stdio::null()).stdout(file(&out_path)?).stderr(file(&err_path)?);
-    let mut child = Child::spawn("cyclictest", &mut cmd, Group::Inherit)
-        .map_err(|source| MeasureError::Spawn { what: command.clone(), source })?;
-    // It ends by itself after --duration; a cyclictest that does not is killed, not waited on.
+    let mut cmd = Command::new(program);
+    cmd.args(args).stdin(Stdio::null()).stdout(file(&out_path)?).stderr(file(&err_path)?);
+    let mut child = Child::spawn(name, &mut cmd, Group::Inherit)
+        .map_err(|source| MeasureError::Spawn { what: command.to_owned(), source })?;
     let limit = Duration::from_secs_f64(duration_s.ceil().max(1.0)) + CYCLICTEST_GRACE;
     let status = match child.wait_timeout(limit) {
         Ok(Some(status)) => status,
         Ok(None) => {
             child.kill();
             let stderr = super::proc::tail(&err_path);
-            return Err(MeasureError::Timeout { what: command, expected: "end".into(), limit, stderr });
+            return Err(MeasureError::Timeout {
+                what: command.to_owned(),
+                expected: "end".into(),
+                limit,
+                stderr,
+            });
         }
-        Err(source) => return Err(MeasureError::Spawn { what: command, source }),
+        Err(source) => return Err(MeasureError::Spawn { what: command.to_owned(), source }),
     };
     if !status.success() {
         let stderr = super::proc::tail(&err_path);
-        return Err(MeasureError::Failed { what: command, status: crate::child::describe(status), stderr });
+        return Err(MeasureError::Failed {
+            what: command.to_owned(),
+            status: crate::child::describe(status),
+            stderr,
+        });
     }
-    let stdout =
-        std::fs::read_to_string(&out_path).map_err(|source| MeasureError::Io { path: out_path, source })?;
-    let (dist, overflows) = parse_cyclictest(&stdout);
-    Ok(Some(Cyclictest { dist, overflows, command, rt: cyclictest_rt(rt) }))
+    std::fs::read_to_string(&out_path).map_err(|source| MeasureError::Io { path: out_path, source })
+}
+
+/// Runs `jitterdebugger` (Debian's; one sampling thread on the plant's core, the period as its
+/// interval, the plant's priority) for `duration_s`, if installed: the second OS baseline, a
+/// tool with its own code path to the same absolute-deadline sleep. `Ok(None)` when it is not
+/// installed. Its files go to `log_dir/jitterdebugger/` (its `results.json` is what is read).
+pub fn jitterdebugger(
+    log_dir: &Path,
+    rt: &RtArgs,
+    period_ns: u64,
+    duration_s: f64,
+) -> Result<Option<Cyclictest>, MeasureError> {
+    let Some(program) = super::machine::find_in_path("jitterdebugger") else {
+        return Ok(None);
+    };
+    let dir = log_dir.join("jitterdebugger");
+    let secs = duration_s.ceil().max(1.0) as u64;
+    let mut args: Vec<String> = vec![
+        "-D".into(),
+        format!("{secs}s"),
+        "-i".into(),
+        (period_ns / 1000).max(1).to_string(),
+        "-o".into(),
+        dir.display().to_string(),
+    ];
+    if rt.priority > 0 {
+        args.extend(["-p".into(), rt.priority.to_string()]);
+    }
+    if let Some(core) = rt.core {
+        args.extend(["-a".into(), core.to_string()]);
+    }
+    let command = format!("jitterdebugger {}", args.join(" "));
+    run_tool("jitterdebugger", &program, &args, &command, log_dir, duration_s)?;
+    let path = dir.join("results.json");
+    let text =
+        std::fs::read_to_string(&path).map_err(|source| MeasureError::Io { path: path.clone(), source })?;
+    let dist = parse_jitterdebugger(&text).map_err(|reason| MeasureError::Protocol {
+        what: command.clone(),
+        line: path.display().to_string(),
+        reason,
+    })?;
+    let mut rt_items = cyclictest_rt(rt);
+    for item in &mut rt_items {
+        item.process = "jitterdebugger".into();
+        if item.setting == "mlockall" {
+            item.detail = "its own (it locks its memory at start)".into();
+        }
+    }
+    Ok(Some(Cyclictest { dist, overflows: 0, command, rt: rt_items }))
+}
+
+/// Parses jitterdebugger's `results.json` (version 3): every CPU's µs histogram into one
+/// distribution, its `max` as the worst case.
+pub fn parse_jitterdebugger(text: &str) -> Result<Option<Dist>, String> {
+    let json: serde_json::Value = serde_json::from_str(text).map_err(|e| e.to_string())?;
+    let cpus = json["cpu"].as_object().ok_or("no \"cpu\" object")?;
+    let mut h = histogram();
+    let mut max_us: Option<u64> = None;
+    for cpu in cpus.values() {
+        let bins = cpu["histogram"].as_object().ok_or("a cpu without \"histogram\"")?;
+        for (us, count) in bins {
+            let us: u64 = us.parse().map_err(|_| format!("histogram key {us:?} is not a µs count"))?;
+            let count = count.as_u64().ok_or("a histogram count is not a number")?;
+            h.saturating_record_n((us * 1000).clamp(1, super::stats::MAX_TRACKABLE_NS), count);
+        }
+        max_us = max_us.max(cpu["max"].as_u64());
+    }
+    Ok(Dist::of(&h, max_us.map(|us| us * 1000)))
 }
 
 /// The real-time settings cyclictest was told to apply. It applies them itself and exits
@@ -182,6 +275,16 @@ pub fn parse_cyclictest(text: &str) -> (Option<Dist>, u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn jitterdebugger_results_parse() {
+        let text = r#"{"version": 3, "cpu": {"1": {"histogram": {"13": 3, "20": 96, "250": 1},
+                       "count": 100, "min": 13, "max": 260, "avg": 21.5}}}"#;
+        let d = parse_jitterdebugger(text).unwrap().unwrap();
+        assert_eq!((d.count, d.p50, d.max), (100, 20_000, 260_000));
+        assert!(parse_jitterdebugger("{}").is_err());
+        assert!(parse_jitterdebugger(r#"{"cpu": {"0": {"histogram": {"x": 1}}}}"#).is_err());
+    }
 
     #[test]
     fn cyclictest_histograms_parse() {

@@ -3,8 +3,8 @@
 //! same priority as the loop:
 //!
 //! 1. the OS baseline — a calibration loop, the plant's own absolute-deadline clock and wait
-//!    doing no work (our cyclictest), the same with a plain sleep, and `cyclictest` itself
-//!    when it is installed;
+//!    doing no work (our cyclictest), the same with a plain sleep, and `cyclictest` and
+//!    `jitterdebugger` themselves when they are installed;
 //! 2. a raw iceoryx2 ping-pong of the sample sizes between two processes, busy-poll and event;
 //! 3. the same ping-pong over a Unix domain socket, busy-poll and blocking: the transport
 //!    baseline;
@@ -28,7 +28,9 @@
 //! parts), `lockstep.rs` (the lockstep runs), `offline.rs` (the maths), `ratios.rs` (targets) and
 //! `report.rs` (`bench.json`, the table).
 
+mod blocks;
 mod calibrate;
+mod loads;
 mod lockstep;
 mod loop_run;
 pub(crate) mod machine;
@@ -57,6 +59,7 @@ use peer::RtArgs;
 use proc::MeasureError;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
+use stress::LoadKind;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -77,8 +80,23 @@ pub struct BenchOptions {
     /// Lockstep runs of the whole scenario after the realtime loop (`servo-loop bench`: 3, 1
     /// with `--quick`; the cargo bench 5).
     pub lockstep_runs: usize,
+    /// `--load`: the loop and cyclictest under each of these loads, one at a time.
+    pub loads: Vec<LoadKind>,
     /// The command line, as recorded in the results.
     pub command: String,
+}
+
+/// `--load`'s values: one load, or all of them in turn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LoadArg {
+    /// A thread spinning on arithmetic.
+    Cpu,
+    /// Writes and syncs to a file.
+    Io,
+    /// A walk over a buffer far beyond any cache.
+    Mem,
+    /// cpu, io and mem, in turn.
+    All,
 }
 
 /// `servo-loop bench`'s arguments.
@@ -99,6 +117,11 @@ pub struct BenchArgs {
     /// Length of each calibration loop and of the loop run, in seconds.
     #[arg(long)]
     pub duration: Option<f64>,
+    /// After the bench, the loop and cyclictest under each load in turn (stress-ng if
+    /// installed, else built in), side by side with the idle figures: cpu, io, mem, all;
+    /// comma-separated or repeated.
+    #[arg(long, value_enum, value_delimiter = ',', value_name = "LOAD")]
+    pub load: Vec<LoadArg>,
     /// Arm a kernel trace for the realtime loop run (as `run --break-us`): the first period
     /// over N µs stops it and the loop's report names what held its core (`rt.break_us`).
     #[arg(long, value_name = "N")]
@@ -114,6 +137,11 @@ pub enum BenchMainError {
     /// `--break-us` broke the scenario's rules.
     #[error("--break-us: {0}")]
     BreakUs(#[from] common::config::ScenarioOverrideError),
+    /// `--stress` and `--load` together would load each other's figures.
+    #[error(
+        "--stress and --load: choose one (--stress loads the whole bench, --load runs each load on its own)"
+    )]
+    StressAndLoad,
     /// `--duration` is not a positive number of seconds.
     #[error("--duration = {0} (must be finite and > 0)")]
     Duration(f64),
@@ -131,7 +159,7 @@ pub enum BenchMainError {
 impl common::exit::Fault for BenchMainError {
     /// The arguments were at fault (exit code 2) rather than the run (1).
     fn is_input(&self) -> bool {
-        matches!(self, Self::Scenario(_) | Self::Duration(_) | Self::BreakUs(_))
+        matches!(self, Self::Scenario(_) | Self::Duration(_) | Self::BreakUs(_) | Self::StressAndLoad)
     }
 }
 
@@ -146,6 +174,23 @@ pub fn main(args: &BenchArgs, exe: &std::io::Result<PathBuf>) -> Result<(), Benc
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
             return Err(BenchMainError::Duration(d));
+        }
+    }
+    if args.stress && !args.load.is_empty() {
+        return Err(BenchMainError::StressAndLoad);
+    }
+    let mut loads: Vec<LoadKind> = Vec::new();
+    for l in &args.load {
+        let kinds: &[LoadKind] = match l {
+            LoadArg::Cpu => &[LoadKind::Cpu],
+            LoadArg::Io => &[LoadKind::Io],
+            LoadArg::Mem => &[LoadKind::Mem],
+            LoadArg::All => &LoadKind::ALL,
+        };
+        for k in kinds {
+            if !loads.contains(k) {
+                loads.push(*k);
+            }
         }
     }
     let mut command = format!("servo-loop bench --out {}", args.out.display());
@@ -164,6 +209,10 @@ pub fn main(args: &BenchArgs, exe: &std::io::Result<PathBuf>) -> Result<(), Benc
     if let Some(us) = args.break_us {
         command += &format!(" --break-us {us}");
     }
+    if !loads.is_empty() {
+        let names: Vec<&str> = loads.iter().map(|k| k.name()).collect();
+        command += &format!(" --load {}", names.join(","));
+    }
     let opts = BenchOptions {
         exe,
         out: args.out.clone(),
@@ -172,6 +221,7 @@ pub fn main(args: &BenchArgs, exe: &std::io::Result<PathBuf>) -> Result<(), Benc
         stress: args.stress,
         duration_s: args.duration,
         lockstep_runs: if args.quick { 1 } else { 3 },
+        loads,
         command,
     };
     let report = run(&opts)?;
@@ -211,6 +261,9 @@ struct Bench<'a> {
     logs: PathBuf,
     /// `DIR/scenario.toml`: what the loop runs.
     scenario_file: PathBuf,
+    /// `DIR/scenario-armed.toml`: the same with its kernel trace armed, never to trigger
+    /// (`rt.break_us` = [`blocks::NEVER_US`]); absent when it could not be made.
+    armed_file: Option<PathBuf>,
     plan: Plan,
     settings: Settings,
     /// Unique to this bench: its services and sockets do not meet another's.
@@ -224,6 +277,12 @@ impl<'a> Bench<'a> {
         std::fs::create_dir_all(&logs).map_err(io_error(&logs))?;
         let scenario_file = opts.out.join("scenario.toml");
         std::fs::write(&scenario_file, opts.scenario.file().to_toml()).map_err(io_error(&scenario_file))?;
+        let armed_file = opts.out.join("scenario-armed.toml");
+        let armed = opts.scenario.with_overrides(&[("rt.break_us", &blocks::NEVER_US.to_string())]);
+        let armed_file = match armed.map(|s| std::fs::write(&armed_file, s.file().to_toml())) {
+            Ok(Ok(())) => Some(armed_file),
+            _ => None,
+        };
         let tag = {
             let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
             format!("{}-{nanos}", std::process::id())
@@ -232,6 +291,7 @@ impl<'a> Bench<'a> {
             opts,
             logs,
             scenario_file,
+            armed_file,
             plan: Plan::of(opts),
             settings: Settings::of(&opts.scenario),
             tag,
@@ -264,7 +324,9 @@ impl<'a> Bench<'a> {
         let (core, note) =
             stress::pick_core(&allowed, self.settings.rt.plant_core, self.settings.rt.controller_core);
         eprintln!("bench: starting the load on {note}");
-        stress::start(&self.opts.exe, &self.logs, core, note).map(Some).map_err(BenchError::Stress)
+        stress::start(&self.opts.exe, &self.logs, core, note, &[LoadKind::Cpu, LoadKind::Mem], "")
+            .map(Some)
+            .map_err(BenchError::Stress)
     }
 }
 
@@ -276,6 +338,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
     // 1. The OS baseline.
     let mut rows = parts::calibration(&bench);
     rows.push(parts::cyclictest(&bench));
+    rows.push(parts::jitterdebugger(&bench));
     // 2./3. The ping-pongs.
     rows.extend(parts::ping_pongs(&bench));
     // 4. The loop.
@@ -286,12 +349,23 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
     // 6. The maths alone.
     let (offline_row, offline) = parts::offline(&bench);
     rows.push(offline_row);
+    // 7. The raw round trip and the loop (unarmed, armed) in alternated blocks.
+    let blocks = blocks::alternated(&bench, bench.armed_file.as_deref());
     let stress_info = stress.as_ref().map(|s| s.info.clone());
     drop(stress);
+    // 8. `--load`: each load in turn, beside the idle column.
+    let loads = if opts.loads.is_empty() {
+        Vec::new()
+    } else {
+        let idle = loads::idle(&rows, loop_summary.as_ref());
+        std::iter::once(idle).chain(loads::under_loads(&bench, &opts.loads)).collect()
+    };
 
-    let ratios = ratios(&rows, lockstep.as_ref(), offline.as_ref());
-    let failures =
-        rows.iter().filter(|r| r.error.is_some()).count() + lockstep.as_ref().map_or(0, |l| l.failures.len());
+    let ratios = ratios(&rows, lockstep.as_ref(), offline.as_ref(), &blocks);
+    let failures = rows.iter().filter(|r| r.error.is_some()).count()
+        + lockstep.as_ref().map_or(0, |l| l.failures.len())
+        + blocks.failures.len()
+        + loads.iter().map(|l| l.errors.len()).sum::<usize>();
     let report = BenchReport {
         date_utc: machine::utc_now(),
         command: opts.command.clone(),
@@ -306,6 +380,8 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
         loop_run: loop_summary,
         lockstep,
         offline,
+        blocks,
+        loads,
         failures,
         out: opts.out.display().to_string(),
     };

@@ -64,11 +64,22 @@ pub(super) fn calibration(bench: &Bench<'_>) -> Vec<Row> {
 
 /// 1. `cyclictest` itself, when it is installed (a note, not a failure, when it is not).
 pub(super) fn cyclictest(bench: &Bench<'_>) -> Row {
+    os_tool(bench, "cyclictest", "rt-tests", calibrate::cyclictest)
+}
+
+/// 1. `jitterdebugger`, the second OS baseline, when it is installed.
+pub(super) fn jitterdebugger(bench: &Bench<'_>) -> Row {
+    os_tool(bench, "jitterdebugger", "jitterdebugger", calibrate::jitterdebugger)
+}
+
+/// An OS baseline tool's row: `measure` on the plant's core and priority, for the
+/// calibration's length.
+fn os_tool(bench: &Bench<'_>, name: &str, package: &str, measure: calibrate::OsTool) -> Row {
     let (plan, settings) = (&bench.plan, &bench.settings);
-    let mut r = row("cyclictest", "cyclictest", "wake-up − absolute deadline");
+    let mut r = row(name, name, "wake-up − absolute deadline");
     let before = CpuSnap::take();
-    eprintln!("bench: cyclictest, {} s (if installed)", plan.calibration_s);
-    match calibrate::cyclictest(&bench.logs, &bench.plant(true), settings.period_ns, plan.calibration_s) {
+    eprintln!("bench: {name}, {} s (if installed)", plan.calibration_s);
+    match measure(&bench.logs, &bench.plant(true), settings.period_ns, plan.calibration_s) {
         Ok(Some(Cyclictest { dist, overflows, command, rt })) => {
             r.dist_ns = dist;
             r.rt = rt;
@@ -78,7 +89,7 @@ pub(super) fn cyclictest(bench: &Bench<'_>) -> Row {
             );
             r.machine_meanwhile = Some(Noise::between(&before, &CpuSnap::take()));
         }
-        Ok(None) => r.note = "not installed (Debian/Ubuntu: apt install rt-tests)".into(),
+        Ok(None) => r.note = format!("not installed (Debian/Ubuntu: apt install {package})"),
         Err(e) => r.error = Some(e.to_string()),
     }
     r
@@ -191,6 +202,7 @@ pub(super) fn realtime_loop(bench: &Bench<'_>) -> (Vec<Row>, Option<LoopSummary>
                 cpu: run.cpu.clone(),
                 cpu_window_s: run.cpu_window_s,
                 out: run.out.display().to_string(),
+                period_error_max_us: run.report.period_error_us.as_ref().map(|p| p.max_us),
                 kernel_trace: run.report.kernel_trace.clone(),
             })
         }
@@ -254,7 +266,7 @@ fn fill(r: &mut Row, res: PeerResult, note: impl Fn(&PeerResult) -> String) {
 }
 
 /// One ping-pong: the echo on the controller's core, then the ping on the plant's.
-fn ping_pong(
+pub(super) fn ping_pong(
     opts: &BenchOptions,
     logs: &Path,
     transport: Transport,

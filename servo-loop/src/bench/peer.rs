@@ -12,10 +12,12 @@
 
 use super::pingpong;
 use super::stats::{histogram, record, Dist};
+use super::stress::LoadKind;
 use common::rt::{apply_rt, monotonic_ns, PeriodicClock, RtReport, RtSettings, WaitStrategy};
 use monitor::report::RtItem;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -176,7 +178,7 @@ pub enum PeerRole {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
     },
-    /// CPU and memory load on one core, until the bench ends it (or is gone).
+    /// A load on one core (a thread per `--kind`), until the bench ends it (or is gone).
     Load {
         /// The core.
         #[arg(long)]
@@ -184,6 +186,12 @@ pub enum PeerRole {
         /// The buffer the memory load walks (MiB).
         #[arg(long)]
         mib: usize,
+        /// What to load; repeat for several (default: cpu and mem, `--stress`'s).
+        #[arg(long = "kind", value_enum)]
+        kinds: Vec<LoadKind>,
+        /// Where the I/O load writes its file.
+        #[arg(long, default_value = ".")]
+        dir: std::path::PathBuf,
     },
     /// A real-time hog: a thread named `servo-hog` under SCHED_FIFO on one core that spins for
     /// `spin-ms` every `every-ms`, until the parent is gone (the kernel-trace test's culprit).
@@ -307,7 +315,7 @@ pub fn run(role: &PeerRole) -> Result<(), PeerError> {
             print_result(&result)
         }
         PeerRole::Offline { rt, scenario, repeats } => super::offline::peer(rt, scenario, *repeats),
-        PeerRole::Load { core, mib } => load(*core, *mib),
+        PeerRole::Load { core, mib, kinds, dir } => load(*core, *mib, kinds, dir),
         PeerRole::Hog { core, priority, spin_ms, every_ms } => hog(*core, *priority, *spin_ms, *every_ms),
     }
 }
@@ -381,45 +389,81 @@ fn calibrate(
     Ok(PeerResult { rt: items, dist: Dist::of(&h, Some(max)), lost: 0, stale: 0, overrun_periods: overruns })
 }
 
-/// The built-in load: one thread spinning on arithmetic, one walking a large buffer (a write
-/// per cache line), both on `core`, under normal scheduling, until the bench is gone or kills
-/// this process.
-fn load(core: Option<usize>, mib: usize) -> Result<(), PeerError> {
+/// The built-in load: a thread per kind — spinning on arithmetic, walking a large buffer (a
+/// write per cache line), writing and syncing a file — all on `core`, under normal
+/// scheduling, until the bench is gone or kills this process.
+fn load(core: Option<usize>, mib: usize, kinds: &[LoadKind], dir: &Path) -> Result<(), PeerError> {
     let report = apply_rt(&RtSettings { core, ..RtSettings::default() });
     let stop = Arc::new(AtomicBool::new(false));
-    let spin = {
+    let kinds = if kinds.is_empty() { &[LoadKind::Cpu, LoadKind::Mem][..] } else { kinds };
+    let mut threads = Vec::new();
+    for &kind in kinds {
         let stop = Arc::clone(&stop);
-        std::thread::Builder::new().name("load-cpu".into()).spawn(move || {
-            let mut x = 1u64;
-            while !stop.load(Ordering::Relaxed) {
-                for _ in 0..100_000 {
-                    x = std::hint::black_box(x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
+        let name = format!("load-{}", kind.name());
+        let work: Box<dyn FnOnce() + Send> = match kind {
+            LoadKind::Cpu => Box::new(move || {
+                let mut x = 1u64;
+                while !stop.load(Ordering::Relaxed) {
+                    for _ in 0..100_000 {
+                        x = std::hint::black_box(x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
+                    }
                 }
+            }),
+            LoadKind::Mem => {
+                let len = mib.max(1) << 20;
+                Box::new(move || {
+                    let mut buf = vec![0u8; len];
+                    while !stop.load(Ordering::Relaxed) {
+                        for i in (0..len).step_by(64) {
+                            buf[i] = buf[i].wrapping_add(1);
+                        }
+                        std::hint::black_box(&buf);
+                    }
+                })
             }
-        })
-    }
-    .map_err(|source| PeerError::Io { what: "load thread", source })?;
-    let memory = {
-        let stop = Arc::clone(&stop);
-        let len = mib.max(1) << 20;
-        std::thread::Builder::new().name("load-memory".into()).spawn(move || {
-            let mut buf = vec![0u8; len];
-            while !stop.load(Ordering::Relaxed) {
-                for i in (0..len).step_by(64) {
-                    buf[i] = buf[i].wrapping_add(1);
-                }
-                std::hint::black_box(&buf);
+            LoadKind::Io => {
+                let path = dir.join(format!("servo-load-{}.tmp", std::process::id()));
+                Box::new(move || io_load(&path, &stop))
             }
-        })
+        };
+        let thread = std::thread::Builder::new()
+            .name(name)
+            .spawn(work)
+            .map_err(|source| PeerError::Io { what: "load thread", source })?;
+        threads.push(thread);
     }
-    .map_err(|source| PeerError::Io { what: "load thread", source })?;
     announce_ready(&rt_items("load", &report))?;
     let parent = Parent::now();
     while !parent.is_gone() {
         std::thread::sleep(Duration::from_millis(100));
     }
     stop.store(true, Ordering::Relaxed);
-    let _ = spin.join();
-    let _ = memory.join();
+    for t in threads {
+        let _ = t.join();
+    }
     Ok(())
+}
+
+/// The I/O load: 1 MiB writes with an `fdatasync` after each, the file truncated every 64 MiB
+/// (as `stress-ng --hdd` and `--io` do, without stress-ng), to a file unlinked once open. A
+/// write that fails ends the load quietly: the bench's table shows what it did.
+fn io_load(path: &Path, stop: &AtomicBool) {
+    use std::io::Seek;
+    let Ok(mut file) = std::fs::File::create(path) else { return };
+    // Unlinked at once: the load ends by SIGKILL, and an open file needs no name.
+    let _ = std::fs::remove_file(path);
+    let block = vec![0x5Au8; 1 << 20];
+    let mut written = 0usize;
+    while !stop.load(Ordering::Relaxed) {
+        if file.write_all(&block).and_then(|()| file.sync_data()).is_err() {
+            break;
+        }
+        written += block.len();
+        if written >= 64 << 20 {
+            if file.set_len(0).and_then(|()| file.rewind()).is_err() {
+                break;
+            }
+            written = 0;
+        }
+    }
 }

@@ -5,6 +5,7 @@
 //! trajectory alone). Each has its bound and a verdict; a miss is a finding, never a failing
 //! exit.
 
+use super::blocks::{BlockSummary, Spread};
 use super::offline::OfflineResult;
 use super::stats::Dist;
 use super::{LockstepSummary, Row};
@@ -29,6 +30,7 @@ pub const TARGET_LOCKSTEP_STEP_RATIO: f64 = 1.3;
 #[derive(Debug, Clone, Serialize)]
 pub struct Ratio {
     /// Stable key: `wake_p99_over_calibration_p99`, `io_p50_over_iceoryx2_busy_p50`,
+    /// `io_p50_over_iceoryx2_busy_p50_blocks`, `io_p50_over_transport_legs_p50`,
     /// `compute_p50_over_law_step_p50`, `lockstep_per_step_over_iceoryx2_busy_mean`,
     /// `offline_loop_over_trajectory`, `uds_busy_p50_over_iceoryx2_busy_p50`,
     /// `uds_blocking_p50_over_iceoryx2_event_p50` (and in the lockstep summary
@@ -44,12 +46,20 @@ pub struct Ratio {
     pub op: String,
     /// Whether the target is met.
     pub pass: Option<bool>,
+    /// A ratio of alternated blocks: the per-block ratios' spread (`value` is their median).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spread: Option<Spread>,
 }
 
 impl Ratio {
     pub(super) fn new(id: &str, label: &str, value: Option<f64>, op: &str, limit: f64) -> Self {
         let pass = value.map(|v| if op == "<=" { v <= limit } else { v >= limit });
-        Self { id: id.into(), label: label.into(), value, limit, op: op.into(), pass }
+        Self { id: id.into(), label: label.into(), value, limit, op: op.into(), pass, spread: None }
+    }
+
+    /// The median of per-block ratios, with their spread.
+    fn of_blocks(id: &str, label: &str, spread: Option<Spread>, op: &str, limit: f64) -> Self {
+        Self { spread, ..Self::new(id, label, spread.map(|s| s.median), op, limit) }
     }
 
     /// `PASS`, `MISS` or `n/a`.
@@ -78,8 +88,11 @@ pub fn ratios(
     rows: &[Row],
     lockstep: Option<&LockstepSummary>,
     offline: Option<&OfflineResult>,
+    blocks: &BlockSummary,
 ) -> Vec<Ratio> {
     let p50 = |id| dist_of(rows, id).map(|d| d.p50);
+    // The transport's two legs of the loop's own samples: state and command, without compute.
+    let legs = p50("loop_ctrl_latency").zip(p50("loop_cmd_latency")).map(|(a, b)| a + b);
     let p99 = |id| dist_of(rows, id).map(|d| d.p99);
     vec![
         Ratio::new(
@@ -93,6 +106,20 @@ pub fn ratios(
             "io_p50_over_iceoryx2_busy_p50",
             "loop io_latency p50 / iceoryx2 busy round trip p50",
             quotient(p50("loop_io_latency"), p50("iceoryx2_busy")),
+            "<=",
+            TARGET_IO_RATIO,
+        ),
+        Ratio::of_blocks(
+            "io_p50_over_iceoryx2_busy_p50_blocks",
+            "the same, median of alternated blocks (spread below)",
+            blocks.io_over_ping,
+            "<=",
+            TARGET_IO_RATIO,
+        ),
+        Ratio::new(
+            "io_p50_over_transport_legs_p50",
+            "loop io_latency p50 / its ctrl + cmd legs' p50 (same run)",
+            quotient(p50("loop_io_latency"), legs),
             "<=",
             TARGET_IO_RATIO,
         ),

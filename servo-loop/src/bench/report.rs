@@ -47,6 +47,8 @@ pub struct LoopSummary {
     pub cpu_window_s: f64,
     /// Its report folder.
     pub out: String,
+    /// Its signed period error, latest (µs).
+    pub period_error_max_us: Option<f64>,
     /// `--break-us`: what the kernel trace caught (absent when not armed).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kernel_trace: Option<monitor::ktrace::KernelTrace>,
@@ -82,6 +84,11 @@ pub struct BenchReport {
     /// The offline closed loop and its trajectory-only baseline (the law's step is the row
     /// `offline_law_step`).
     pub offline: Option<OfflineResult>,
+    /// The raw round trip and the loop, unarmed and armed, in alternated blocks.
+    pub blocks: super::blocks::BlockSummary,
+    /// `--load`: the idle column, then one per load.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub loads: Vec<super::loads::LoadResult>,
     /// Parts that failed (cyclictest not being installed is not a failure).
     pub failures: usize,
     /// The output folder (the peers' logs are in `logs/` there).
@@ -186,7 +193,10 @@ pub fn table(r: &BenchReport) -> String {
     let _ = writeln!(out, "\n{:<58} {:>7}  {:<7} ", "ratio", "value", "target");
     let ratio_line = |out: &mut String, q: &Ratio| {
         let v = q.value.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.2}"));
-        let _ = writeln!(out, "{:<58} {v:>7}  {} {:<4} {}", q.label, q.op, q.limit, q.verdict());
+        let spread = q
+            .spread
+            .map_or_else(String::new, |s| format!("  (blocks: {}, min {:.2}, max {:.2})", s.n, s.min, s.max));
+        let _ = writeln!(out, "{:<58} {v:>7}  {} {:<4} {}{spread}", q.label, q.op, q.limit, q.verdict());
     };
     for q in &r.ratios {
         ratio_line(&mut out, q);
@@ -276,6 +286,8 @@ pub fn table(r: &BenchReport) -> String {
             ratio_line(&mut out, q);
         }
     }
+    blocks_table(&mut out, &r.blocks);
+    loads_table(&mut out, &r.loads);
     let worst_steal =
         r.rows.iter().filter_map(|row| row.machine_meanwhile).map(|n| n.steal_pct).fold(0.0, f64::max);
     let _ = writeln!(
@@ -288,4 +300,103 @@ pub fn table(r: &BenchReport) -> String {
         let _ = writeln!(out, "{} part(s) FAILED; see the FAILED lines and {}/logs", r.failures, r.out);
     }
     out
+}
+
+/// The alternated blocks: per block the raw round trip and the loop, then the armed runs'
+/// p99s against the unarmed ones'.
+fn blocks_table(out: &mut String, b: &super::blocks::BlockSummary) {
+    let opt = |v: Option<u64>| v.map_or_else(|| "n/a".to_owned(), us);
+    let _ = writeln!(
+        out,
+        "\nalternated blocks ({} round trips, then the loop {} s unarmed and armed, order reversed every other block):",
+        b.round_trips, b.loop_s
+    );
+    let _ = writeln!(
+        out,
+        "  {:<6} {:>10} {:>10} {:>8} {:>10} {:>10} {:>11} {:>11}",
+        "block", "ping p50", "io p50", "ratio", "io p99", "wake p99", "armed io99", "armed wk99"
+    );
+    for (i, k) in b.blocks.iter().enumerate() {
+        let armed = |v: Option<u64>| match k.armed_triggered {
+            Some(true) => "fired".to_owned(),
+            _ => opt(v),
+        };
+        let _ = writeln!(
+            out,
+            "  {:<6} {:>10} {:>10} {:>8} {:>10} {:>10} {:>11} {:>11}",
+            i + 1,
+            opt(k.ping_p50_ns),
+            opt(k.loop_io_p50_ns),
+            k.io_over_ping.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.2}")),
+            opt(k.loop_io_p99_ns),
+            opt(k.loop_wake_p99_ns),
+            armed(k.armed_io_p99_ns),
+            armed(k.armed_wake_p99_ns)
+        );
+    }
+    match &b.armed {
+        Some(a) => {
+            let s = |x: &super::blocks::Spread| format!("{:.1} µs ({:.1}–{:.1})", x.median, x.min, x.max);
+            let _ = writeln!(
+                out,
+                "  kernel trace armed, never triggered (rt.break_us = {}): wake p99 {} against unarmed {}; \
+                 io p99 {} against {}: {}",
+                a.break_us,
+                s(&a.armed_wake_p99_us),
+                s(&a.unarmed_wake_p99_us),
+                s(&a.armed_io_p99_us),
+                s(&a.unarmed_io_p99_us),
+                if a.within_spread {
+                    "within the unarmed runs' spread"
+                } else {
+                    "OUTSIDE the unarmed runs' spread"
+                }
+            );
+        }
+        None => {
+            let _ = writeln!(out, "  {}", b.armed_note);
+        }
+    }
+    for f in &b.failures {
+        let _ = writeln!(out, "  FAILED {f}");
+    }
+}
+
+/// `--load`: one line per load, cyclictest and the loop side by side.
+fn loads_table(out: &mut String, loads: &[super::loads::LoadResult]) {
+    if loads.is_empty() {
+        return;
+    }
+    let _ = writeln!(out, "\nunder load (one at a time, on the core --stress would take; µs):");
+    let _ = writeln!(
+        out,
+        "  {:<5} {:>25} {:>25} {:>25} {:>9} {:>7} {:>6}  load",
+        "load",
+        "cyclictest p50/p99/max",
+        "loop wake p50/p99/max",
+        "loop io p50/p99/max",
+        "period+",
+        "misses",
+        "steal"
+    );
+    let three = |d: &Option<Dist>| {
+        d.as_ref().map_or_else(|| "n/a".to_owned(), |d| format!("{}/{}/{}", us(d.p50), us(d.p99), us(d.max)))
+    };
+    for l in loads {
+        let _ = writeln!(
+            out,
+            "  {:<5} {:>25} {:>25} {:>25} {:>9} {:>7} {:>6}  {}",
+            l.load,
+            three(&l.cyclictest_ns),
+            three(&l.loop_wake_ns),
+            three(&l.loop_io_ns),
+            l.loop_period_error_max_us.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.0}")),
+            l.loop_deadline_misses.map_or_else(|| "n/a".to_owned(), |v| v.to_string()),
+            l.machine_meanwhile.map_or_else(String::new, |n| format!("{:.1}%", n.steal_pct)),
+            l.command.as_deref().unwrap_or("none")
+        );
+        for e in &l.errors {
+            let _ = writeln!(out, "        FAILED {e}");
+        }
+    }
 }

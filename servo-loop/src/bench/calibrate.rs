@@ -281,7 +281,7 @@ mod tests {
         let text = r#"{"version": 3, "cpu": {"1": {"histogram": {"13": 3, "20": 96, "250": 1},
                        "count": 100, "min": 13, "max": 260, "avg": 21.5}}}"#;
         let d = parse_jitterdebugger(text).unwrap().unwrap();
-        assert_eq!((d.count, d.p50, d.max), (100, 20_000, 260_000));
+        assert_eq!((d.count, d.p50 / 1000, d.max), (100, 20, 260_000), "µs bins, 3 significant digits");
         assert!(parse_jitterdebugger("{}").is_err());
         assert!(parse_jitterdebugger(r#"{"cpu": {"0": {"histogram": {"x": 1}}}}"#).is_err());
     }

@@ -185,7 +185,9 @@ fn a_sigkilled_monitor_leaves_a_record_that_replays_to_its_last_chunk() {
     let dir = temp_dir("replay-killed");
     let (out, _, mut procs) = start(&dir, "realtime", "3", &[]);
     let record = out.join("record.mcap");
-    assert!(wait_for(RUN_LIMIT, || std::fs::metadata(&record).is_ok_and(|m| m.len() > 1_000_000)));
+    // The file grows by whole 1 MiB writes and holds ~2 500 states per chunk: past 2 MB at
+    // least two chunks are whole, wherever the kill lands in the next write.
+    assert!(wait_for(RUN_LIMIT, || std::fs::metadata(&record).is_ok_and(|m| m.len() > 2_000_000)));
     procs[0].signal(libc::SIGKILL);
     let _ = procs[0].wait(RUN_LIMIT);
     assert!(procs[2].wait(RUN_LIMIT).success(), "the loop runs on");
@@ -337,10 +339,12 @@ fn a_record_rewritten_by_pypi_mcap_with_its_zstd_default_replays() {
         .output()
         .unwrap();
     assert!(o.status.success(), "rewrite_record.py: {}", String::from_utf8_lossy(&o.stderr));
-    // It is zstd: the chunk header's compression string is in the file, lz4's is not.
+    // It is zstd: every chunk record says so (a search for the bytes "lz4" would also find
+    // them, by chance, inside compressed data).
     let bytes = std::fs::read(rewritten.join("record.mcap")).unwrap();
-    let has = |s: &[u8]| bytes.windows(s.len()).any(|w| w == s);
-    assert!(has(b"zstd") && !has(b"lz4"), "PyPI mcap's default is zstd");
+    let compressions = chunk_compressions(&bytes);
+    assert!(!compressions.is_empty(), "the rewritten record has chunks");
+    assert!(compressions.iter().all(|c| c == "zstd"), "PyPI mcap's default is zstd: {compressions:?}");
     let text = assert_replays(&rewritten, "zstd");
     assert!(text.contains("compared 10000 commands"), "{text}");
     let a = monitor::record::read_record(&out.join("record.mcap")).unwrap();
@@ -351,4 +355,29 @@ fn a_record_rewritten_by_pypi_mcap_with_its_zstd_default_replays() {
         (b.states.len(), b.commands.len(), b.statuses.len())
     );
     assert_eq!(a.metadata, b.metadata);
+}
+
+/// The compression string of every chunk record of an MCAP file, walking its records
+/// (opcode, u64 length, content) from after the magic. A chunk's content starts with its
+/// start and end times, its uncompressed size (u64 each) and CRC (u32), then the compression
+/// as a u32-prefixed string.
+fn chunk_compressions(bytes: &[u8]) -> Vec<String> {
+    const MAGIC: usize = 8;
+    let u64_at = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().unwrap());
+    let mut found = Vec::new();
+    let mut i = MAGIC;
+    while i + 9 <= bytes.len() {
+        let (opcode, len) = (bytes[i], u64_at(i + 1) as usize);
+        let content = i + 9;
+        if opcode == 0x06 {
+            let at = content + 28;
+            let n = u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+            found.push(String::from_utf8_lossy(&bytes[at + 4..at + 4 + n]).into_owned());
+        }
+        if opcode == 0x02 {
+            break; // the footer
+        }
+        i = content + len;
+    }
+    found
 }

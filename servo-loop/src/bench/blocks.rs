@@ -117,7 +117,7 @@ pub fn count(quick: bool) -> usize {
 }
 
 /// Runs the blocks.
-pub(super) fn alternated(bench: &Bench<'_>, armed_file: Option<&Path>) -> BlockSummary {
+pub(super) fn alternated(bench: &Bench<'_>) -> BlockSummary {
     let (opts, plan) = (bench.opts, &bench.plan);
     let n = count(opts.quick);
     let round_trips = (plan.round_trips / n as u64).max(1_000);
@@ -125,11 +125,9 @@ pub(super) fn alternated(bench: &Bench<'_>, armed_file: Option<&Path>) -> BlockS
     let block_plan = Plan { round_trips, warmup: round_trips / 10, ..*plan };
     let mut blocks = Vec::new();
     let mut failures = Vec::new();
-    let mut arm = armed_file;
+    // Cleared when the first armed run shows the trace cannot be armed here.
+    let mut arm = Some(bench.armed_file.as_path());
     let mut armed_note = String::new();
-    if arm.is_none() {
-        armed_note = "no armed runs: the scenario file with rt.break_us could not be written".into();
-    }
     for i in 0..n {
         eprintln!(
             "bench: block {} of {n} (ping-pong {round_trips} round trips, the loop {loop_s} s, armed too)",
@@ -155,7 +153,7 @@ pub(super) fn alternated(bench: &Bench<'_>, armed_file: Option<&Path>) -> BlockS
                         Err(e) => failures.push(format!("block {} ping-pong: {e}", i + 1)),
                     }
                 }
-                1 => match run_loop(bench, &bench.scenario_file, &format!("block-{i}"), loop_s) {
+                1 => match run_loop(bench, &bench.unarmed_file, &format!("block-{i}"), loop_s) {
                     Ok((wake, io, _)) => {
                         b.loop_wake_p99_ns = wake.map(|d| d.p99);
                         b.loop_io_p99_ns = io.as_ref().map(|d| d.p99);

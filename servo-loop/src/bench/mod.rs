@@ -13,6 +13,10 @@
 //! 6. the maths alone (`offline`): the law's step, and the offline closed loop against the
 //!    reference trajectory alone;
 //!
+//! 7. the raw round trip and the loop, unarmed and with its kernel trace armed, alternated in
+//!    short blocks (`blocks.rs`): ratios as medians with their spread, and the trace's cost;
+//! 8. with `--load`, cyclictest and the loop under each load in turn (`loads.rs`);
+//!
 //! then one table (p50 … max per line) and the ratios the targets are set on, each with
 //! PASS/MISS — a miss is a finding, never a failing exit. `--stress` runs all of it with a CPU
 //! and memory load on the other core. Results also go to `DIR/bench.json` (and the table to
@@ -261,9 +265,11 @@ struct Bench<'a> {
     logs: PathBuf,
     /// `DIR/scenario.toml`: what the loop runs.
     scenario_file: PathBuf,
+    /// `DIR/scenario-unarmed.toml`: the same without a kernel trace (the blocks' loop).
+    unarmed_file: PathBuf,
     /// `DIR/scenario-armed.toml`: the same with its kernel trace armed, never to trigger
-    /// (`rt.break_us` = [`blocks::NEVER_US`]); absent when it could not be made.
-    armed_file: Option<PathBuf>,
+    /// (`rt.break_us` = [`blocks::NEVER_US`]; the blocks' armed loop).
+    armed_file: PathBuf,
     plan: Plan,
     settings: Settings,
     /// Unique to this bench: its services and sockets do not meet another's.
@@ -277,12 +283,16 @@ impl<'a> Bench<'a> {
         std::fs::create_dir_all(&logs).map_err(io_error(&logs))?;
         let scenario_file = opts.out.join("scenario.toml");
         std::fs::write(&scenario_file, opts.scenario.file().to_toml()).map_err(io_error(&scenario_file))?;
-        let armed_file = opts.out.join("scenario-armed.toml");
-        let armed = opts.scenario.with_overrides(&[("rt.break_us", &blocks::NEVER_US.to_string())]);
-        let armed_file = match armed.map(|s| std::fs::write(&armed_file, s.file().to_toml())) {
-            Ok(Ok(())) => Some(armed_file),
-            _ => None,
+        // The blocks' two loops: unarmed (whatever `--break-us` says) and armed never to fire.
+        let with_break = |break_us| {
+            let mut file = opts.scenario.file().clone();
+            file.rt.break_us = break_us;
+            file.to_toml()
         };
+        let unarmed_file = opts.out.join("scenario-unarmed.toml");
+        std::fs::write(&unarmed_file, with_break(None)).map_err(io_error(&unarmed_file))?;
+        let armed_file = opts.out.join("scenario-armed.toml");
+        std::fs::write(&armed_file, with_break(Some(blocks::NEVER_US))).map_err(io_error(&armed_file))?;
         let tag = {
             let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.subsec_nanos());
             format!("{}-{nanos}", std::process::id())
@@ -291,6 +301,7 @@ impl<'a> Bench<'a> {
             opts,
             logs,
             scenario_file,
+            unarmed_file,
             armed_file,
             plan: Plan::of(opts),
             settings: Settings::of(&opts.scenario),
@@ -350,7 +361,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
     let (offline_row, offline) = parts::offline(&bench);
     rows.push(offline_row);
     // 7. The raw round trip and the loop (unarmed, armed) in alternated blocks.
-    let blocks = blocks::alternated(&bench, bench.armed_file.as_deref());
+    let blocks = blocks::alternated(&bench);
     let stress_info = stress.as_ref().map(|s| s.info.clone());
     drop(stress);
     // 8. `--load`: each load in turn, beside the idle column.

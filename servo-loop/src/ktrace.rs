@@ -40,6 +40,37 @@ impl ArmedTrace {
     pub fn dir(&self) -> &Path {
         &self.dir
     }
+
+    /// Saves the ring as `out/trace.dat` through `trace-cmd extract` (KernelShark and
+    /// `trace-cmd report` read it), when trace-cmd is installed: `Ok(None)` when it is not.
+    /// Called after the monitor has read the ring as text (reading `trace` leaves it whole).
+    pub fn save_dat(&self, out: &Path) -> Result<Option<PathBuf>, String> {
+        let Some(program) = crate::bench::machine::find_in_path("trace-cmd") else { return Ok(None) };
+        let instance = self.dir.file_name().and_then(|n| n.to_str()).ok_or("an instance without a name")?;
+        let path = out.join("trace.dat");
+        let log = out.join("logs").join("trace-cmd.log");
+        let _ = std::fs::create_dir_all(out.join("logs"));
+        let file = std::fs::File::create(&log).map_err(|e| format!("{}: {e}", log.display()))?;
+        let file2 = file.try_clone().map_err(|e| format!("{}: {e}", log.display()))?;
+        let mut cmd = std::process::Command::new(program);
+        cmd.args(["extract", "-B", instance, "-o"]).arg(&path);
+        // trace-cmd writes temporary per-CPU files in its working directory.
+        cmd.current_dir(out).stdin(std::process::Stdio::null()).stdout(file).stderr(file2);
+        let what = format!("trace-cmd extract -B {instance}");
+        let mut child = crate::child::Child::spawn(what.clone(), &mut cmd, crate::child::Group::Inherit)
+            .map_err(|e| format!("{what}: {e}"))?;
+        match child.wait_timeout(std::time::Duration::from_secs(60)) {
+            Ok(Some(status)) if status.success() && path.is_file() => Ok(Some(path)),
+            Ok(Some(status)) => {
+                Err(format!("{what}: {} (see {})", crate::child::describe(status), log.display()))
+            }
+            Ok(None) => {
+                child.kill();
+                Err(format!("{what}: no end within 60 s (see {})", log.display()))
+            }
+            Err(e) => Err(format!("{what}: {e}")),
+        }
+    }
 }
 
 impl Drop for ArmedTrace {

@@ -272,7 +272,21 @@ fn launch_children(opts: &LaunchOptions) -> Result<(), LaunchError> {
     // Armed before the loop starts, removed after every process has ended.
     let trace = opts.arm_trace();
     let mut children = spawn_children(opts, trace.as_ref().map(crate::ktrace::ArmedTrace::dir))?;
-    supervise(opts, &mut children)
+    let outcome = supervise(opts, &mut children);
+    // The monitor saved a triggered ring as text; trace-cmd, where installed, saves it whole.
+    if let Some(t) = trace.as_ref().filter(|_| opts.out.join("trace.txt").is_file()) {
+        match t.save_dat(&opts.out) {
+            Ok(Some(path)) => {
+                eprintln!(
+                    "servo-loop: the kernel trace also as {} (trace-cmd report -i, KernelShark)",
+                    path.display()
+                );
+            }
+            Ok(None) => {}
+            Err(why) => eprintln!("servo-loop: no trace.dat: {why}"),
+        }
+    }
+    outcome
 }
 
 /// Checks the binaries and the `--driver` command, writes `DIR/scenario.toml` and starts the

@@ -80,7 +80,34 @@ fn a_fifo_hog_on_the_loops_core_is_named_by_the_trace_every_run() {
             "run {run}: the hog (tid {tid}) is named: {verdict}\n{k}"
         );
         assert!(out.join("trace.txt").is_file(), "the ring is saved beside the report");
+        check_trace_dat(&out, tid, run == 0);
         let summary = std::fs::read_to_string(loop_logs.join("servo-loop.out")).unwrap();
         assert!(summary.contains("kernel trace: step"), "the summary says it too:\n{summary}");
+    }
+}
+
+/// With trace-cmd installed, the ring is also `trace.dat`, and trace-cmd's own reader finds the
+/// hog's thread and the loop's marker in it; without, one line says so (first run only).
+fn check_trace_dat(out: &std::path::Path, tid: i64, first: bool) {
+    let dat = out.join("trace.dat");
+    let report = std::process::Command::new("trace-cmd").arg("report").arg("-i").arg(&dat).output();
+    match report {
+        Err(_) => {
+            assert!(!dat.exists(), "no trace-cmd, so no trace.dat");
+            if first {
+                servo_tests::say("trace.dat not checked: trace-cmd is not installed (Debian: trace-cmd)");
+            }
+        }
+        Ok(o) => {
+            assert!(
+                o.status.success(),
+                "trace-cmd report {}: {}",
+                dat.display(),
+                String::from_utf8_lossy(&o.stderr)
+            );
+            let text = String::from_utf8_lossy(&o.stdout);
+            assert!(text.contains(&format!("servo-hog-{tid}")), "the hog's thread is in trace.dat");
+            assert!(text.contains("servo-loop break"), "the loop's marker is in trace.dat");
+        }
     }
 }

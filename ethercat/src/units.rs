@@ -17,6 +17,7 @@
 //!   `round(ω · N / 2π · subdivision)` saturated to the INTEGER32 range; units → rad/s:
 //!   `v / subdivision · 2π / N`.
 
+use common::config::Scenario;
 use core::f64::consts::TAU;
 
 /// The conversions of one drive. See the module docs.
@@ -31,6 +32,18 @@ pub struct Units {
 }
 
 impl Units {
+    /// The units of `scenario`: `[ethercat]`, and the `[sensor]` encoder's counts when it has
+    /// one.
+    pub fn of(scenario: &Scenario) -> Self {
+        let e = scenario.ethercat();
+        let encoder = scenario.sensor().counts_per_rev;
+        Self {
+            rated_torque_v: e.rated_torque_v,
+            counts_per_rev: if encoder > 0 { encoder } else { e.position_counts_per_rev },
+            velocity_subdivision: e.velocity_subdivision,
+        }
+    }
+
     /// The torque quantum `rated_torque_v / 1000` (V per ‰).
     #[inline]
     pub fn torque_quantum_v(&self) -> f64 {
@@ -111,6 +124,13 @@ mod tests {
     use super::*;
 
     const U: Units = Units { rated_torque_v: 1.0, counts_per_rev: 16384, velocity_subdivision: 1 };
+
+    #[test]
+    fn the_scenario_gives_the_units() {
+        let u = Units::of(&Scenario::builtin("encoder-16k").unwrap());
+        assert_eq!((u.rated_torque_v, u.counts_per_rev, u.velocity_subdivision), (1.0, 16384, 1));
+        assert_eq!(Units::of(&Scenario::builtin("paper-adaptive").unwrap()).counts_per_rev, 1 << 20);
+    }
 
     #[test]
     fn torque_rounds_to_the_nearest_quantum_and_saturates() {

@@ -32,7 +32,8 @@ use common::driver::{Driver, Measurement};
 use common::sample::{StateSample, NONE};
 use sensor::Sensor;
 
-/// The amplifier: optional symmetric limit, then the deadzone of eq. (1).
+/// The amplifier: the optional command quantum (`command_quantum_v`, a DAC's or a fieldbus
+/// torque unit's), the optional symmetric limit, then the deadzone of eq. (1).
 #[derive(Debug, Clone, Copy)]
 pub struct Amplifier {
     config: AmplifierConfig,
@@ -53,10 +54,13 @@ impl Amplifier {
         Self { config: *config }
     }
 
-    /// Saturation, then deadzone.
+    /// Quantisation (the nearest multiple of the quantum, half away from zero), saturation,
+    /// then deadzone.
     #[inline]
     pub fn apply(&self, u_cmd_v: f64) -> Applied {
-        let u_v = saturate(u_cmd_v, self.config.u_max_v);
+        let q = self.config.command_quantum_v;
+        let u_q = if q > 0.0 { (u_cmd_v / q).round() * q } else { u_cmd_v };
+        let u_v = saturate(u_q, self.config.u_max_v);
         Applied { u_v, torque_v: dead_zone(u_v, self.config.d_plus_v, self.config.d_minus_v) }
     }
 }
@@ -250,6 +254,21 @@ mod tests {
         assert_eq!(amp.apply(2.0), Applied { u_v: 0.8, torque_v: 0.8 - 0.08 });
         assert_eq!(amp.apply(-2.0), Applied { u_v: -0.8, torque_v: -0.8 + 0.2 });
         assert_eq!(amp.apply(0.05), Applied { u_v: 0.05, torque_v: 0.0 });
+    }
+
+    #[test]
+    fn the_command_quantum_rounds_before_saturation_and_deadzone() {
+        let mut s = Scenario::builtin("paper-saturated").unwrap().file().clone();
+        s.amplifier.command_quantum_v = 0.1;
+        let amp = Amplifier::new(&Scenario::validate(s).unwrap().amplifier().clone());
+        assert_eq!(amp.apply(0.149).u_v, 0.1);
+        assert_eq!(amp.apply(0.15).u_v, 2.0 * 0.1, "half away from zero");
+        assert_eq!(amp.apply(-0.15).u_v, -2.0 * 0.1);
+        assert_eq!(amp.apply(0.04), Applied { u_v: 0.0, torque_v: 0.0 });
+        assert_eq!(amp.apply(0.77).u_v, 0.8, "rounded up to the limit, then saturated");
+        assert_eq!(amp.apply(5.0).u_v, 0.8);
+        let off = Amplifier::new(Scenario::builtin("paper-saturated").unwrap().amplifier());
+        assert_eq!(off.apply(0.149).u_v, 0.149, "0 = no quantum");
     }
 
     #[test]

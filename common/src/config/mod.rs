@@ -144,13 +144,77 @@ pub struct AmplifierConfig {
     /// Output limit ±u_max (V); absent = no saturation.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub u_max_v: Option<f64>,
+    /// The command's quantum (V): the amplifier takes the nearest multiple (half away from
+    /// zero) before saturation and deadzone, as a DAC or a fieldbus torque unit does (an
+    /// EtherCAT drive's is `ethercat.rated_torque_v / 1000`); 0 = none. Not written when 0, so
+    /// a scenario without it reads and writes as before.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub command_quantum_v: f64,
 }
 
 impl Default for AmplifierConfig {
     fn default() -> Self {
-        Self { d_plus_v: 0.08, d_minus_v: -0.2, u_max_v: None }
+        Self { d_plus_v: 0.08, d_minus_v: -0.2, u_max_v: None, command_quantum_v: 0.0 }
     }
 }
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+/// `[ethercat]`: the units of an EtherCAT CiA 402 drive (`ecat-drive-sim`, `ecat-driver`) and
+/// what the driver checks of it. Unused without a bus. Not written when all default, so a
+/// scenario without it reads and writes as before.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EthercatConfig {
+    /// The volts of the rated torque (0x6076): torque objects (0x6071, 0x6072, 0x6077) count
+    /// ‰ of it, so a command is quantised to `rated_torque_v / 1000` V and limited to ±32.767
+    /// times it.
+    pub rated_torque_v: f64,
+    /// Position counts per revolution (0x608F) when `[sensor]` has no encoder
+    /// (`sensor.counts_per_rev = 0`); with one, the encoder's own counts are sent.
+    pub position_counts_per_rev: u32,
+    /// Velocity actual (0x606C) is in counts/s divided by this (1 = counts/s).
+    pub velocity_subdivision: u32,
+    /// The SM watchdog the driver sets (ms); 0 = `loop.watchdog_periods` periods of `run.dt_s`.
+    pub watchdog_ms: f64,
+    /// The vendor id (0x1018:01) the driver expects; absent = any CiA 402 drive.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expected_vendor_id: Option<u32>,
+    /// The product code (0x1018:02) the driver expects; absent = any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expected_product_code: Option<u32>,
+}
+
+impl Default for EthercatConfig {
+    fn default() -> Self {
+        Self {
+            rated_torque_v: 1.0,
+            position_counts_per_rev: 1 << 20,
+            velocity_subdivision: 1,
+            watchdog_ms: 0.0,
+            expected_vendor_id: None,
+            expected_product_code: None,
+        }
+    }
+}
+
+impl EthercatConfig {
+    /// Whether every key is its default (the section is then not written).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// The torque quantum (V): `rated_torque_v / 1000`, the `amplifier.command_quantum_v` that
+    /// simulates this drive's quantisation without a bus.
+    pub fn torque_quantum_v(&self) -> f64 {
+        self.rated_torque_v / 1000.0
+    }
+}
+
+/// The longest SM watchdog an ESC can time (ms): 65535 ticks of 100 µs.
+pub const MAX_ETHERCAT_WATCHDOG_MS: f64 = 6553.5;
 
 /// `[disturbance]`: a step of T_d in eq. (8).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -398,6 +462,9 @@ pub struct ScenarioFile {
     pub sensor: SensorConfig,
     /// `[observer]` (the controller's state estimate)
     pub observer: ObserverConfig,
+    /// `[ethercat]` (an EtherCAT drive's units; not written when default)
+    #[serde(skip_serializing_if = "EthercatConfig::is_default")]
+    pub ethercat: EthercatConfig,
 }
 
 /// A validated scenario. Built only by [`Scenario::validate`], [`Scenario::load`] or
@@ -598,6 +665,7 @@ impl Scenario {
         if let Some(u) = a.u_max_v {
             positive("amplifier.u_max_v", u)?;
         }
+        non_negative("amplifier.command_quantum_v", a.command_quantum_v)?;
 
         let d = &file.disturbance;
         finite("disturbance.step_v", d.step_v)?;
@@ -659,6 +727,20 @@ impl Scenario {
         }
 
         sensing::validate(&file.sensor, &file.observer)?;
+
+        let e = &file.ethercat;
+        positive("ethercat.rated_torque_v", e.rated_torque_v)?;
+        let counts = f64::from(e.position_counts_per_rev);
+        check("ethercat.position_counts_per_rev", counts, counts >= 1.0, "must be >= 1")?;
+        let sub = f64::from(e.velocity_subdivision);
+        check("ethercat.velocity_subdivision", sub, sub >= 1.0, "must be >= 1")?;
+        let rule = "must be finite, >= 0 (0 = loop.watchdog_periods) and <= 6553.5 (the ESC's limit)";
+        check(
+            "ethercat.watchdog_ms",
+            e.watchdog_ms,
+            (0.0..=MAX_ETHERCAT_WATCHDOG_MS).contains(&e.watchdog_ms),
+            rule,
+        )?;
 
         Ok(Self { file, steps: steps as u64 })
     }
@@ -778,6 +860,10 @@ impl Scenario {
     pub fn observer(&self) -> &ObserverConfig {
         &self.file.observer
     }
+    /// `[ethercat]`
+    pub fn ethercat(&self) -> &EthercatConfig {
+        &self.file.ethercat
+    }
 }
 
 #[cfg(test)]
@@ -831,6 +917,13 @@ mod tests {
             ("[delay]\nfrom_hlog = \"\"", "delay.from_hlog"),
             ("[reference]\nramp_period_s = 0.0", "reference.ramp_period_s"),
             ("[reference]\nchirp_f1_hz = -1.0", "reference.chirp_f1_hz"),
+            ("[amplifier]\ncommand_quantum_v = -0.001", "amplifier.command_quantum_v"),
+            ("[amplifier]\ncommand_quantum_v = inf", "amplifier.command_quantum_v"),
+            ("[ethercat]\nrated_torque_v = 0.0", "ethercat.rated_torque_v"),
+            ("[ethercat]\nposition_counts_per_rev = 0", "ethercat.position_counts_per_rev"),
+            ("[ethercat]\nvelocity_subdivision = 0", "ethercat.velocity_subdivision"),
+            ("[ethercat]\nwatchdog_ms = 7000.0", "ethercat.watchdog_ms"),
+            ("[ethercat]\nwatchdog_ms = -1.0", "ethercat.watchdog_ms"),
         ];
         for (text, field) in table {
             assert_eq!(field_of(text).as_deref(), Ok(*field), "{text}");
@@ -878,6 +971,21 @@ mod tests {
         let mut f = ScenarioFile::default();
         f.delay.seed = u64::MAX;
         assert_eq!(Scenario::validate(f).unwrap_err().field, "delay.seed");
+    }
+
+    #[test]
+    fn ethercat_and_quantum_are_absent_by_default_and_round_trip_when_set() {
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        let text = s.file().to_toml();
+        assert!(!text.contains("ethercat") && !text.contains("command_quantum_v"), "{text}");
+        assert_eq!(s.ethercat(), &EthercatConfig::default());
+        assert_eq!(s.ethercat().torque_quantum_v(), 0.001);
+        let text = "[amplifier]\ncommand_quantum_v = 0.001\n[ethercat]\nrated_torque_v = 2.0\nexpected_vendor_id = 1582039040\n";
+        let s = Scenario::validate(ScenarioFile::from_toml(text, "t").unwrap()).unwrap();
+        assert_eq!((s.amplifier().command_quantum_v, s.ethercat().rated_torque_v), (0.001, 2.0));
+        assert_eq!(s.ethercat().expected_vendor_id, Some(0x5E4C_0000));
+        let again = ScenarioFile::from_toml(&s.file().to_toml(), "t").unwrap();
+        assert_eq!(&again, s.file());
     }
 
     #[test]

@@ -46,9 +46,22 @@ pub const ALIASES: [(&str, &[&str]); 18] = [
     ("law", &["controller.law"]),
 ];
 
-/// Keys a scenario file may hold that are absent (`None`) by default, so not in its TOML.
-pub const OPTIONAL_KEYS: [&str; 5] =
-    ["amplifier.u_max_v", "rt.plant_core", "rt.controller_core", "rt.break_us", "delay.from_hlog"];
+/// Keys a scenario file may hold that are absent by default (`None`, or a default not
+/// written: `amplifier.command_quantum_v` = 0 and the `[ethercat]` section), so not in its TOML.
+pub const OPTIONAL_KEYS: [&str; 12] = [
+    "amplifier.u_max_v",
+    "amplifier.command_quantum_v",
+    "rt.plant_core",
+    "rt.controller_core",
+    "rt.break_us",
+    "delay.from_hlog",
+    "ethercat.rated_torque_v",
+    "ethercat.position_counts_per_rev",
+    "ethercat.velocity_subdivision",
+    "ethercat.watchdog_ms",
+    "ethercat.expected_vendor_id",
+    "ethercat.expected_product_code",
+];
 
 /// Why a scenario key cannot be set. Each message names the key, the value and the rule.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -130,11 +143,15 @@ impl ScenarioTable {
         }
     }
 
-    /// Sets a dotted key (of an existing section; a key of no section is left alone). The value
-    /// is not checked: see [`ScenarioTable::into_file`].
+    /// Sets a dotted key (of an existing section, or of an optional key's section not written;
+    /// a key of no section is left alone). The value is not checked: see
+    /// [`ScenarioTable::into_file`].
     pub fn set(&mut self, key: &str, value: Value) {
         match key.split_once('.') {
             Some((section, rest)) => {
+                if !self.0.contains_key(section) && OPTIONAL_KEYS.contains(&key) {
+                    self.0.insert(section.to_owned(), Value::Table(Table::new()));
+                }
                 if let Some(Value::Table(t)) = self.0.get_mut(section) {
                     t.insert(rest.to_owned(), value);
                 }
@@ -379,6 +396,13 @@ mod tests {
         let s = base().with_overrides(&[("law", "pd"), ("loop.watchdog_periods", "5")]).unwrap();
         assert_eq!((s.controller().law, s.loop_config().watchdog_periods), (super::super::LawKind::Pd, 5));
         assert_eq!(base().with_overrides(&[]).unwrap(), base());
+        // Keys of a section not written by default ([ethercat]) and a default-unwritten key.
+        let s = base()
+            .with_overrides(&[("ethercat.rated_torque_v", "2"), ("command_quantum_v", "0.002")])
+            .unwrap();
+        assert_eq!((s.ethercat().rated_torque_v, s.amplifier().command_quantum_v), (2.0, 0.002));
+        let s = base().with_overrides(&[("velocity_subdivision", "10")]).unwrap();
+        assert_eq!(s.ethercat().velocity_subdivision, 10);
     }
 
     #[test]

@@ -259,14 +259,13 @@ mod tests {
     #[test]
     fn the_command_quantum_rounds_before_saturation_and_deadzone() {
         let mut s = Scenario::builtin("paper-saturated").unwrap().file().clone();
-        s.amplifier.command_quantum_v = 0.1;
+        s.amplifier.command_quantum_v = 0.25;
         let amp = Amplifier::new(&Scenario::validate(s).unwrap().amplifier().clone());
-        assert_eq!(amp.apply(0.149).u_v, 0.1);
-        assert_eq!(amp.apply(0.15).u_v, 2.0 * 0.1, "half away from zero");
-        assert_eq!(amp.apply(-0.15).u_v, -2.0 * 0.1);
-        assert_eq!(amp.apply(0.04), Applied { u_v: 0.0, torque_v: 0.0 });
-        assert_eq!(amp.apply(0.77).u_v, 0.8, "rounded up to the limit, then saturated");
-        assert_eq!(amp.apply(5.0).u_v, 0.8);
+        assert_eq!(amp.apply(0.37), Applied { u_v: 0.25, torque_v: 0.25 - 0.08 });
+        assert_eq!(amp.apply(0.375).u_v, 0.5, "half away from zero");
+        assert_eq!(amp.apply(-0.375).u_v, -0.5);
+        assert_eq!(amp.apply(0.1), Applied { u_v: 0.0, torque_v: 0.0 });
+        assert_eq!(amp.apply(0.9).u_v, 0.8, "rounded to 1.0, then saturated");
         let off = Amplifier::new(Scenario::builtin("paper-saturated").unwrap().amplifier());
         assert_eq!(off.apply(0.149).u_v, 0.149, "0 = no quantum");
     }

@@ -256,10 +256,8 @@ impl Drive {
             _ => {}
         }
         self.state = s.state;
-        let v = &mut self.od.values;
-        v.modes_display = if matches!(v.modes_of_operation, 0 | MODE_CST) { v.modes_of_operation } else { 0 };
-        let cst = v.modes_display == MODE_CST;
-        v.statusword = cia402::statusword(self.state, cst);
+        let cst = self.show();
+        let v = &self.od.values;
         let torque = if self.state == State::OperationEnabled && cst && self.al == AlState::Op {
             let max = i16::try_from(v.max_torque).unwrap_or(i16::MAX);
             v.target_torque.clamp(-max, max)
@@ -267,6 +265,16 @@ impl Drive {
             0
         };
         self.hold(torque, now_ns);
+    }
+
+    /// The mode display (0x6061: 0x6060 when served, else 0 = no mode) and the statusword of
+    /// the state; whether the drive is in CST.
+    fn show(&mut self) -> bool {
+        let v = &mut self.od.values;
+        v.modes_display = if matches!(v.modes_of_operation, 0 | MODE_CST) { v.modes_of_operation } else { 0 };
+        let cst = v.modes_display == MODE_CST;
+        v.statusword = cia402::statusword(self.state, cst);
+        cst
     }
 
     /// From `now_ns` on (realtime; lockstep: from this period) the amplifier gets `per_mille`.
@@ -334,8 +342,7 @@ impl Drive {
         if !matches!(self.state, State::Fault | State::FaultReactionActive | State::NotReadyToSwitchOn) {
             self.state = State::SwitchOnDisabled;
         }
-        let cst = self.od.values.modes_display == MODE_CST;
-        self.od.values.statusword = cia402::statusword(self.state, cst);
+        self.show();
         self.hold(0, now_ns);
     }
 }
@@ -346,13 +353,16 @@ impl Application for Drive {
     }
 
     fn mailbox(&mut self, request: &[u8], reply: &mut [u8]) -> usize {
-        self.coe.handle(&mut self.od, self.al, request, reply)
+        let n = self.coe.handle(&mut self.od, self.al, request, reply);
+        // 0x6060 written by SDO shows in 0x6061 (and the statusword's bit 12) at once.
+        self.show();
+        n
     }
 
     fn request_state(&mut self, from: AlState, to: AlState) -> Result<(), u16> {
         match to {
             AlState::Bootstrap => return Err(al_status::BOOTSTRAP_NOT_SUPPORTED),
-            AlState::SafeOp if from == AlState::PreOp => {
+            AlState::SafeOp if from != AlState::Op && from != AlState::SafeOp => {
                 let (outputs, inputs) = self.od.layouts().ok_or(al_status::INVALID_OUTPUT_CONFIG)?;
                 self.outputs = outputs;
                 self.inputs = inputs;
@@ -428,12 +438,13 @@ impl Application for Drive {
     fn watchdog_expired(&mut self, now_ns: u64) {
         self.advance_to(now_ns);
         self.record.watchdog_expiries += 1;
-        self.pending_fault = Some(WATCHDOG_ERROR_CODE);
-        let was_op = self.al == AlState::Op;
-        self.evaluate(now_ns, false);
-        if was_op {
-            self.al = AlState::SafeOp;
+        // In SAFE-OP the outputs are safe already: an expiry there is counted, not a fault.
+        if self.al != AlState::Op {
+            return;
         }
+        self.pending_fault = Some(WATCHDOG_ERROR_CODE);
+        self.evaluate(now_ns, false);
+        self.al = AlState::SafeOp;
         self.leave_op(now_ns);
     }
 

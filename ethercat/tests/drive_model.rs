@@ -288,3 +288,20 @@ fn realtime_on_the_grid_is_lockstep_and_a_late_frame_acts_from_its_arrival() {
     assert_eq!((r.held_per_mille, r.off_since_ns), (0, Some(t0 + 405 * period + 1)));
     assert_eq!(drive.state(), State::Fault, "the reaction completes on the next tick");
 }
+
+#[test]
+fn a_mode_written_by_sdo_shows_at_once_and_csp_is_refused() {
+    let s = scenario();
+    let mut drive = Drive::new(&s, Units::of(&s), Timing::Lockstep);
+    let mut master = Master { counter: 0 };
+    drive.request_state(AlState::Init, AlState::PreOp).unwrap();
+    assert_eq!(master.read(&mut drive, 0x6061, 0), Ok(0));
+    assert_eq!(master.write(&mut drive, 0x6060, 0, &[8]), Err(0x0609_0030), "CSP");
+    assert_eq!(master.write(&mut drive, 0x6060, 0, &[9]), Err(0x0609_0030), "CSV");
+    master.write(&mut drive, 0x6060, 0, &[10]).unwrap();
+    assert_eq!(master.read(&mut drive, 0x6061, 0), Ok(10));
+    assert_eq!(master.read(&mut drive, 0x6502, 0), Ok(1 << 9), "CST only");
+    assert_eq!(master.read(&mut drive, 0x6041, 0), Ok(0x0250));
+    // The default image: 5 bytes out, 15 in.
+    assert_eq!(drive.process_data_len(), (5, 15));
+}

@@ -149,6 +149,10 @@ pub struct Drive {
     held_v: f64,
     held_seq: u64,
     dc: bool,
+    /// Realtime: the first latch of this latching source (Sync0, or frames without DC): its
+    /// time and period. Later latches are that period plus the whole periods since, rounded,
+    /// so that jitter around a period boundary neither repeats nor skips a period.
+    anchor: Option<(u64, u64)>,
     record: TorqueRecord,
 }
 
@@ -190,6 +194,7 @@ impl Drive {
             held_v: 0.0,
             held_seq: NONE,
             dc: false,
+            anchor: None,
             record: TorqueRecord { off_since_ns: Some(0), ..TorqueRecord::default() },
         };
         drive.evaluate(0, false);
@@ -229,6 +234,11 @@ impl Drive {
     /// What the drive did with its torque.
     pub fn record(&self) -> TorqueRecord {
         self.record
+    }
+
+    /// The period of the inputs latched last, `None` before the first.
+    pub fn latched_period(&self) -> Option<u64> {
+        (self.latched_seq != NONE).then_some(self.latched_seq)
     }
 
     /// Periods run in lockstep.
@@ -331,9 +341,19 @@ impl Drive {
         v.torque_actual = self.units.torque_per_mille(m.torque_v);
     }
 
-    /// Realtime: the period `now` falls in.
-    fn seq_at(&self, now_ns: u64) -> u64 {
-        self.t0_ns.map_or(0, |t0| now_ns.saturating_sub(t0) / self.period_ns.max(1))
+    /// Realtime: the period a latch at `now_ns` reads (see `anchor`).
+    fn latch_seq(&mut self, now_ns: u64) -> u64 {
+        let period = self.period_ns.max(1);
+        match self.anchor {
+            Some((at, seq)) => seq + (now_ns.saturating_sub(at) + period / 2) / period,
+            None => {
+                let t0 = self.t0_ns.unwrap_or(now_ns);
+                let seq = now_ns.saturating_sub(t0) / period;
+                let seq = if self.latched_seq == NONE { seq } else { seq.max(self.latched_seq + 1) };
+                self.anchor = Some((now_ns, seq));
+                seq
+            }
+        }
     }
 
     /// Leaving OP (asked, or the watchdog): torque off, and a drive that was enabled is
@@ -422,16 +442,22 @@ impl Application for Drive {
 
     fn read_inputs(&mut self, inputs: &mut [u8]) {
         if self.timing == Timing::Realtime && !self.dc && self.t0_ns.is_some() {
-            self.latch(self.seq_at(self.now_ns));
+            let seq = self.latch_seq(self.now_ns);
+            self.latch(seq);
         }
         self.inputs.pack(&self.od.values, inputs);
     }
 
     fn sync0(&mut self, now_ns: u64) {
-        self.dc = true;
+        if !self.dc {
+            // Sync0 takes over the latching from the frames: a new anchor.
+            self.dc = true;
+            self.anchor = None;
+        }
         self.advance_to(now_ns);
         if self.timing == Timing::Realtime && self.t0_ns.is_some() {
-            self.latch(self.seq_at(now_ns));
+            let seq = self.latch_seq(now_ns);
+            self.latch(seq);
         }
     }
 

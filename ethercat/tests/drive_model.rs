@@ -305,3 +305,24 @@ fn a_mode_written_by_sdo_shows_at_once_and_csp_is_refused() {
     // The default image: 5 bytes out, 15 in.
     assert_eq!(drive.process_data_len(), (5, 15));
 }
+
+/// Sync0 jittering ±40 % of a period, its phase near the plant's period boundary: each pulse
+/// still latches the next period, none repeated, none skipped.
+#[test]
+fn a_jittering_sync0_latches_one_period_per_pulse() {
+    let s = scenario();
+    let period = s.period_ns();
+    let mut drive = Drive::new(&s, Units::of(&s), Timing::Realtime);
+    to_op(&mut drive, &mut Master { counter: 0 });
+    let t0 = 1_000_000u64;
+    drive.tick(t0);
+    let first = t0 + period * 95 / 100;
+    let mut from = None;
+    for k in 0..1000u64 {
+        let jitter = if k % 2 == 0 { period * 4 / 10 } else { 0 };
+        drive.sync0(first + k * period + jitter);
+        let seq = drive.latched_period().unwrap();
+        let from = *from.get_or_insert(seq);
+        assert_eq!(seq, from + k, "pulse {k}");
+    }
+}

@@ -6,14 +6,14 @@
 //! Plain data and `match`es: no allocation, no lock. The drive ([`crate::drive`]) writes the
 //! actual values ([`Values`]) each cycle and reads the commands from it.
 //!
-//! Rules (the SDO abort code in brackets, [`crate::coe::abort`]):
-//! - an unknown index [0x06020000], an unknown subindex [0x06090011];
-//! - a write to a read-only entry [0x06010002], of the wrong length [0x06070010];
-//! - the PDO assignment and mapping are written only in PRE-OP [0x08000022], the mapping's
-//!   entries only while its subindex 0 is 0 [0x08000022]; an entry that is not a mappable
-//!   object of that direction, or whose length is not the object's [0x06040041]; more than
-//!   [`MAX_ENTRIES`] entries [0x06090031]; an assignment other than 0x1600/0x1A00 [0x06090030];
-//! - modes of operation 0x6060: 0 (no mode) and 10 (CST) only [0x06090030] (CSP and CSV are
+//! Rules (the SDO abort code in parentheses, [`crate::coe::abort`]):
+//! - an unknown index (0x06020000), an unknown subindex (0x06090011);
+//! - a write to a read-only entry (0x06010002), of the wrong length (0x06070010);
+//! - the PDO assignment and mapping are written only in PRE-OP (0x08000022), the mapping's
+//!   entries only while its subindex 0 is 0 (0x08000022); an entry that is not a mappable
+//!   object of that direction, or whose length is not the object's (0x06040041); more than
+//!   [`MAX_ENTRIES`] entries (0x06090031); an assignment other than 0x1600/0x1A00 (0x06090030);
+//! - modes of operation 0x6060: 0 (no mode) and 10 (CST) only (0x06090030) (CSP and CSV are
 //!   refused: the loop commands torque, see docs/ethercat-drive.md).
 
 use crate::app::AlState;

@@ -1,5 +1,5 @@
-//! The drive's cycle allocates nothing: outputs, inputs, Sync0, ticks and SDO requests, after
-//! start-up (its own test binary: the counting allocator counts every thread of it).
+//! The drive's cycle allocates nothing after start-up: outputs, inputs, Sync0, ticks, SDO
+//! uploads and downloads (its own test binary: the counting allocator counts every thread).
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use common::config::Scenario;
@@ -25,7 +25,9 @@ fn a_cycle_allocates_nothing_in_either_timing() {
             let i = index.to_le_bytes();
             [10, 0, 0, 0, 0, 0x03 | (counter << 4), 0x00, 0x20, 0x40, i[0], i[1], 0, 0, 0, 0, 0]
         };
-        let requests = [upload(1, 0x1008), upload(2, 0x6041)];
+        // And an expedited download of 0x6072 (max torque, its default).
+        let download = [10, 0, 0, 0, 0, 0x33, 0x00, 0x20, 0x2B, 0x72, 0x60, 0, 0xFF, 0x7F, 0, 0];
+        let requests = [upload(1, 0x1008), upload(2, 0x6041), download];
         let mut previous = 0u16;
         let before = common::alloc_count::allocations();
         assert!(before > 0, "the counting allocator is installed (start-up allocated)");
@@ -40,7 +42,7 @@ fn a_cycle_allocates_nothing_in_either_timing() {
             drive.write_outputs(&[c[0], c[1], 10, t[0], t[1]], true, now);
             drive.tick(now + 1000);
             if k % 10 == 0 {
-                let n = drive.mailbox(&requests[(k / 10 % 2) as usize], &mut reply);
+                let n = drive.mailbox(&requests[(k / 10 % 3) as usize], &mut reply);
                 assert!(n >= 16);
             }
         }

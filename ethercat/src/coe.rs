@@ -47,6 +47,8 @@ pub mod abort {
     pub const VALUE_RANGE: u32 = 0x0609_0030;
     /// Value of parameter written too high.
     pub const VALUE_TOO_HIGH: u32 = 0x0609_0031;
+    /// Value of parameter written too low.
+    pub const VALUE_TOO_LOW: u32 = 0x0609_0032;
     /// Data cannot be transferred or stored because of the present device state.
     pub const NOT_IN_THIS_STATE: u32 = 0x0800_0022;
 }
@@ -462,6 +464,7 @@ mod tests {
             sw_version: "sw",
             rated_torque: 1000,
             encoder_increments: 16384,
+            cycle_ns: 100_000,
         })
     }
 

@@ -167,6 +167,7 @@ impl Drive {
             sw_version: env!("CARGO_PKG_VERSION"),
             rated_torque: units.rated_torque(),
             encoder_increments: units.counts_per_rev,
+            cycle_ns: u32::try_from(scenario.period_ns()).unwrap_or(u32::MAX),
         };
         let od = ObjectDictionary::new(fixed);
         // The default mapping is valid: its layouts exist.

@@ -31,6 +31,16 @@ pub const DEVICE_TYPE: u32 = 0x0002_0192;
 /// 0x6502 supported drive modes: bit 9 = CST only.
 pub const SUPPORTED_MODES: u32 = 1 << 9;
 
+/// 0x1C32/0x1C33:04 synchronisation types supported (ETG.1020): free run (bit 0), SM
+/// synchronous (bit 1), DC SYNC0 (bits 2–4 = 001).
+pub const SYNC_TYPES_SUPPORTED: u16 = 0x0007;
+/// 0x1C32/0x1C33:05 minimum cycle time (ns) the emulator states.
+pub const MIN_CYCLE_NS: u32 = 50_000;
+/// 0x1C32/0x1C33:01 synchronisation type: free run.
+pub const SYNC_FREE_RUN: u16 = 0;
+/// 0x1C32/0x1C33:01 synchronisation type: DC SYNC0.
+pub const SYNC_DC_SYNC0: u16 = 2;
+
 /// A data type of an entry, as the SDO server encodes it (little-endian).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
@@ -71,6 +81,8 @@ pub enum Access {
     Rw,
     /// Read always, write in PRE-OP only (PDO assignment and mapping).
     RwPreOp,
+    /// Read always, write in PRE-OP and SAFE-OP (synchronisation parameters).
+    RwSafeOp,
 }
 
 /// What an entry is.
@@ -208,6 +220,8 @@ pub struct Fixed {
     pub rated_torque: u32,
     /// 0x608F:01 encoder increments per 0x608F:02 (= 1) motor revolution.
     pub encoder_increments: u32,
+    /// 0x1C32/0x1C33:02 cycle time at power-up (ns): the scenario's period.
+    pub cycle_ns: u32,
 }
 
 /// One PDO's mapping object (0x1600 or 0x1A00): count and entries.
@@ -335,6 +349,11 @@ pub struct ObjectDictionary {
     tx_assigned: u8,
     rx: Mapping,
     tx: Mapping,
+    /// 0x1C32 (outputs) and 0x1C33 (inputs) subindex 1 (synchronisation type) and 2 (cycle
+    /// time, ns), as the master set them: stated, not acted on (the drive's timing is the ESC's
+    /// Sync0 or its frames, see `crate::drive`).
+    sync_type: [u16; 2],
+    cycle_ns: [u32; 2],
 }
 
 /// A value read from the dictionary.
@@ -381,6 +400,7 @@ const fn max_sub(index: u16) -> Option<u8> {
         0x1C12 | 0x1C13 => Some(1),
         0x1600 | 0x1A00 => Some(MAX_ENTRIES as u8),
         0x608F => Some(2),
+        0x1C32 | 0x1C33 => Some(5),
         _ => None,
     }
 }
@@ -396,6 +416,8 @@ impl ObjectDictionary {
             tx_assigned: 1,
             rx: Mapping::of(&DEFAULT_RX),
             tx: Mapping::of(&DEFAULT_TX),
+            sync_type: [SYNC_FREE_RUN; 2],
+            cycle_ns: [fixed.cycle_ns; 2],
         }
     }
 
@@ -440,6 +462,10 @@ impl ObjectDictionary {
                 (0x1C00, _) => e(U8, Ro),
                 (0x1018, _) | (0x608F, _) => e(U32, Ro),
                 (0x1C12 | 0x1C13, _) => e(U16, RwPreOp),
+                (0x1C32 | 0x1C33, 1) => e(U16, RwSafeOp),
+                (0x1C32 | 0x1C33, 2) => e(U32, RwSafeOp),
+                (0x1C32 | 0x1C33, 4) => e(U16, Ro),
+                (0x1C32 | 0x1C33, _) => e(U32, Ro),
                 _ => e(U32, RwPreOp),
             };
         }
@@ -500,6 +526,12 @@ impl ObjectDictionary {
             (0x6076, _) => Value::u32(f.rated_torque),
             (0x6077, _) => Value::u16(v.torque_actual as u16),
             (0x607A, _) => Value::u32(v.target_position as u32),
+            (0x1C32 | 0x1C33, 0) => Value::u8(5),
+            (0x1C32 | 0x1C33, 1) => Value::u16(self.sync_type[usize::from(index - 0x1C32)]),
+            (0x1C32 | 0x1C33, 2) => Value::u32(self.cycle_ns[usize::from(index - 0x1C32)]),
+            (0x1C32 | 0x1C33, 3) => Value::u32(0),
+            (0x1C32 | 0x1C33, 4) => Value::u16(SYNC_TYPES_SUPPORTED),
+            (0x1C32 | 0x1C33, _) => Value::u32(MIN_CYCLE_NS),
             (0x608F, 0) => Value::u8(2),
             (0x608F, 1) => Value::u32(f.encoder_increments),
             (0x608F, _) => Value::u32(1),
@@ -514,6 +546,9 @@ impl ObjectDictionary {
         match entry.access {
             Access::Ro => return Err(abort::READ_ONLY),
             Access::RwPreOp if state != AlState::PreOp => return Err(abort::NOT_IN_THIS_STATE),
+            Access::RwSafeOp if !matches!(state, AlState::PreOp | AlState::SafeOp) => {
+                return Err(abort::NOT_IN_THIS_STATE)
+            }
             _ => {}
         }
         if data.len() != entry.kind.bytes() {
@@ -532,6 +567,12 @@ impl ObjectDictionary {
             (0x6071, _) => v.target_torque = u16v as i16,
             (0x6072, _) => v.max_torque = u16v,
             (0x607A, _) => v.target_position = u32v as i32,
+            (0x1C32 | 0x1C33, 1) => match u16v {
+                0..=SYNC_DC_SYNC0 => self.sync_type[usize::from(index - 0x1C32)] = u16v,
+                _ => return Err(abort::VALUE_RANGE),
+            },
+            (0x1C32 | 0x1C33, 2) if u32v < MIN_CYCLE_NS && u32v != 0 => return Err(abort::VALUE_TOO_LOW),
+            (0x1C32 | 0x1C33, 2) => self.cycle_ns[usize::from(index - 0x1C32)] = u32v,
             (0x1C12 | 0x1C13, 0) if u8v > 1 => return Err(abort::VALUE_TOO_HIGH),
             (0x1C12, 0) => self.rx_assigned = u8v,
             (0x1C13, 0) => self.tx_assigned = u8v,
@@ -639,6 +680,7 @@ mod tests {
             sw_version: "sw",
             rated_torque: 1000,
             encoder_increments: 16384,
+            cycle_ns: 100_000,
         })
     }
 
@@ -663,6 +705,10 @@ mod tests {
             (0x608F, 1, &[0x00, 0x40, 0, 0]),
             (0x608F, 2, &[1, 0, 0, 0]),
             (0x6502, 0, &[0x00, 0x02, 0, 0]),
+            (0x1C32, 0, &[5]),
+            (0x1C32, 1, &[0, 0]),
+            (0x1C33, 2, &[0xA0, 0x86, 0x01, 0x00]),
+            (0x1C32, 4, &[0x07, 0x00]),
         ];
         for &(index, sub, want) in table {
             assert_eq!(d.read(index, sub).unwrap().bytes(), want, "{index:04X}:{sub}");
@@ -694,6 +740,14 @@ mod tests {
         for &(index, sub, data, state, code) in table {
             assert_eq!(d.write(index, sub, data, state), Err(code), "{index:04X}:{sub} {data:?}");
         }
+        assert_eq!(d.write(0x1C32, 1, &[3, 0], pre), Err(abort::VALUE_RANGE));
+        assert_eq!(d.write(0x1C32, 2, &1000u32.to_le_bytes(), pre), Err(abort::VALUE_TOO_LOW));
+        assert_eq!(d.write(0x1C32, 1, &[2, 0], AlState::Op), Err(abort::NOT_IN_THIS_STATE));
+        assert_eq!(d.write(0x1C32, 1, &[2, 0], AlState::SafeOp), Ok(()));
+        assert_eq!(d.write(0x1C33, 2, &250_000u32.to_le_bytes(), AlState::SafeOp), Ok(()));
+        assert_eq!(d.read(0x1C32, 1).unwrap().bytes(), &[2, 0]);
+        assert_eq!(d.read(0x1C33, 2).unwrap().bytes(), &250_000u32.to_le_bytes());
+        assert_eq!(d.write(0x1C32, 3, &[0; 4], pre), Err(abort::READ_ONLY));
         assert_eq!(d.write(0x6060, 0, &[10], pre), Ok(()));
         assert_eq!(d.values.modes_of_operation, MODE_CST);
     }

@@ -1,15 +1,54 @@
 //! The drive's cycle allocates nothing after start-up: outputs, inputs, Sync0, ticks, SDO
-//! uploads and downloads (its own test binary: the counting allocator counts every thread).
+//! uploads and downloads.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
+#![allow(unsafe_code, reason = "a counting global allocator")]
 
 use common::config::Scenario;
 use ethercat::app::{AlState, Application};
 use ethercat::cia402::master_controlword;
 use ethercat::drive::{Drive, Timing};
 use ethercat::units::Units;
+use std::alloc::{GlobalAlloc, Layout, System};
+
+/// The system allocator, counting this thread's allocations: the test harness allocates on its
+/// own threads meanwhile (its output capture, its timers), and must not show in the cycle's
+/// count (as servo-loop's no_alloc test counts).
+struct Counting;
+
+std::thread_local! {
+    static MINE: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+fn count() {
+    // `try_with`: a thread being torn down has no slot left, and is not the cycle's.
+    let _ = MINE.try_with(|n| n.set(n.get() + 1));
+}
+
+fn mine() -> u64 {
+    MINE.with(std::cell::Cell::get)
+}
+
+// SAFETY: every call is forwarded to the system allocator with the caller's arguments; the
+// count is a thread-local integer, which allocates nothing.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count();
+        // SAFETY: the caller's contract for `alloc`, passed on unchanged.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from this allocator, i.e. from `System`, with `layout`.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count();
+        // SAFETY: `ptr` came from `System` with `layout`; the caller's contract, passed on.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
 
 #[global_allocator]
-static ALLOC: common::alloc_count::CountingAllocator = common::alloc_count::CountingAllocator;
+static GLOBAL: Counting = Counting;
 
 #[test]
 fn a_cycle_allocates_nothing_in_either_timing() {
@@ -29,7 +68,7 @@ fn a_cycle_allocates_nothing_in_either_timing() {
         let download = [10, 0, 0, 0, 0, 0x33, 0x00, 0x20, 0x2B, 0x72, 0x60, 0, 0xFF, 0x7F, 0, 0];
         let requests = [upload(1, 0x1008), upload(2, 0x6041), download];
         let mut previous = 0u16;
-        let before = common::alloc_count::allocations();
+        let before = mine();
         assert!(before > 0, "the counting allocator is installed (start-up allocated)");
         for k in 0..20_000u64 {
             let now = 1_000_000 + k * s.period_ns();
@@ -46,7 +85,7 @@ fn a_cycle_allocates_nothing_in_either_timing() {
                 assert!(n >= 16);
             }
         }
-        let during = common::alloc_count::allocations() - before;
+        let during = mine() - before;
         assert_eq!(during, 0, "{timing:?}: {during} allocations in 20 000 cycles");
         assert!(drive.record().writes == 20_000 && drive.plant().servo().theta_rad() != 0.0);
     }

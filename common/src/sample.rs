@@ -8,7 +8,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the [`StateSample`] / [`CommandSample`] layouts. Bump with any change.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// The `flags` field of both samples: a set of bits, one per condition. Same layout as a
 /// `u32` (the contract's table of bits is in docs/driver-contract.md); test with
@@ -49,9 +49,24 @@ impl Flags {
     /// and `omega_true_rad_s` (for the record only: a controller never reads them). A real
     /// driver leaves this bit clear and those fields 0.0.
     pub const TRUE_STATE: Self = Self::from_bits(1 << 10);
+    /// The drive is disabled (CiA 402: not ready to switch on, switch on disabled, ready to
+    /// switch on, switched on): it puts out no torque. Driver side on a state; on a command,
+    /// the controller's 0 V answer to such a state carries it too (why it is 0 V).
+    pub const DRIVE_DISABLED: Self = Self::from_bits(1 << 11);
+    /// The drive is in quick stop (CiA 402 "quick stop active"): it brakes by itself and takes
+    /// no command. Driver side; echoed on the controller's 0 V answer.
+    pub const DRIVE_QUICK_STOP: Self = Self::from_bits(1 << 12);
+    /// The drive is in fault (CiA 402 "fault reaction active" or "fault"): `drive_error_code`
+    /// says which (never 0 with this bit). Driver side; echoed on the controller's 0 V answer.
+    pub const DRIVE_FAULT: Self = Self::from_bits(1 << 13);
+    /// Any of the drive-state bits: the drive is not enabled. None of them = "operation
+    /// enabled", so a driver without a state machine, which sets none, reports an enabled
+    /// drive. (A mask, not a bit of its own: not in [`Self::NAMED`].)
+    pub const DRIVE_NOT_ENABLED: Self =
+        Self::from_bits(Self::DRIVE_DISABLED.bits | Self::DRIVE_QUICK_STOP.bits | Self::DRIVE_FAULT.bits);
 
     /// Every named bit with its contract name, in bit order (docs, Debug, the monitor's counts).
-    pub const NAMED: [(&'static str, Self); 11] = [
+    pub const NAMED: [(&'static str, Self); 14] = [
         ("END_OF_RUN", Self::END_OF_RUN),
         ("STALE_COMMAND", Self::STALE_COMMAND),
         ("STALE_STATE", Self::STALE_STATE),
@@ -63,6 +78,9 @@ impl Flags {
         ("LAW_RESET", Self::LAW_RESET),
         ("VELOCITY_NOT_MEASURED", Self::VELOCITY_NOT_MEASURED),
         ("TRUE_STATE", Self::TRUE_STATE),
+        ("DRIVE_DISABLED", Self::DRIVE_DISABLED),
+        ("DRIVE_QUICK_STOP", Self::DRIVE_QUICK_STOP),
+        ("DRIVE_FAULT", Self::DRIVE_FAULT),
     ];
 
     /// The flags of these raw bits (unknown bits are kept: a newer peer's are not lost).
@@ -94,6 +112,12 @@ impl Flags {
     #[must_use]
     pub const fn union(self, other: Self) -> Self {
         Self::from_bits(self.bits | other.bits)
+    }
+
+    /// The bits set in both.
+    #[must_use]
+    pub const fn intersection(self, other: Self) -> Self {
+        Self::from_bits(self.bits & other.bits)
     }
 
     /// These flags without `other`'s.
@@ -146,6 +170,69 @@ impl core::fmt::Debug for Flags {
     }
 }
 
+/// What a drive can be, as the state sample says it (the CiA 402 drive states folded into
+/// what the loop must know: does the amplifier act on the command).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+pub enum DriveState {
+    /// "Operation enabled": the amplifier puts out the command. No drive bit set.
+    #[default]
+    Enabled,
+    /// Disabled (any CiA 402 state short of "operation enabled" that is neither quick stop
+    /// nor fault): no torque. [`Flags::DRIVE_DISABLED`].
+    Disabled,
+    /// "Quick stop active": the drive brakes by itself. [`Flags::DRIVE_QUICK_STOP`].
+    QuickStop,
+    /// "Fault reaction active" or "fault", with the 0x603F error code (not 0).
+    /// [`Flags::DRIVE_FAULT`].
+    Fault {
+        /// CiA 402 0x603F.
+        error_code: u16,
+    },
+}
+
+impl DriveState {
+    /// Every state's name, as the report and the docs spell it, in [`Self::index`] order.
+    pub const NAMES: [&'static str; 4] = ["enabled", "disabled", "quick_stop", "fault"];
+
+    /// The state's flag bit (none when enabled).
+    pub const fn flags(self) -> Flags {
+        match self {
+            Self::Enabled => Flags::EMPTY,
+            Self::Disabled => Flags::DRIVE_DISABLED,
+            Self::QuickStop => Flags::DRIVE_QUICK_STOP,
+            Self::Fault { .. } => Flags::DRIVE_FAULT,
+        }
+    }
+
+    /// The `drive_error_code` a sample carries in this state (0 but in fault).
+    pub const fn error_code(self) -> u16 {
+        match self {
+            Self::Fault { error_code } => error_code,
+            _ => 0,
+        }
+    }
+
+    /// Whether the amplifier acts on commands.
+    pub const fn is_enabled(self) -> bool {
+        matches!(self, Self::Enabled)
+    }
+
+    /// 0 enabled, 1 disabled, 2 quick stop, 3 fault: the index into [`Self::NAMES`].
+    pub const fn index(self) -> usize {
+        match self {
+            Self::Enabled => 0,
+            Self::Disabled => 1,
+            Self::QuickStop => 2,
+            Self::Fault { .. } => 3,
+        }
+    }
+
+    /// The state's name ([`Self::NAMES`]).
+    pub const fn name(self) -> &'static str {
+        Self::NAMES[self.index()]
+    }
+}
+
 /// No command applied yet (`cmd_seq_applied`), or a timestamp not taken.
 pub const NONE: u64 = u64::MAX;
 
@@ -153,7 +240,7 @@ pub const NONE: u64 = u64::MAX;
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
-#[cfg_attr(feature = "runtime", type_name("servo.State.v2"))]
+#[cfg_attr(feature = "runtime", type_name("servo.State.v3"))]
 pub struct StateSample {
     /// Step number k, from 0, increasing by one per period.
     pub seq: u64,
@@ -194,17 +281,20 @@ pub struct StateSample {
     pub layout_version: u32,
     /// Condition bits, [`Flags`].
     pub flags: Flags,
+    /// The drive's error code (CiA 402 object 0x603F) with [`Flags::DRIVE_FAULT`]; 0 otherwise.
+    pub drive_error_code: u16,
     /// Reserved, zero.
-    pub _reserved: u32,
+    pub _reserved: u16,
 }
 
 const _: () = assert!(core::mem::size_of::<StateSample>() == 128);
+const _: () = assert!(core::mem::offset_of!(StateSample, drive_error_code) == 124);
 
 /// The controller's answer to the state with the same `seq`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "runtime", derive(ZeroCopySend))]
 #[repr(C)]
-#[cfg_attr(feature = "runtime", type_name("servo.Command.v2"))]
+#[cfg_attr(feature = "runtime", type_name("servo.Command.v3"))]
 pub struct CommandSample {
     /// The `seq` of the state this command answers.
     pub seq: u64,
@@ -274,7 +364,22 @@ impl StateSample {
             counts_per_rev: 0,
             layout_version: LAYOUT_VERSION,
             flags: Flags::EMPTY,
+            drive_error_code: 0,
             _reserved: 0,
+        }
+    }
+
+    /// The drive's state as this sample reports it. Bits that contradict each other (more than
+    /// one drive bit) read as the worst of them: fault, then quick stop, then disabled.
+    pub const fn drive_state(&self) -> DriveState {
+        if self.flags.contains(Flags::DRIVE_FAULT) {
+            DriveState::Fault { error_code: self.drive_error_code }
+        } else if self.flags.contains(Flags::DRIVE_QUICK_STOP) {
+            DriveState::QuickStop
+        } else if self.flags.contains(Flags::DRIVE_DISABLED) {
+            DriveState::Disabled
+        } else {
+            DriveState::Enabled
         }
     }
 
@@ -425,6 +530,31 @@ mod tests {
         assert_eq!(format!("{:?}", Flags::EMPTY), "Flags()");
         let bits: Vec<u32> = Flags::NAMED.iter().map(|(_, b)| b.bits()).collect();
         assert!(bits.iter().enumerate().all(|(i, &b)| b == 1 << i), "NAMED is in bit order: {bits:?}");
+    }
+
+    #[test]
+    fn a_drive_state_round_trips_through_its_bits_and_code() {
+        use super::{DriveState, StateSample};
+        let states = [
+            DriveState::Enabled,
+            DriveState::Disabled,
+            DriveState::QuickStop,
+            DriveState::Fault { error_code: 0x7500 },
+        ];
+        for d in states {
+            let s =
+                StateSample { flags: d.flags(), drive_error_code: d.error_code(), ..StateSample::zeroed() };
+            assert_eq!(s.drive_state(), d);
+            assert_eq!(d.is_enabled(), !s.flags.intersects(Flags::DRIVE_NOT_ENABLED));
+            assert_eq!(DriveState::NAMES[d.index()], d.name());
+        }
+        // Contradicting bits read as the worst.
+        let both = StateSample {
+            flags: Flags::DRIVE_DISABLED | Flags::DRIVE_FAULT,
+            drive_error_code: 9,
+            ..StateSample::zeroed()
+        };
+        assert_eq!(both.drive_state(), DriveState::Fault { error_code: 9 });
     }
 
     #[test]

@@ -58,7 +58,7 @@ pub const SILENT_AFTER_STATES: u64 = 8;
 
 impl ControllerSummary {
     /// The counters for the run's status report.
-    pub fn report_counters(&self) -> [(&'static str, u64); 9] {
+    pub fn report_counters(&self) -> [(&'static str, u64); 10] {
         let c = &self.counters;
         [
             ("answered", c.answered),
@@ -67,6 +67,7 @@ impl ControllerSummary {
             ("stale_trips", c.stale_trips),
             ("driver_restarts", c.driver_restarts),
             ("law_resets", c.law_resets),
+            ("drive_not_enabled", c.drive_not_enabled),
             ("stopped_early", u64::from(self.stopped_early)),
             ("undelivered_commands", self.undelivered),
             ("silent_spells", self.silent_spells),

@@ -5,6 +5,22 @@
 //! The process ([`crate::process`]) only waits, receives, stamps the times and publishes what
 //! [`Supervisor`] answers; anything that replays recorded states through it gets the same
 //! commands, bit for bit.
+//!
+//! **A drive that is not enabled** (a state with a drive bit, `Flags::DRIVE_NOT_ENABLED`:
+//! disabled, quick stop, fault) is answered with 0 V, flagged `SAFE_OUTPUT |
+//! ADAPTATION_FROZEN` and the state's own drive bits (why it is 0 V). The law is stepped with
+//! adaptation off, only for the record of what it sees (e, s, θ̂, the estimates it holds): the
+//! estimates do not move — adapting against an amplifier that puts out nothing would wind
+//! them up, as the paper's gradient laws integrate s_Δ — and the observer is told the drive
+//! put out nothing. When the drive is enabled again the law **resumes**: the estimates are
+//! the ones it held, the reference is the scenario's at the state's own time (not re-planned
+//! from where the motor stopped: the record's e is against the same θd), and there is no
+//! history to kick — the PD and robust terms are of the present error only (ė from the
+//! observer, which ran through the window), and no integrator was left running. Adaptation
+//! itself resumes as after a law reset ([`Recovery`]): at once if the error metric is inside
+//! the range where the forward-Euler d̂ law is stable, else once the PD, model and robust
+//! terms have brought it back there — the motor coasted while θd moved on, and a large
+//! error on the first enabled step would otherwise make the d̂ law diverge.
 
 use crate::recovery::Recovery;
 use crate::{diverged, respond, ControlLaw, Law, Observer};
@@ -29,6 +45,8 @@ pub struct ControllerCounters {
     pub driver_restarts: u64,
     /// Times the law diverged and was reset (each such state answered with zero volts).
     pub law_resets: u64,
+    /// States of a drive that was not enabled (each answered with zero volts, no adaptation).
+    pub drive_not_enabled: u64,
 }
 
 /// What to do with one state.
@@ -99,6 +117,9 @@ impl<L: ControlLaw> Supervisor<L> {
             StateVerdict::Answer => {}
         }
         self.counters.answered += 1;
+        if state.flags.intersects(Flags::DRIVE_NOT_ENABLED) {
+            return Reply::Send(self.drive_not_enabled(state));
+        }
         let estimate = self.observer.update(state, &self.law.estimates());
         let adapt = self.recovery.adapt(&self.trajectory, state.t_sim_s, &estimate);
         let reference = self.trajectory.at(state.t_sim_s);
@@ -116,6 +137,34 @@ impl<L: ControlLaw> Supervisor<L> {
         }
         cmd.flags.remove(Flags::SAFE_OUTPUT);
         Reply::Send(cmd)
+    }
+
+    /// The answer to a valid state of a drive that is not enabled: see the module docs.
+    #[inline]
+    fn drive_not_enabled(&mut self, state: &StateSample) -> CommandSample {
+        self.counters.drive_not_enabled += 1;
+        let estimate = self.observer.update(state, &self.law.estimates());
+        let reference = self.trajectory.at(state.t_sim_s);
+        self.theta_d_rad = Some(reference.theta_rad);
+        // Stepped frozen, for the record only (e, s, the estimates it holds); its output is
+        // not sent, and the observer is told the drive put out nothing.
+        let seen = respond(&mut self.law, &mut self.observer, &reference, state, &estimate, false);
+        self.observer.on_output(state.seq, 0.0);
+        // Enabled again, adaptation waits for the error to be where the d̂ law is stable.
+        self.recovery.on_reset();
+        let why = state.flags.intersection(Flags::DRIVE_NOT_ENABLED);
+        CommandSample {
+            e_rad: seen.e_rad,
+            s_rad_s: seen.s_rad_s,
+            j_hat: seen.j_hat,
+            b_hat: seen.b_hat,
+            d_plus_hat_v: seen.d_plus_hat_v,
+            d_minus_hat_v: seen.d_minus_hat_v,
+            theta_hat_rad: seen.theta_hat_rad,
+            omega_hat_rad_s: seen.omega_hat_rad_s,
+            disturbance_hat_v: seen.disturbance_hat_v,
+            ..safe_command(state.seq, state.t_sim_s, why)
+        }
     }
 
     /// `older` was received in the same drain as a newer state, and is skipped.
@@ -229,7 +278,66 @@ mod tests {
         assert_eq!((n.answered, n.rejected, n.stale_trips, n.driver_restarts), (2, 2, 1, 1));
     }
 
-    /// A law whose output is NaN until reset, then 1 V.
+    /// A state 0.1 rad behind the reference, moving with it: the law adapts on it.
+    fn lagging(scenario: &Scenario, seq: u64, drive: common::sample::DriveState) -> StateSample {
+        let t = scenario.t_of_step(seq);
+        let r = scenario.reference().at(t);
+        StateSample {
+            seq,
+            t_sim_s: t,
+            theta_rad: r.theta_rad - 0.1,
+            omega_rad_s: r.omega_rad_s,
+            flags: drive.flags(),
+            drive_error_code: drive.error_code(),
+            ..StateSample::zeroed()
+        }
+    }
+
+    #[test]
+    fn a_drive_not_enabled_gets_zero_volts_frozen_estimates_and_the_law_resumes() {
+        use common::sample::DriveState;
+        let sc = scenario();
+        let mut sup = Supervisor::new(&sc);
+        for k in 0..100 {
+            let c = sent(sup.on_state(&lagging(&sc, k, DriveState::Enabled)));
+            assert!(c.u_v != 0.0 && c.flags.is_empty(), "{c:?}");
+        }
+        let mut held = sup.law().estimates();
+        assert_ne!(held, Law::new(sc.controller(), sc.dt_s()).estimates(), "it adapted before");
+        let windows = [
+            (DriveState::Fault { error_code: 0x7500 }, Flags::DRIVE_FAULT),
+            (DriveState::Disabled, Flags::DRIVE_DISABLED),
+            (DriveState::QuickStop, Flags::DRIVE_QUICK_STOP),
+        ];
+        for (i, (drive, bit)) in windows.into_iter().enumerate() {
+            let from = 100 + 100 * i as u64;
+            for k in from..from + 50 {
+                let c = sent(sup.on_state(&lagging(&sc, k, drive)));
+                assert_eq!((c.seq, c.u_v, c.w_v), (k, 0.0, 0.0));
+                assert_eq!(c.flags, bit | Flags::SAFE_OUTPUT | Flags::ADAPTATION_FROZEN, "says why: {c:?}");
+                // Bit for bit: what it holds, and what the record shows it holds.
+                assert_eq!(sup.law().estimates(), held);
+                assert_eq!(
+                    (c.j_hat, c.b_hat, c.d_plus_hat_v, c.d_minus_hat_v),
+                    (held.j_hat, held.b_hat, held.d_plus_hat_v, held.d_minus_hat_v)
+                );
+                assert!((c.e_rad - 0.1).abs() < 1e-12, "the error it sees is recorded: {c:?}");
+            }
+            // Enabled again: the law's own answer at once, from the estimates it held, and
+            // (the error being small) adaptation at once.
+            let k = from + 50;
+            let c = sent(sup.on_state(&lagging(&sc, k, DriveState::Enabled)));
+            assert!(c.u_v != 0.0 && c.flags.is_empty(), "resumed: {c:?}");
+            assert_eq!((c.j_hat, c.b_hat, c.d_plus_hat_v), (held.j_hat, held.b_hat, held.d_plus_hat_v));
+            assert_ne!(sup.law().estimates(), held, "adapting again");
+            for k in k + 1..from + 100 {
+                sent(sup.on_state(&lagging(&sc, k, DriveState::Enabled)));
+            }
+            held = sup.law().estimates();
+        }
+        assert_eq!(sup.counters().drive_not_enabled, 150);
+    }
+
     #[derive(Debug, Default)]
     struct Diverging {
         resets: u32,

@@ -12,7 +12,7 @@ use crate::report::{Counters, EstimatesReport, InputReport, Report, SensingRepor
 use crate::trace::TraceRow;
 use common::config::Scenario;
 use common::gate::is_restart;
-use common::sample::{CommandSample, Flags, StateSample, NONE};
+use common::sample::{CommandSample, DriveState, Flags, StateSample, NONE};
 use common::timeouts::LOCKSTEP_STATE_TIMEOUT;
 use common::trajectory::Trajectory;
 use std::collections::BTreeMap;
@@ -77,6 +77,74 @@ struct Rows {
     last: Option<TraceRow>,
 }
 
+/// How many drive-state transitions `report.json` lists (`drive_state.first`); all are counted.
+pub const DRIVE_TRANSITIONS_KEPT: usize = 32;
+
+/// The drive's state over the run, state by state.
+#[derive(Debug)]
+struct DriveLog {
+    /// The first state's, and the last state's.
+    initial: Option<DriveState>,
+    now: DriveState,
+    transitions: u64,
+    into: [u64; 4],
+    states_not_enabled: u64,
+    /// (step, from, to), reserved for [`DRIVE_TRANSITIONS_KEPT`]: no allocation while recording.
+    first: Vec<(u64, DriveState, DriveState)>,
+}
+
+impl DriveLog {
+    fn new() -> Self {
+        Self {
+            initial: None,
+            now: DriveState::Enabled,
+            transitions: 0,
+            into: [0; 4],
+            states_not_enabled: 0,
+            first: Vec::with_capacity(DRIVE_TRANSITIONS_KEPT),
+        }
+    }
+
+    #[inline]
+    fn on_state(&mut self, s: &StateSample) {
+        let d = s.drive_state();
+        if !d.is_enabled() {
+            self.states_not_enabled += 1;
+        }
+        if self.initial.is_none() {
+            self.initial = Some(d);
+        } else if d != self.now {
+            self.transitions += 1;
+            self.into[d.index()] += 1;
+            if self.first.len() < DRIVE_TRANSITIONS_KEPT {
+                self.first.push((s.seq, self.now, d));
+            }
+        }
+        self.now = d;
+    }
+
+    fn report(&self) -> Option<crate::report::DriveStateReport> {
+        let initial = self.initial?;
+        let [enabled, disabled, quick_stop, fault] = self.into;
+        Some(crate::report::DriveStateReport {
+            initial: initial.name().to_owned(),
+            transitions: self.transitions,
+            into: crate::report::DriveStateCounts { enabled, disabled, quick_stop, fault },
+            states_not_enabled: self.states_not_enabled,
+            first: self
+                .first
+                .iter()
+                .map(|&(step, from, to)| crate::report::DriveTransition {
+                    step,
+                    from: from.name().to_owned(),
+                    to: to.name().to_owned(),
+                    error_code: to.error_code(),
+                })
+                .collect(),
+        })
+    }
+}
+
 /// See the module docs.
 #[derive(Debug)]
 pub struct Recorder {
@@ -104,6 +172,8 @@ pub struct Recorder {
     in_safe_spell: bool,
     /// Realtime: the 1 µs histograms of wake latency and signed period error.
     jitter: Option<Box<JitterHists>>,
+    /// The drive's state transitions.
+    drive: DriveLog,
 }
 
 impl Rows {
@@ -240,6 +310,7 @@ impl Recorder {
             periods_since_command: None,
             in_safe_spell: false,
             jitter: None,
+            drive: DriveLog::new(),
         }
     }
 
@@ -322,6 +393,7 @@ impl Recorder {
         if state.flags.contains(Flags::INVALID_COMMAND) {
             self.counters.invalid_command_states += 1;
         }
+        self.drive.on_state(state);
         self.prev_state = Some(*state);
         if state.is_end_of_run() {
             self.end_of_run = true;
@@ -551,6 +623,7 @@ impl Recorder {
             sensing: self.sensing_report(),
             latency_ns,
             counters: self.counters,
+            drive_state: self.drive.report(),
             wall: Wall { loop_s, real_time_factor: if loop_s > 0.0 { sim_s / loop_s } else { 0.0 } },
             rt: Vec::new(),
             processes: BTreeMap::new(),

@@ -156,6 +156,47 @@ pub struct RtItem {
     pub detail: String,
 }
 
+/// One change of the drive's state (`report.json` `drive_state.first`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DriveTransition {
+    /// The first state's `seq` in the new drive state.
+    pub step: u64,
+    /// The drive state before (`enabled`, `disabled`, `quick_stop`, `fault`).
+    pub from: String,
+    /// The drive state from `step` on.
+    pub to: String,
+    /// The new state's `drive_error_code` (CiA 402 0x603F; 0 but into `fault`).
+    pub error_code: u16,
+}
+
+/// Transitions into each drive state.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DriveStateCounts {
+    /// Into "operation enabled" (a drive enabled again).
+    pub enabled: u64,
+    /// Into disabled.
+    pub disabled: u64,
+    /// Into quick stop.
+    pub quick_stop: u64,
+    /// Into fault (a changed error code while in fault counts as one too).
+    pub fault: u64,
+}
+
+/// What the drive's state did over the run (`report.json` `drive_state`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DriveStateReport {
+    /// The first recorded state's drive state.
+    pub initial: String,
+    /// How many times it changed.
+    pub transitions: u64,
+    /// Of those, into each state.
+    pub into: DriveStateCounts,
+    /// States recorded with the drive not enabled.
+    pub states_not_enabled: u64,
+    /// The first transitions (at most `DRIVE_TRANSITIONS_KEPT`), in order.
+    pub first: Vec<DriveTransition>,
+}
+
 /// `report.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -181,6 +222,9 @@ pub struct Report {
     pub latency_ns: BTreeMap<String, LatencySummary>,
     /// Counters.
     pub counters: Counters,
+    /// The drive's state: its transitions, step by step (null when no state was recorded).
+    #[serde(default)]
+    pub drive_state: Option<DriveStateReport>,
     /// Wall time.
     pub wall: Wall,
     /// Real-time settings per process, from their status reports (empty for `sim`).
@@ -266,6 +310,19 @@ impl Report {
                 "  deadline misses {}, lost {}, rejected {}, stale-command states {}, stale-state commands {}, overruns {}\n",
                 c.deadline_misses, c.lost_samples, c.rejected_samples, c.stale_command_states, c.stale_state_commands, c.overruns
             );
+        }
+        if let Some(d) = self.drive_state.as_ref().filter(|d| d.transitions > 0) {
+            out += &format!(
+                "  drive state: {} transitions (into fault {}, disabled {}, quick stop {}, enabled {}), {} states not enabled",
+                d.transitions, d.into.fault, d.into.disabled, d.into.quick_stop, d.into.enabled, d.states_not_enabled
+            );
+            if let Some(t) = d.first.first() {
+                out += &format!(
+                    "; first at step {}: {} -> {} (error code {:#06x})",
+                    t.step, t.from, t.to, t.error_code
+                );
+            }
+            out += "\n";
         }
         for c in &self.cores {
             let others = c.others_ms.zip(c.others_pct).map_or_else(

@@ -16,6 +16,7 @@
 use clap::Parser;
 use common::cli::LoopArgs;
 use common::driver::{run_driver, Driver, DriverOptions, Measurement};
+use common::sample::DriveState;
 use std::process::ExitCode;
 
 /// A DC motor without a deadzone: inertia `j`, viscous friction `b` (the paper's units, V).
@@ -56,6 +57,8 @@ impl Driver for FirstOrderMotor {
             u_applied_v: self.u_v,
             torque_v: self.u_v,
             cmd_seq_applied: self.cmd_seq,
+            // A drive without a state machine (or one kept in "operation enabled") says so.
+            drive: DriveState::Enabled,
         }
     }
 

@@ -21,6 +21,7 @@
 #![forbid(unsafe_code)]
 
 pub mod delay;
+pub mod drive;
 pub mod sensor;
 mod servo;
 
@@ -29,7 +30,8 @@ pub use servo::DcServo;
 use common::config::{AmplifierConfig, DisturbanceConfig, Scenario};
 use common::deadzone::{dead_zone, saturate};
 use common::driver::{Driver, Measurement};
-use common::sample::{StateSample, NONE};
+use common::sample::{DriveState, StateSample, NONE};
+use drive::DriveSchedule;
 use sensor::Sensor;
 
 /// The amplifier: optional symmetric limit, then the deadzone of eq. (1).
@@ -93,6 +95,9 @@ pub struct Emulator {
     sensor: Sensor,
     last: Applied,
     last_cmd_seq: u64,
+    /// The drive's state over the run (the test knob, [`drive`]), and at the last sample.
+    drive: DriveSchedule,
+    drive_now: DriveState,
 }
 
 impl Emulator {
@@ -106,13 +111,38 @@ impl Emulator {
             sensor: Sensor::new(scenario.sensor(), scenario.dt_s()),
             last: Applied { u_v: 0.0, torque_v: 0.0 },
             last_cmd_seq: NONE,
+            drive: DriveSchedule::enabled(),
+            drive_now: DriveState::Enabled,
         }
     }
 
+    /// The same plant, its drive following `schedule` (the test knob) instead of staying
+    /// enabled.
+    #[must_use]
+    pub fn with_drive(mut self, schedule: DriveSchedule) -> Self {
+        self.drive_now = schedule.at(0);
+        self.drive = schedule;
+        self
+    }
+
+    /// The drive enters its state of period `seq` (the schedule's).
+    #[inline]
+    fn drive_at(&mut self, seq: u64) {
+        self.drive_now = self.drive.at(seq);
+    }
+
+    /// The drive's state now (since the last sample).
+    #[inline]
+    pub fn drive_state(&self) -> DriveState {
+        self.drive_now
+    }
+
     /// Applies `u_cmd_v` (the command with `cmd_seq`, [`NONE`] for the safe zero) from `t_s`
-    /// for `h_s` seconds: amplifier, then one RK4 step with T and T_d held.
+    /// for `h_s` seconds: amplifier, then one RK4 step with T and T_d held. A drive that is
+    /// not enabled puts out 0 V instead, whatever the command ([`NONE`] applied).
     #[inline]
     pub fn hold(&mut self, u_cmd_v: f64, cmd_seq: u64, t_s: f64, h_s: f64) {
+        let (u_cmd_v, cmd_seq) = if self.drive_now.is_enabled() { (u_cmd_v, cmd_seq) } else { (0.0, NONE) };
         self.last = self.amplifier.apply(u_cmd_v);
         self.last_cmd_seq = cmd_seq;
         if h_s > 0.0 {
@@ -122,9 +152,15 @@ impl Emulator {
 
     /// What the drive measures at period `seq` (`[sensor]`, read once per period, in order),
     /// with the plant's exact state beside it, and what the amplifier put out over the
-    /// interval that just ended.
+    /// interval that just ended. The drive enters its state of period `seq` here: not
+    /// enabled, its output is already zero in this very sample.
     #[inline]
     pub fn measure(&mut self, seq: u64) -> Measurement {
+        self.drive_at(seq);
+        if !self.drive_now.is_enabled() {
+            self.last = self.amplifier.apply(0.0);
+            self.last_cmd_seq = NONE;
+        }
         let (theta, omega) = (self.servo.theta_rad(), self.servo.omega_rad_s());
         let reading = self.sensor.read(seq, theta, omega);
         Measurement {
@@ -135,6 +171,7 @@ impl Emulator {
             u_applied_v: self.last.u_v,
             torque_v: self.last.torque_v,
             cmd_seq_applied: self.last_cmd_seq,
+            drive: self.drive_now,
         }
     }
 
@@ -179,8 +216,17 @@ pub struct EmulatedDriver {
 impl EmulatedDriver {
     /// The scenario's plant at rest, amplifier at zero.
     pub fn new(scenario: &Scenario) -> Self {
+        Self::with_plant(scenario, Emulator::new(scenario))
+    }
+
+    /// The scenario's plant, its drive following `schedule` (the test knob).
+    pub fn with_drive(scenario: &Scenario, schedule: DriveSchedule) -> Self {
+        Self::with_plant(scenario, Emulator::new(scenario).with_drive(schedule))
+    }
+
+    fn with_plant(scenario: &Scenario, plant: Emulator) -> Self {
         Self {
-            plant: Emulator::new(scenario),
+            plant,
             dt_s: scenario.dt_s(),
             read_t_s: 0.0,
             read_seq: 0,
@@ -203,8 +249,13 @@ impl Driver for EmulatedDriver {
                 self.read_t_s + self.held_from_s,
                 self.dt_s - self.held_from_s,
             );
-            // Periods skipped by an overrun, each a whole period.
+            // Periods skipped by an overrun, each a whole period (in its drive state: a drive
+            // disabled in one of them drops the held command for good, as a real one does).
             for k in self.read_seq + 1..seq {
+                self.plant.drive_at(k);
+                if !self.plant.drive_now.is_enabled() {
+                    (self.held_u_v, self.held_seq) = (0.0, NONE);
+                }
                 self.plant.hold(self.held_u_v, self.held_seq, k as f64 * self.dt_s, self.dt_s);
             }
         }
@@ -212,6 +263,11 @@ impl Driver for EmulatedDriver {
         self.read_t_s = t_sim_s;
         self.held_from_s = 0.0;
         let mut m = self.plant.measure(seq);
+        if !m.drive.is_enabled() {
+            // Disabled, the drive forgets the command it held: enabled again, it puts out
+            // nothing until it is given a new one.
+            (self.held_u_v, self.held_seq) = (0.0, NONE);
+        }
         // What the amplifier puts out *now*: the held command. After a full period this is
         // what the last hold applied; after a `go_safe` at this instant it is already zero.
         let now = self.plant.amplifier.apply(self.held_u_v);
@@ -234,8 +290,9 @@ impl Driver for EmulatedDriver {
             );
             self.held_from_s = since;
         }
-        self.held_u_v = u_v;
-        self.held_seq = cmd_seq;
+        // A drive that is not enabled takes no command: 0 V until it is enabled and told again.
+        (self.held_u_v, self.held_seq) =
+            if self.plant.drive_now.is_enabled() { (u_v, cmd_seq) } else { (0.0, NONE) };
     }
 }
 

@@ -31,6 +31,9 @@ struct Args {
     /// With --inject: corrupt one state in this many (≥ 2).
     #[arg(long, default_value_t = 10)]
     inject_every: u64,
+    /// `--drive-disable`, `--drive-quick-stop`, `--drive-fault`: the emulated drive's state.
+    #[command(flatten)]
+    drive: plant_sim::drive::DriveArgs,
 }
 
 /// The name in every message of this process.
@@ -52,12 +55,16 @@ fn main() -> ExitCode {
             return fail(PROCESS, &InputError(why.into()));
         }
     }
+    let schedule = match args.drive.schedule() {
+        Ok(s) => s,
+        Err(e) => return fail(PROCESS, &InputError(e.to_string())),
+    };
     common::stop::install();
     let opts = DriverOptions {
         inject,
         ..DriverOptions::from_scenario("plant-sim", &scenario, names, &args.common, !args.no_monitor)
     };
-    let mut driver = EmulatedDriver::new(&scenario);
+    let mut driver = EmulatedDriver::with_drive(&scenario, schedule);
     let code = match run_driver(&mut driver, &opts) {
         Ok(summary) => {
             if let Some(line) = summary.fault_line(PROCESS) {

@@ -48,6 +48,8 @@ pub(crate) struct LaunchOptions {
     pub(crate) foxglove: monitor::foxglove::FoxgloveArgs,
     /// How long plant-sim, controller and monitor wait for their peers at start-up (s).
     pub(crate) start_timeout_s: f64,
+    /// `--drive-*`: the emulated drive's state, passed on to plant-sim (none with `--driver`).
+    pub(crate) drive: plant_sim::drive::DriveArgs,
 }
 
 impl LaunchOptions {
@@ -122,6 +124,12 @@ pub enum LaunchError {
     /// The `--driver` command cannot be run in the loop.
     #[error(transparent)]
     DriverCommand(#[from] crate::driver_command::DriverCommandError),
+    /// `--drive-*` with `--driver`: the knob is plant-sim's emulated drive.
+    #[error(
+        "--drive-disable, --drive-quick-stop and --drive-fault act on plant-sim's emulated drive; with --driver, \
+         put your driver's own option in its command"
+    )]
+    DriveKnobWithDriver,
     /// `--live` without a terminal to draw on.
     #[error("--live needs a terminal on standard output (it is a file or a pipe); run without --live")]
     NotATerminal,
@@ -133,7 +141,7 @@ pub enum LaunchError {
 impl common::exit::Fault for LaunchError {
     /// A `--driver` that cannot run or `--live` without a terminal is the user's to change.
     fn is_input(&self) -> bool {
-        matches!(self, Self::NotATerminal | Self::DriverCommand(_))
+        matches!(self, Self::NotATerminal | Self::DriverCommand(_) | Self::DriveKnobWithDriver)
     }
 }
 
@@ -176,6 +184,9 @@ pub struct RunArgs {
     #[command(flatten)]
     /// `--foxglove ADDR:PORT`, `--foxglove-every N`: the monitor's live server.
     pub foxglove: monitor::foxglove::FoxgloveArgs,
+    /// `--drive-disable`, `--drive-quick-stop`, `--drive-fault`: passed on to plant-sim.
+    #[command(flatten)]
+    pub drive: plant_sim::drive::DriveArgs,
 }
 
 /// Why `servo-loop run` failed.
@@ -187,6 +198,9 @@ pub enum RunError {
     /// A `--set` (exit 2).
     #[error("--set: {0}")]
     Set(#[from] common::config::ScenarioOverrideError),
+    /// Two `--drive-*` windows overlap (exit 2).
+    #[error(transparent)]
+    Drive(#[from] plant_sim::drive::OverlappingWindows),
     /// The run (exit 1), or a `--driver`/`--live` that cannot be (exit 2).
     #[error(transparent)]
     Launch(#[from] LaunchError),
@@ -195,7 +209,7 @@ pub enum RunError {
 impl common::exit::Fault for RunError {
     fn is_input(&self) -> bool {
         match self {
-            Self::Args(_) | Self::Set(_) => true,
+            Self::Args(_) | Self::Set(_) | Self::Drive(_) => true,
             Self::Launch(e) => e.is_input(),
         }
     }
@@ -216,6 +230,7 @@ pub fn main(args: &RunArgs, bin_dir: &Path) -> Result<(), RunError> {
         return Err(LoopArgsError::StartTimeout(l.start_timeout).into());
     }
     ServiceNames::new(&l.prefix, &l.axis).map_err(LoopArgsError::from)?;
+    args.drive.schedule()?;
     common::stop::install();
     launch(&LaunchOptions {
         scenario,
@@ -230,6 +245,7 @@ pub fn main(args: &RunArgs, bin_dir: &Path) -> Result<(), RunError> {
         record: args.record,
         foxglove: args.foxglove.clone(),
         start_timeout_s: l.start_timeout,
+        drive: args.drive.clone(),
     })?;
     println!("  wrote {}", args.out.display());
     Ok(())
@@ -295,6 +311,9 @@ fn spawn_children(opts: &LaunchOptions, break_trace: Option<&Path>) -> Result<Ch
         loop_args.push(("break-trace", dir.to_string_lossy().into_owned()));
     }
     // Checked before anything is written or started.
+    if opts.driver.is_some() && !opts.drive.is_empty() {
+        return Err(LaunchError::DriveKnobWithDriver);
+    }
     let driver = match &opts.driver {
         Some(line) => {
             let duration = ("duration", format!("{}", opts.scenario.steps() as f64 * opts.scenario.dt_s()));
@@ -325,6 +344,9 @@ fn spawn_children(opts: &LaunchOptions, break_trace: Option<&Path>) -> Result<Ch
                     cmd.arg(format!("--{flag}")).arg(value);
                 }
                 cmd.arg("--start-timeout").arg(opts.start_timeout_s.to_string());
+                if name == "plant-sim" {
+                    cmd.args(opts.drive.to_args());
+                }
                 cmd
             }
         };

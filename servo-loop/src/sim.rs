@@ -33,6 +33,7 @@ use monitor::hlog::{self, HlogReadError};
 use monitor::latency::Metric;
 use monitor::{Recorder, Report};
 use plant_sim::delay::{DelaySource, DelayTable};
+use plant_sim::drive::{DriveArgs, DriveSchedule};
 use plant_sim::{EmulatedDriver, Emulator};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -66,6 +67,14 @@ impl<L: ControlLaw> OfflineLoop<L> {
             gate: CommandGate::new(GateMode::Lockstep, scenario.limits().u_max_cmd_v),
             recorder: Recorder::untimed(scenario, trace_every),
         }
+    }
+
+    /// The same loop, its emulated drive following `schedule` (`--drive-*`), as plant-sim's
+    /// does with the same flags.
+    #[must_use]
+    pub fn with_drive(mut self, schedule: DriveSchedule) -> Self {
+        self.plant = Emulator::new(&self.scenario).with_drive(schedule);
+        self
     }
 
     /// Runs every step and returns the wall time of the loop alone (s). Allocation-free.
@@ -297,6 +306,13 @@ impl<L: ControlLaw> DelayedLoop<L> {
         }
     }
 
+    /// The same loop, its emulated drive following `schedule` (`--drive-*`).
+    #[must_use]
+    pub fn with_drive(mut self, schedule: DriveSchedule) -> Self {
+        self.driver = EmulatedDriver::with_drive(&self.scenario, schedule);
+        self
+    }
+
     /// Runs every step and returns the wall time of the loop alone (s). Allocation-free.
     ///
     /// Long because it is the loop: one period top to bottom (the driver's read and gate, the
@@ -410,14 +426,25 @@ pub(crate) fn simulate_with<L: ControlLaw>(
     table: Option<Arc<DelayTable>>,
     trace_every: u64,
 ) -> (Recorder, Report, DelayStats) {
+    simulate_with_drive(scenario, law, table, trace_every, DriveSchedule::enabled())
+}
+
+/// [`simulate_with`], the emulated drive following `drive` (`--drive-*`).
+fn simulate_with_drive<L: ControlLaw>(
+    scenario: &Scenario,
+    law: L,
+    table: Option<Arc<DelayTable>>,
+    trace_every: u64,
+    drive: DriveSchedule,
+) -> (Recorder, Report, DelayStats) {
     if scenario.delay().is_zero() {
-        let mut run = OfflineLoop::with_law(scenario, law, trace_every);
+        let mut run = OfflineLoop::with_law(scenario, law, trace_every).with_drive(drive);
         let loop_s = run.run();
         let report = run.recorder.report("sim", loop_s);
         (run.recorder, report, DelayStats::default())
     } else {
         let delay = DelaySource::for_scenario(scenario, table);
-        let mut run = DelayedLoop::with_law(scenario, law, delay, trace_every);
+        let mut run = DelayedLoop::with_law(scenario, law, delay, trace_every).with_drive(drive);
         let loop_s = run.run();
         let report = run.recorder.report("sim", loop_s);
         (run.recorder, report, run.stats)
@@ -432,9 +459,18 @@ pub(crate) fn delay_table(scenario: &Scenario) -> Result<Option<Arc<DelayTable>>
 /// Runs `scenario` offline, its `[delay]` included; fails only if its `delay.from_hlog` cannot
 /// be read.
 pub fn try_simulate(scenario: &Scenario, trace_every: u64) -> Result<(Recorder, Report), DelayLoadError> {
+    try_simulate_with_drive(scenario, trace_every, DriveSchedule::enabled())
+}
+
+/// [`try_simulate`], the emulated drive following `drive` (`sim --drive-*`).
+pub fn try_simulate_with_drive(
+    scenario: &Scenario,
+    trace_every: u64,
+    drive: DriveSchedule,
+) -> Result<(Recorder, Report), DelayLoadError> {
     let table = delay_table(scenario)?;
     let law = Law::new(scenario.controller(), scenario.dt_s());
-    let (recorder, report, _) = simulate_with(scenario, law, table, trace_every);
+    let (recorder, report, _) = simulate_with_drive(scenario, law, table, trace_every, drive);
     Ok((recorder, report))
 }
 
@@ -465,6 +501,10 @@ pub struct SimArgs {
     /// Keep every N-th step in trace.csv (1 keeps all).
     #[arg(long, default_value_t = 10)]
     pub trace_every: u64,
+    /// `--drive-disable`, `--drive-quick-stop`, `--drive-fault`: the emulated drive's state,
+    /// as plant-sim takes them.
+    #[command(flatten)]
+    pub drive: DriveArgs,
 }
 
 /// Why `servo-loop sim` failed.
@@ -476,6 +516,9 @@ pub enum SimError {
     /// Its `delay.from_hlog` cannot be used (exit 2).
     #[error(transparent)]
     Delay(#[from] DelayLoadError),
+    /// Two `--drive-*` windows overlap (exit 2).
+    #[error(transparent)]
+    Drive(#[from] plant_sim::drive::OverlappingWindows),
     /// The output could not be written (exit 1).
     #[error(transparent)]
     Write(#[from] monitor::output::OutputWriteError),
@@ -490,7 +533,8 @@ impl common::exit::Fault for SimError {
 /// `servo-loop sim`: runs the scenario offline, writes `DIR/`, prints the report's summary.
 pub fn main(args: &SimArgs) -> Result<(), SimError> {
     let scenario = crate::scenarios::load_with(&args.scenario, &args.set)?;
-    let (recorder, report) = try_simulate(&scenario, args.trace_every)?;
+    let drive = args.drive.schedule()?;
+    let (recorder, report) = try_simulate_with_drive(&scenario, args.trace_every, drive)?;
     monitor::output::write_run(&args.out, &recorder, &report)?;
     print!("{}", report.summary());
     println!("  wrote {}", args.out.display());

@@ -440,6 +440,7 @@ impl common::driver::Driver for MapCheckingDriver {
             u_applied_v: 0.0,
             torque_v: 0.0,
             cmd_seq_applied: common::sample::NONE,
+            drive: common::sample::DriveState::Enabled,
         }
     }
 

@@ -570,6 +570,7 @@ mod tests {
                 u_applied_v: 0.0,
                 torque_v: 0.0,
                 cmd_seq_applied: NONE,
+                drive: crate::sample::DriveState::Enabled,
             }
         }
 

@@ -14,7 +14,7 @@
 //! own model and tests build without the runtime); the kit ([`run_driver`] and its options,
 //! summary and error) is the `runtime` feature's.
 
-use crate::sample::{Flags, StateSample, NONE};
+use crate::sample::{DriveState, Flags, StateSample, NONE};
 
 #[cfg(feature = "runtime")]
 mod kit;
@@ -41,6 +41,10 @@ pub struct Measurement {
     pub torque_v: f64,
     /// `seq` of the command being applied, or [`NONE`].
     pub cmd_seq_applied: u64,
+    /// The drive's state now: a driver without a drive state machine says
+    /// [`DriveState::Enabled`]. Not enabled, the amplifier puts out 0 V whatever it is told
+    /// (`u_applied_v` 0, `cmd_seq_applied` [`NONE`]) and the controller answers 0 V.
+    pub drive: DriveState,
 }
 
 /// An encoder's raw reading.
@@ -55,7 +59,7 @@ pub struct EncoderReading {
 impl Measurement {
     /// The state sample of this measurement at step `seq`, sim time `t_sim_s`: timestamps and
     /// the timing flags left for the caller (the sensing flags, `VELOCITY_NOT_MEASURED` and
-    /// `TRUE_STATE`, are set here).
+    /// `TRUE_STATE`, and the drive's state, its bit and `drive_error_code`, are set here).
     #[inline]
     pub const fn state(&self, seq: u64, t_sim_s: f64) -> StateSample {
         let mut s = StateSample {
@@ -65,6 +69,8 @@ impl Measurement {
             u_applied_v: self.u_applied_v,
             torque_v: self.torque_v,
             cmd_seq_applied: self.cmd_seq_applied,
+            flags: self.drive.flags(),
+            drive_error_code: self.drive.error_code(),
             ..StateSample::zeroed()
         };
         match self.omega_rad_s {
@@ -155,6 +161,7 @@ mod tests {
             u_applied_v: 0.5,
             torque_v: 0.25,
             cmd_seq_applied: 6,
+            drive: DriveState::Enabled,
         }
     }
 
@@ -173,6 +180,10 @@ mod tests {
         assert!(s.flags.contains(Flags::VELOCITY_NOT_MEASURED | Flags::TRUE_STATE));
         assert_eq!((s.encoder_count, s.counts_per_rev), (100, 4096));
         assert_eq!((s.theta_true_rad, s.omega_true_rad_s), (1.5, 2.5));
+        let s =
+            Measurement { drive: DriveState::Fault { error_code: 0x2310 }, ..measurement() }.state(7, 0.0);
+        assert_eq!((s.flags, s.drive_error_code), (Flags::DRIVE_FAULT, 0x2310));
+        assert_eq!(s.drive_state(), DriveState::Fault { error_code: 0x2310 });
     }
 
     #[test]

@@ -64,8 +64,11 @@ pub type Field = (&'static str, Kind);
 
 use Kind::{F64, I64, U32, U64};
 
-/// `servo.State`: the [`StateSample`] in its field order, then the publisher.
-pub const STATE_FIELDS: [Field; 19] = [
+/// `servo.State`: the [`StateSample`] in its field order, then the publisher, then the
+/// sample's `_reserved` (layout 3 split the last word of layout 2, `_reserved: u32`, into
+/// `drive_error_code: u16` and `_reserved: u16`; field 18 keeps its number, so a record of
+/// layout 2 reads with `drive_error_code` 0, and the new half-word is numbered after the rest).
+pub const STATE_FIELDS: [Field; 20] = [
     ("seq", U64),
     ("t_sim_s", F64),
     ("theta_rad", F64),
@@ -83,8 +86,9 @@ pub const STATE_FIELDS: [Field; 19] = [
     ("counts_per_rev", U32),
     ("layout_version", U32),
     ("flags", U32),
-    ("_reserved", U32),
+    ("drive_error_code", U32),
     ("publisher", U64),
+    ("_reserved", U32),
 ];
 
 /// `servo.Command`: the [`CommandSample`] in its field order, then the publisher.
@@ -141,7 +145,7 @@ pub const fn publisher_key(id: u128) -> u64 {
 }
 
 /// The words of a state, in [`STATE_FIELDS`] order.
-pub const fn state_words(r: &RecordedState) -> [u64; 19] {
+pub const fn state_words(r: &RecordedState) -> [u64; 20] {
     let s = &r.sample;
     [
         s.seq,
@@ -161,13 +165,14 @@ pub const fn state_words(r: &RecordedState) -> [u64; 19] {
         s.counts_per_rev as u64,
         s.layout_version as u64,
         s.flags.bits() as u64,
-        s._reserved as u64,
+        s.drive_error_code as u64,
         r.publisher,
+        s._reserved as u64,
     ]
 }
 
 /// The state of these words (the inverse of [`state_words`]).
-pub const fn state_of_words(w: &[u64; 19]) -> RecordedState {
+pub const fn state_of_words(w: &[u64; 20]) -> RecordedState {
     let f = f64::from_bits;
     RecordedState {
         sample: StateSample {
@@ -188,7 +193,8 @@ pub const fn state_of_words(w: &[u64; 19]) -> RecordedState {
             counts_per_rev: w[14] as u32,
             layout_version: w[15] as u32,
             flags: Flags::from_bits(w[16] as u32),
-            _reserved: w[17] as u32,
+            drive_error_code: w[17] as u16,
+            _reserved: w[19] as u16,
         },
         publisher: w[18],
     }
@@ -448,17 +454,20 @@ mod tests {
         s.theta_rad = f64::from_bits(0x7ff8_dead_beef_0001); // a NaN with a payload
         s.omega_rad_s = -0.0;
         s.encoder_count = -12345;
-        s.flags = Flags::TRUE_STATE | Flags::from_bits(1 << 30);
+        s.flags = Flags::TRUE_STATE | Flags::DRIVE_FAULT | Flags::from_bits(1 << 30);
+        s.drive_error_code = 0x7500;
+        s._reserved = 0xabcd;
         let state = RecordedState { sample: s, publisher: 0xfeed };
         let mut buf = Vec::new();
         encode(&STATE_FIELDS, &state_words(&state), &mut buf);
-        let mut words = [0; 19];
+        let mut words = [0; 20];
         decode(&STATE_FIELDS, &buf, &mut words).expect("decodes");
         assert_eq!(words, state_words(&state));
         let back = state_of_words(&words);
         assert_eq!(back.sample.theta_rad.to_bits(), 0x7ff8_dead_beef_0001);
         assert!(back.sample.omega_rad_s.is_sign_negative());
         assert_eq!((back.sample.encoder_count, back.publisher), (-12345, 0xfeed));
+        assert_eq!(back.sample, s, "every field, the drive's error code and the reserved half included");
 
         let mut c = CommandSample::zeroed();
         c.seq = common::sample::NONE;
@@ -477,11 +486,11 @@ mod tests {
     #[test]
     fn a_short_or_foreign_message_is_refused_and_unknown_fields_skipped() {
         let mut buf = Vec::new();
-        encode(&STATE_FIELDS, &[1; 19], &mut buf);
-        let mut words = [0; 19];
+        encode(&STATE_FIELDS, &[1; 20], &mut buf);
+        let mut words = [0; 20];
         assert_eq!(
             decode(&STATE_FIELDS, &buf[..buf.len() - 1], &mut words),
-            Err(DecodeError::Truncated(buf.len() - 8))
+            Err(DecodeError::Truncated(buf.len() - 4))
         );
         // Field 2 (t_sim_s, a double) as a varint: another schema.
         assert!(matches!(
@@ -492,7 +501,22 @@ mod tests {
         let mut newer = buf.clone();
         newer.extend_from_slice(&[0xc2, 0x02, 2, b'h', b'i']);
         decode(&STATE_FIELDS, &newer, &mut words).expect("skips it");
-        assert_eq!(words, [1u64; 19]);
+        assert_eq!(words, [1u64; 20]);
+    }
+
+    #[test]
+    fn a_layout_2_state_reads_as_an_enabled_drive() {
+        // Layout 2 wrote fields 1–19, field 18 its `_reserved: u32` (always 0).
+        let mut old = [3u64; 20];
+        old[16] = u64::from(Flags::TRUE_STATE.bits());
+        old[17] = 0;
+        let mut buf = Vec::new();
+        encode(&STATE_FIELDS[..19], &old[..19], &mut buf);
+        let mut words = [0; 20];
+        decode(&STATE_FIELDS, &buf, &mut words).expect("decodes");
+        let back = state_of_words(&words);
+        assert_eq!(back.sample.drive_state(), common::sample::DriveState::Enabled);
+        assert_eq!((back.sample.drive_error_code, back.sample._reserved, back.publisher), (0, 0, 3));
     }
 
     #[test]

@@ -48,7 +48,7 @@ NODE_NAME = "servo-driver-py"  # the iceoryx2 node, and the process name in the 
 # common/src/service/; docs/driver-contract.md is the reference, and a test compares all three.
 # ---------------------------------------------------------------------------------------------
 
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3
 LAYOUT_VERSION_KEY = "servo.layout_version"
 NONE = 2**64 - 1  # "no command applied yet" / "timestamp not taken"
 
@@ -63,6 +63,11 @@ ADAPTATION_FROZEN = 1 << 7
 LAW_RESET = 1 << 8  # controller: the law diverged; zero volts, estimates start over
 VELOCITY_NOT_MEASURED = 1 << 9  # driver: position only, omega_rad_s means nothing
 TRUE_STATE = 1 << 10  # driver: an emulator's exact state is in theta_true_rad, omega_true_rad_s
+# The drive's state (driver; the controller echoes them on its 0 V answer). None set: "operation
+# enabled", which is what a driver without a drive state machine, as this one, says.
+DRIVE_DISABLED = 1 << 11
+DRIVE_QUICK_STOP = 1 << 12
+DRIVE_FAULT = 1 << 13  # with drive_error_code, CiA 402 0x603F, never 0
 
 MAX_PUBLISHERS = 1  # state and command: one driver, one controller per axis
 MAX_PROGRESS_PUBLISHERS = 2
@@ -82,11 +87,11 @@ PROGRESS_BUFFER_SIZE = 4
 STATUS_TEXT_BYTES = 1016
 STATUS_BUFFER_SIZE = 8  # the status service's largest subscriber buffer (a 1 KiB sample)
 
-u64, f64, u32 = ctypes.c_uint64, ctypes.c_double, ctypes.c_uint32
+u64, f64, u32, u16 = ctypes.c_uint64, ctypes.c_double, ctypes.c_uint32, ctypes.c_uint16
 
 
 class StateSample(ctypes.Structure):
-    """`servo.State.v2`, 128 bytes: the driver's sample of the plant at step `seq`."""
+    """`servo.State.v3`, 128 bytes: the driver's sample of the plant at step `seq`."""
 
     _fields_ = [
         ("seq", u64),
@@ -106,17 +111,18 @@ class StateSample(ctypes.Structure):
         ("counts_per_rev", u32),
         ("layout_version", u32),
         ("flags", u32),
-        ("_reserved", u32),
+        ("drive_error_code", u16),
+        ("_reserved", u16),
     ]
 
     @staticmethod
     def type_name() -> str:
         """The iceoryx2 type name; must equal the Rust `#[type_name]`."""
-        return "servo.State.v2"
+        return "servo.State.v3"
 
 
 class CommandSample(ctypes.Structure):
-    """`servo.Command.v2`, 160 bytes: the controller's answer to the state with the same seq."""
+    """`servo.Command.v3`, 160 bytes: the controller's answer to the state with the same seq."""
 
     _fields_ = [
         ("seq", u64),
@@ -145,7 +151,7 @@ class CommandSample(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         """The iceoryx2 type name; must equal the Rust `#[type_name]`."""
-        return "servo.Command.v2"
+        return "servo.Command.v3"
 
 
 class MonitorProgress(ctypes.Structure):
@@ -664,7 +670,10 @@ def make_state(seq: int, t_sim_s: float, m) -> StateSample:
         theta_true_rad=theta_true,
         omega_true_rad_s=omega_true,
         layout_version=LAYOUT_VERSION,
+        # No drive state machine here: the drive is always "operation enabled" (no DRIVE_* bit,
+        # drive_error_code 0). A driver of a real drive sets its bit and, in fault, the code.
         flags=flags,
+        drive_error_code=0,
     )
     if encoder is not None:
         state.encoder_count, state.counts_per_rev = encoder

@@ -93,6 +93,7 @@ fn state_fields() -> Vec<Field> {
             counts_per_rev,
             layout_version,
             flags,
+            drive_error_code,
             _reserved,
         ]
     )
@@ -203,7 +204,7 @@ fn sample_tables_match_the_rust_types() {
     check_sample_aligned(&doc, "### `StatusSample`", status_fields(), size_of::<StatusSample>(), status_name);
     assert!(heading_line(&doc, "### `StatusSample`")
         .contains(&format!("alignment {}", align_of::<StatusSample>())));
-    assert_eq!((state_name, command_name), ("servo.State.v2", "servo.Command.v2"));
+    assert_eq!((state_name, command_name), ("servo.State.v3", "servo.Command.v3"));
 }
 
 fn status_fields() -> Vec<Field> {

@@ -567,6 +567,52 @@ mod tests {
         }
     }
 
+    /// The drive in fault over steps 10 000..15 000: the loop answers 0 V, the amplifier puts
+    /// out 0 V, the estimates hold bit for bit, and the loop comes back to the reference — in
+    /// the plain loop and in the delayed one (whose driver is the realtime one).
+    #[test]
+    fn a_faulted_drive_gets_zero_volts_the_estimates_hold_and_the_loop_recovers() {
+        use plant_sim::drive::parse_fault;
+        let s = Scenario::validate(short("paper-adaptive", 3.0)).unwrap();
+        let (from, to) = (10_000usize, 15_000usize);
+        let schedule = || DriveSchedule::new(vec![parse_fault("10000..15000:0x7500").unwrap()]).unwrap();
+        let mut plain = OfflineLoop::new(&s, 1).with_drive(schedule());
+        plain.run();
+        let mut delayed = DelayedLoop::new(&s, DelaySource::Fixed(0), 1).with_drive(schedule());
+        delayed.run();
+        let mut enabled = OfflineLoop::new(&s, 1);
+        enabled.run();
+        for (what, rows) in [("plain", plain.recorder().rows()), ("delayed", delayed.recorder().rows())] {
+            // Row k holds what the amplifier put out over period k: 0 V from the sample that
+            // reported the fault (row from − 1 ends there) to the one that reported it gone.
+            assert!(rows[from - 1..to].iter().all(|r| r.u_v == 0.0 && r.torque_v == 0.0), "{what}");
+            // The controller's answers to the states in fault: 0 V.
+            assert!(rows[from..to].iter().all(|r| r.w_v == 0.0), "{what}");
+            assert!(rows[from - 2].u_v != 0.0 && rows[to].u_v != 0.0, "{what}: before and after, the law's");
+            let est = |r: &monitor::trace::TraceRow| (r.j_hat, r.b_hat, r.d_plus_hat_v, r.d_minus_hat_v);
+            assert!(rows[from..=to].iter().all(|r| est(r) == est(&rows[from])), "{what}: frozen bit for bit");
+            assert_ne!(est(&rows[to + 1]), est(&rows[to]), "{what}: adapting again");
+            // The motor coasted off the reference; the law brings it back.
+            assert!(rows[to].e_rad.abs() > 0.1, "{what}: {}", rows[to].e_rad);
+            let late = rows[25_000..].iter().map(|r| r.e_rad.abs()).fold(0.0, f64::max);
+            assert!(late < 0.05, "{what}: recovered to {late} rad");
+        }
+        assert_eq!(
+            plain.recorder().rows(),
+            delayed.recorder().rows(),
+            "the delayed loop with no delay is the loop"
+        );
+        assert_eq!(
+            plain.recorder().rows()[..from - 1],
+            enabled.recorder().rows()[..from - 1],
+            "nothing changes before"
+        );
+        let report = plain.recorder().report("sim", 0.0);
+        let d = report.drive_state.expect("states were recorded");
+        assert_eq!((d.transitions, d.into.fault, d.into.enabled, d.states_not_enabled), (2, 1, 1, 5_000));
+        assert_eq!((d.first[0].step, d.first[0].error_code), (10_000, 0x7500));
+    }
+
     #[test]
     fn a_half_period_delay_splits_each_period_in_two() {
         let s = Scenario::validate(short("paper-adaptive", 0.01)).unwrap();

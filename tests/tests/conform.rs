@@ -122,8 +122,9 @@ fn assert_all_pass(o: &Outcome, what: &str) {
         assert_eq!(o.verdict(check), "PASS", "{what}:\n{}", o.stdout);
     }
     assert_eq!(o.verdict("invalid commands"), "PASS", "{what}:\n{}", o.stdout);
+    assert_eq!(o.verdict("drive state"), "PASS", "{what}:\n{}", o.stdout);
     assert_eq!(o.verdict("shutdown"), "PASS", "{what}:\n{}", o.stdout);
-    assert!(o.stdout.contains("conform: 10 checks passed"), "{what}:\n{}", o.stdout);
+    assert!(o.stdout.contains("conform: 11 checks passed"), "{what}:\n{}", o.stdout);
 }
 
 #[test]
@@ -206,8 +207,42 @@ fn conform_in_lockstep_passes_for_all_three_drivers() {
     }
 }
 
-const CHECKED_IN_LOCKSTEP: [&str; 8] =
-    ["start", "layout", "handshake", "seq", "period", "follows commands", "watchdog", "invalid commands"];
+const CHECKED_IN_LOCKSTEP: [&str; 9] = [
+    "start",
+    "layout",
+    "handshake",
+    "seq",
+    "period",
+    "follows commands",
+    "watchdog",
+    "invalid commands",
+    "drive state",
+];
+
+/// A driver that says it has no drive state machine passes `drive state` as "enabled"; one whose
+/// drive faults (plant-sim's knob, in the warm-up of conform's profile, where conform answers
+/// 0 V anyway) passes it with the fault and its code named, in both modes.
+#[test]
+fn conform_judges_what_a_driver_says_of_its_drive_state() {
+    let _serial = serial();
+    let (o, _) = conform_judged(
+        &format!("{} --scenario paper-adaptive", bin("plant-sim").display()),
+        "conform-drive-enabled",
+    );
+    assert!(o.line("drive state").contains("enabled in all"), "{}", o.stdout);
+    let faulted =
+        format!("{} --scenario paper-adaptive --drive-fault 100..200:0x7500", bin("plant-sim").display());
+    let (o, _) = conform_judged(&faulted, "conform-drive-fault");
+    assert_all_pass(&o, "plant-sim with a drive fault");
+    // Realtime: an overrun may skip a state or two of the window.
+    assert!(o.line("drive state").contains("states (error codes 0x7500)"), "{}", o.stdout);
+    let prefix = unique_prefix("conform-drive-fault-lockstep");
+    let o = conform_driver(&faulted, &prefix, &["--mode", "lockstep"]);
+    for check in CHECKED_IN_LOCKSTEP {
+        assert_eq!(o.verdict(check), "PASS", "lockstep: {check}\n{}", o.stdout);
+    }
+    assert!(o.line("drive state").contains("fault in 100 states (error codes 0x7500)"), "{}", o.stdout);
+}
 
 /// A driver that does not wait (plant-sim in realtime, checked as lockstep) is caught: it
 /// publishes while an answer is held back, and its states do not follow the answers.

@@ -106,6 +106,62 @@ fn lockstep_is_bit_identical_to_the_offline_run_with_a_noisy_delayed_encoder_and
     assert!(r["sensing"]["max_abs_theta_meas_err_late"].as_f64().unwrap() > count_rad);
 }
 
+/// The drive's state across real processes: plant-sim's emulated drive in fault (with a CiA 402
+/// code), then disabled, by the test knob; the controller answers 0 V while it is not enabled,
+/// its estimates hold across the window bit for bit, the loop recovers, the monitor counts the
+/// transitions — and `sim` with the same knob takes the very same decisions, to the byte.
+#[test]
+fn lockstep_is_bit_identical_to_the_offline_run_with_the_drive_in_fault_then_disabled() {
+    let dir = temp_dir("lockstep-drive");
+    let (ipc, sim) = (dir.join("lockstep"), dir.join("sim"));
+    let prefix = unique_prefix("lockstep-drive");
+    let knob = ["--drive-fault", "10000..15000:0x7500", "--drive-disable", "20000..20100"];
+    let common = ["--scenario", "paper-adaptive", "--duration", "3", "--trace-every", "1"];
+    let ipc_s = ipc.to_str().unwrap();
+    servo_loop(
+        &[&["run", "--mode", "lockstep", "--out", ipc_s, "--prefix", &prefix][..], &common, &knob].concat(),
+        &dir,
+    );
+    let sim_common = ["--scenario", "paper-adaptive", "--set", "duration=3", "--trace-every", "1"];
+    servo_loop(&[&["sim", "--out", sim.to_str().unwrap()][..], &sim_common, &knob].concat(), &dir);
+    for file in ["trace.csv", "sensing.csv"] {
+        let (a, b) = (std::fs::read(ipc.join(file)).unwrap(), std::fs::read(sim.join(file)).unwrap());
+        assert!(a.len() > 100_000 && a == b, "{file}: lockstep differs from sim");
+    }
+    let text = std::fs::read_to_string(ipc.join("trace.csv")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    // t,theta,theta_d,e,s,w,u,torque,j_hat,b_hat,d_plus_hat,d_minus_hat; row k is step k.
+    let (w, u, est) = (5, 6, 8..12);
+    for (from, to) in [(10_000, 15_000), (20_000, 20_100)] {
+        assert!(rows[from..to].iter().all(|r| r[w] == 0.0), "the controller answered 0 V in {from}..{to}");
+        assert!(rows[from - 1..to].iter().all(|r| r[u] == 0.0), "the amplifier put out 0 V in {from}..{to}");
+        assert!(
+            rows[from..=to].iter().all(|r| r[est.clone()] == rows[from][est.clone()]),
+            "estimates held over {from}..{to}"
+        );
+        assert!(rows[to][u] != 0.0, "the law's output again at {to}");
+    }
+    let late = rows[27_000..].iter().map(|r| r[3].abs()).fold(0.0, f64::max);
+    assert!(late < 0.05, "the loop recovered: late |e| {late}");
+    let r = report(&ipc);
+    assert_eq!(r["drive_state"], report(&sim)["drive_state"]);
+    let d = &r["drive_state"];
+    assert_eq!((d["transitions"].as_u64(), d["states_not_enabled"].as_u64()), (Some(4), Some(5_100)), "{d}");
+    assert_eq!(d["into"], serde_json::json!({"enabled": 2, "disabled": 1, "quick_stop": 0, "fault": 1}));
+    assert_eq!(
+        d["first"][0],
+        serde_json::json!({"step": 10000, "from": "enabled", "to": "fault", "error_code": 0x7500})
+    );
+    assert_eq!(
+        d["first"][3],
+        serde_json::json!({"step": 20100, "from": "disabled", "to": "enabled", "error_code": 0})
+    );
+    assert_eq!(r["processes"]["controller"]["drive_not_enabled"], 5_100);
+    // The record carries the flags and the code of every state (checked in record.rs's tests).
+    assert!(ipc.join("record.mcap").is_file());
+}
+
 /// Lockstep is unpinned, so on a busy machine the scheduler may put the driver and the
 /// controller on one core, each spinning while it waits for the other. They must hand the core
 /// over (a yield every few polls): without that each step cost a scheduler time slice and the

@@ -9,7 +9,7 @@ use crate::conform::judge::realtime::close;
 use crate::conform::judge::record::{Record, Seen, Sent};
 use crate::conform::judge::report::Verdict;
 use common::rt::{monotonic_ns, sleep_until_ns};
-use common::sample::{CommandSample, MonitorProgress, StateSample, LAYOUT_VERSION};
+use common::sample::{CommandSample, Flags, MonitorProgress, StateSample, LAYOUT_VERSION};
 use common::service::PortIoError;
 use common::service::{
     CommandPublisher, CommandSubscriber, PortCreateError, ProgressPublisher, ServiceNames, ServiceOpenError,
@@ -204,8 +204,9 @@ pub(super) fn drive(
     }
 }
 
-/// Answers `s` (at `offset` in the profile) as the profile says, and records what was sent,
-/// valid or not by the contract's own rule.
+/// Answers `s` (at `offset` in the profile) as the profile says — but a state of a drive that is
+/// not enabled with 0 V, as the controller does — and records what was sent, valid or not by
+/// the contract's own rule.
 pub(super) fn answer(
     plan: &ConformPlan,
     ports: &Ports,
@@ -214,6 +215,11 @@ pub(super) fn answer(
     record: &mut Record,
 ) -> Result<(), ConformRunError> {
     if let Some((u_v, layout)) = plan.profile.command_at(offset) {
+        let (u_v, layout) = if s.state.flags.intersects(Flags::DRIVE_NOT_ENABLED) {
+            (0.0, LAYOUT_VERSION)
+        } else {
+            (u_v, layout)
+        };
         let sent = ports.send(&s.state, s.rx_ns, u_v, layout)?;
         let valid = is_valid_command(&sent, plan.scenario.limits().u_max_cmd_v);
         record.sent.push(Sent { seq: s.state.seq, u_v, valid });

@@ -147,7 +147,16 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, lockstep: &LockstepRecord, re
     if !finished && states.last().is_none_or(|s| s.state.seq < base + last_follow.end() + 1) {
         report.fail("follows commands", format!("not reached: {cut}"));
     } else {
-        let valid: Vec<&Sent> = record.sent.iter().filter(|c| c.valid).collect();
+        // A drive not enabled at either end of the period takes no command (the `drive state`
+        // check judges those periods: 0 V, no command named).
+        let not_enabled = |seq: u64| {
+            states.iter().find(|s| s.state.seq == seq).is_some_and(|s| !s.state.drive_state().is_enabled())
+        };
+        let valid: Vec<&Sent> = record
+            .sent
+            .iter()
+            .filter(|c| c.valid && !not_enabled(c.seq) && !not_enabled(c.seq + 1))
+            .collect();
         let wrong = valid.iter().find_map(|c| {
             let expected = expected_v(judge.scenario, c.u_v);
             match after(c.seq) {
@@ -245,6 +254,7 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, lockstep: &LockstepRecord, re
             ),
         }
     }
+    super::realtime::drive_state_check(judge, states, report);
     debug_assert!(report.checks.iter().all(|c| CHECKS.contains(&c.name)));
 }
 
@@ -345,7 +355,7 @@ mod tests {
     fn a_good_lockstep_driver_passes_every_analysed_check() {
         let (failed, report) = failed(Fault::None);
         assert!(failed.is_empty(), "{report}");
-        assert_eq!(report.checks.len(), 8, "{report}");
+        assert_eq!(report.checks.len(), 9, "{report}");
         assert_eq!(report.get("resumes").unwrap().verdict, Verdict::Skip);
         assert!(report.get("watchdog").unwrap().detail.contains("exit code 1"), "{report}");
     }

@@ -11,7 +11,7 @@ use super::record::{Record, Seen, Sent};
 use super::report::{fmt_ns, ordinal, ConformReport, Verdict};
 use common::config::Scenario;
 use common::gate::first_stale_period;
-use common::sample::{Flags, LAYOUT_VERSION, NONE};
+use common::sample::{DriveState, Flags, LAYOUT_VERSION, NONE};
 
 /// What the judge knows of a run besides its [`Record`]: the scenario the driver ran, the
 /// profile it was driven through and how close a reported voltage must be.
@@ -174,6 +174,77 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, started_by_us: bool, report: 
             Err(detail) => report.fail("invalid commands", detail),
         }
     }
+
+    drive_state_check(judge, states, report);
+}
+
+/// The `drive state` check, both modes: what the states say of the drive is consistent (at
+/// most one drive bit; `drive_error_code` not 0 with `DRIVE_FAULT`, 0 without; `_reserved` 0),
+/// and a drive that is not enabled puts out nothing (`u_applied_v` 0, no command named). A
+/// driver without a drive state machine passes by setting no drive bit ("enabled"). conform,
+/// playing the controller, answered every state of a drive not enabled with 0 V.
+pub fn drive_state_check(judge: &Judge<'_>, states: &[Seen], report: &mut ConformReport) {
+    let mut counts = [0u64; 4];
+    let mut codes: Vec<u16> = Vec::new();
+    let mut failure: Option<String> = None;
+    for s in states {
+        let st = &s.state;
+        let bits = st.flags.intersection(Flags::DRIVE_NOT_ENABLED).bits().count_ones();
+        let drive = st.drive_state();
+        counts[drive.index()] += 1;
+        if let DriveState::Fault { error_code } = drive {
+            if !codes.contains(&error_code) {
+                codes.push(error_code);
+            }
+        }
+        let wrong = if bits > 1 {
+            Some(format!(
+                "{:?}: more than one drive state at once",
+                st.flags.intersection(Flags::DRIVE_NOT_ENABLED)
+            ))
+        } else if matches!(drive, DriveState::Fault { error_code: 0 }) {
+            Some(
+                "DRIVE_FAULT with drive_error_code 0 (a fault always has a code; 0x1000 for a generic one)"
+                    .to_owned(),
+            )
+        } else if !matches!(drive, DriveState::Fault { .. }) && st.drive_error_code != 0 {
+            Some(format!("drive_error_code {:#06x} without DRIVE_FAULT", st.drive_error_code))
+        } else if st._reserved != 0 {
+            Some(format!("_reserved = {} (must be 0)", st._reserved))
+        } else if !drive.is_enabled()
+            && !(close(st.u_applied_v, 0.0, judge.tolerance_v) && st.cmd_seq_applied == NONE)
+        {
+            Some(format!(
+                "drive {} but u_applied_v = {} V, cmd_seq_applied = {} (a drive not enabled puts out nothing)",
+                drive.name(),
+                st.u_applied_v,
+                st.cmd_seq_applied
+            ))
+        } else {
+            None
+        };
+        if let Some(why) = wrong {
+            failure.get_or_insert_with(|| format!("state {}: {why}", st.seq));
+        }
+    }
+    if let Some(f) = failure {
+        report.fail("drive state", f);
+        return;
+    }
+    let [enabled, disabled, quick_stop, fault] = counts;
+    if enabled as usize == states.len() {
+        report.pass("drive state", format!("enabled in all {} states (no drive bit set)", states.len()));
+        return;
+    }
+    let codes: Vec<String> = codes.iter().map(|c| format!("{c:#06x}")).collect();
+    report.pass(
+        "drive state",
+        format!(
+            "enabled in {enabled}, disabled in {disabled}, quick stop in {quick_stop}, fault in {fault} states{}; \
+             every state not enabled reports 0 V and was answered with 0 V",
+            if codes.is_empty() { String::new() } else { format!(" (error codes {})", codes.join(", ")) }
+        ),
+    );
 }
 
 /// The checks both modes share: the layout version in every state, and the first state's seq.
@@ -515,7 +586,36 @@ pub(super) mod tests {
         let (plan, record) = simulate(true, false);
         let report = verdicts(&plan, &record);
         assert!(report.passed(), "{report}");
-        assert_eq!(report.checks.len(), 8, "{report}");
+        assert_eq!(report.checks.len(), 9, "{report}");
+        assert!(report.get("drive state").unwrap().detail.starts_with("enabled in all"), "{report}");
+    }
+
+    #[test]
+    fn the_drive_state_check_passes_a_consistent_fault_and_fails_each_inconsistency() {
+        let (plan, mut record) = simulate(true, false);
+        // A fault over states 100..200 of the warm phase (0 V commands): 0 V, no command named.
+        for s in &mut record.states[100..200] {
+            s.state.flags |= Flags::DRIVE_FAULT;
+            (s.state.drive_error_code, s.state.u_applied_v, s.state.cmd_seq_applied) = (0x7500, 0.0, NONE);
+        }
+        let report = verdicts(&plan, &record);
+        let line = report.get("drive state").unwrap();
+        assert_eq!(line.verdict, Verdict::Pass, "{report}");
+        assert!(line.detail.contains("fault in 100 states (error codes 0x7500)"), "{line:?}");
+        let broken: [fn(&mut StateSample); 4] = [
+            |s| s.drive_error_code = 0,
+            |s| s.flags |= Flags::DRIVE_DISABLED,
+            |s| s.u_applied_v = 0.5,
+            |s| (s.flags, s.drive_error_code) = (Flags::EMPTY, 0x7500),
+        ];
+        for (i, breaks) in broken.into_iter().enumerate() {
+            let mut bad = record.clone();
+            breaks(&mut bad.states[150].state);
+            let report = verdicts(&plan, &bad);
+            let line = report.get("drive state").unwrap();
+            assert_eq!(line.verdict, Verdict::Fail, "case {i}: {report}");
+            assert!(line.detail.starts_with("state 150:"), "case {i}: {line:?}");
+        }
     }
 
     #[test]

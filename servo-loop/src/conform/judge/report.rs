@@ -43,7 +43,7 @@ impl fmt::Display for CheckResult {
 }
 
 /// The names of the checks, in the order they are reported.
-pub const CHECKS: [&str; 10] = [
+pub const CHECKS: [&str; 11] = [
     "start",
     "layout",
     "handshake",
@@ -53,6 +53,7 @@ pub const CHECKS: [&str; 10] = [
     "watchdog",
     "resumes",
     "invalid commands",
+    "drive state",
     "shutdown",
 ];
 

@@ -158,8 +158,13 @@ fn lockstep_is_bit_identical_to_the_offline_run_with_the_drive_in_fault_then_dis
         serde_json::json!({"step": 20100, "from": "disabled", "to": "enabled", "error_code": 0})
     );
     assert_eq!(r["processes"]["controller"]["drive_not_enabled"], 5_100);
-    // The record carries the flags and the code of every state (checked in record.rs's tests).
-    assert!(ipc.join("record.mcap").is_file());
+    // The record carries every state's drive bits and code: replayed through the controller's
+    // own code, it gives the very same commands, the 0 V answers of the windows included.
+    let o =
+        std::process::Command::new(servo_tests::bin("servo-loop")).args(["replay", ipc_s]).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success() && text.contains("0 differences"), "{text}");
+    assert!(text.contains("compared 30000 commands"), "{text}");
 }
 
 /// Lockstep is unpinned, so on a busy machine the scheduler may put the driver and the

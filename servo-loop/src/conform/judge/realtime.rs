@@ -197,6 +197,7 @@ pub fn drive_state_check(judge: &Judge<'_>, states: &[Seen], report: &mut Confor
                 codes.push(error_code);
             }
         }
+        let puts_out_nothing = close(st.u_applied_v, 0.0, judge.tolerance_v) && st.cmd_seq_applied == NONE;
         let wrong = if bits > 1 {
             Some(format!(
                 "{:?}: more than one drive state at once",
@@ -211,9 +212,7 @@ pub fn drive_state_check(judge: &Judge<'_>, states: &[Seen], report: &mut Confor
             Some(format!("drive_error_code {:#06x} without DRIVE_FAULT", st.drive_error_code))
         } else if st._reserved != 0 {
             Some(format!("_reserved = {} (must be 0)", st._reserved))
-        } else if !drive.is_enabled()
-            && !(close(st.u_applied_v, 0.0, judge.tolerance_v) && st.cmd_seq_applied == NONE)
-        {
+        } else if !drive.is_enabled() && !puts_out_nothing {
             Some(format!(
                 "drive {} but u_applied_v = {} V, cmd_seq_applied = {} (a drive not enabled puts out nothing)",
                 drive.name(),

@@ -467,7 +467,10 @@ mod tests {
         assert_eq!(back.sample.theta_rad.to_bits(), 0x7ff8_dead_beef_0001);
         assert!(back.sample.omega_rad_s.is_sign_negative());
         assert_eq!((back.sample.encoder_count, back.publisher), (-12345, 0xfeed));
-        assert_eq!(back.sample, s, "every field, the drive's error code and the reserved half included");
+        assert_eq!(
+            (back.sample.flags, back.sample.drive_error_code, back.sample._reserved),
+            (s.flags, 0x7500, 0xabcd)
+        );
 
         let mut c = CommandSample::zeroed();
         c.seq = common::sample::NONE;

@@ -337,6 +337,50 @@ mod tests {
         }
     }
 
+    /// The knob's drive, through the driver as lockstep drives it and through `hold` as the
+    /// offline loop does: the same numbers; not enabled, 0 V whatever it is told, and enabled
+    /// again it puts out nothing until it is given a command.
+    #[test]
+    fn a_drive_not_enabled_puts_out_nothing_the_same_in_the_driver_and_the_offline_plant() {
+        use drive::{parse_disable, parse_fault};
+        let s = Scenario::builtin("paper-adaptive").unwrap();
+        let schedule = || {
+            DriveSchedule::new(vec![
+                parse_fault("100..200:0x7500").unwrap(),
+                parse_disable("300..301").unwrap(),
+            ])
+            .unwrap()
+        };
+        let mut plain = Emulator::new(&s).with_drive(schedule());
+        let mut driver = EmulatedDriver::with_drive(&s, schedule());
+        for k in 0..400u64 {
+            let t = s.t_of_step(k);
+            let m = driver.read(k, t);
+            let p = plain.measure(k);
+            assert_eq!(
+                (m.theta_rad, m.u_applied_v, m.cmd_seq_applied, m.drive),
+                (p.theta_rad, p.u_applied_v, p.cmd_seq_applied, p.drive),
+                "{k}"
+            );
+            let off = (100..200).contains(&k) || k == 300;
+            assert_eq!(m.drive.is_enabled(), !off, "{k}");
+            if off {
+                assert_eq!((m.u_applied_v, m.torque_v, m.cmd_seq_applied), (0.0, 0.0, NONE), "{k}");
+            }
+            if k == 200 || k == 301 {
+                assert_eq!(
+                    (m.u_applied_v, m.cmd_seq_applied),
+                    (0.0, NONE),
+                    "{k}: the old command is not kept"
+                );
+            }
+            let u = 0.5 + (k as f64 * 0.37).sin();
+            driver.apply(u, k, 0.0);
+            plain.hold(u, k, t, s.dt_s());
+        }
+        assert_eq!(driver.read(400, s.t_of_step(400)).drive, DriveState::Enabled);
+    }
+
     #[test]
     fn going_safe_shows_at_once_in_a_second_read_of_the_same_period() {
         let s = Scenario::builtin("paper-adaptive").unwrap();

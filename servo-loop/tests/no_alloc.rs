@@ -58,6 +58,27 @@ fn the_offline_loop_does_not_allocate_per_step() {
     }
 }
 
+/// A drive in and out of its states (the knob), every transition recorded by the monitor's
+/// recorder (its list reserved at start-up): still no allocation per step.
+#[test]
+fn the_drive_state_knob_and_its_transitions_do_not_allocate_per_step() {
+    use plant_sim::drive::{parse_disable, parse_fault, parse_quick_stop, DriveSchedule};
+    let s = Scenario::builtin("paper-adaptive").unwrap();
+    let mut windows =
+        vec![parse_fault("10000..15000:0x7500").unwrap(), parse_quick_stop("20000..20100").unwrap()];
+    // More transitions than the report lists: the rest are counted only.
+    windows.extend(
+        (0..40).map(|i| parse_disable(&format!("{}..{}", 30_000 + 100 * i, 30_050 + 100 * i)).unwrap()),
+    );
+    let mut run = OfflineLoop::new(&s, 1).with_drive(DriveSchedule::new(windows).unwrap());
+    let before = mine();
+    run.run();
+    let during = mine() - before;
+    assert_eq!(during, 0, "{during} allocations in 100 000 steps");
+    let d = run.recorder().report("sim", 0.0).drive_state.unwrap();
+    assert_eq!((d.transitions, d.first.len()), (84, monitor::recorder::DRIVE_TRANSITIONS_KEPT));
+}
+
 #[test]
 fn no_sensor_model_or_observer_allocates_per_step() {
     let base = Scenario::builtin("encoder-16k").unwrap();

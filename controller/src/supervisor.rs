@@ -338,6 +338,31 @@ mod tests {
         assert_eq!(sup.counters().drive_not_enabled, 150);
     }
 
+    /// After a long window the motor is far off the reference: the law's output resumes at once,
+    /// adaptation only once the error metric is back where the d̂ law is stable (or it would
+    /// diverge), with the estimates it held.
+    #[test]
+    fn far_off_after_a_window_adaptation_waits_until_the_error_is_back_in_range() {
+        use common::sample::DriveState;
+        let sc = scenario();
+        let mut sup = Supervisor::new(&sc);
+        for k in 0..100 {
+            sent(sup.on_state(&lagging(&sc, k, DriveState::Enabled)));
+        }
+        sent(sup.on_state(&lagging(&sc, 100, DriveState::Disabled)));
+        let held = sup.law().estimates();
+        // 6 rad behind: s = 60 rad/s, beyond the Euler limit of 40 (resumes below 20).
+        let mut far = lagging(&sc, 101, DriveState::Enabled);
+        far.theta_rad -= 5.9;
+        let c = sent(sup.on_state(&far));
+        assert!(c.u_v != 0.0 && c.flags == Flags::ADAPTATION_FROZEN, "the law acts, frozen: {c:?}");
+        assert_eq!(sup.law().estimates(), held);
+        let c = sent(sup.on_state(&lagging(&sc, 102, DriveState::Enabled)));
+        assert!(c.flags.is_empty(), "back in range: adapting: {c:?}");
+        assert_ne!(sup.law().estimates(), held);
+    }
+
+    /// A law whose output is NaN until reset, then 1 V.
     #[derive(Debug, Default)]
     struct Diverging {
         resets: u32,

@@ -220,8 +220,9 @@ const CHECKED_IN_LOCKSTEP: [&str; 9] = [
 ];
 
 /// A driver that says it has no drive state machine passes `drive state` as "enabled"; one whose
-/// drive faults (plant-sim's knob, in the warm-up of conform's profile, where conform answers
-/// 0 V anyway) passes it with the fault and its code named, in both modes.
+/// drive faults (plant-sim's knob: in realtime in the warm-up of conform's profile, where
+/// conform answers 0 V anyway; in lockstep inside a command segment) passes every check, the
+/// fault and its code named, in both modes.
 #[test]
 fn conform_judges_what_a_driver_says_of_its_drive_state() {
     let _serial = serial();
@@ -236,7 +237,11 @@ fn conform_judges_what_a_driver_says_of_its_drive_state() {
     assert_all_pass(&o, "plant-sim with a drive fault");
     // Realtime: an overrun may skip a state or two of the window.
     assert!(o.line("drive state").contains("states (error codes 0x7500)"), "{}", o.stdout);
+    // Lockstep, in the +0.5 V segment: the periods of a drive in fault take no command, and
+    // `follows commands` judges the others.
     let prefix = unique_prefix("conform-drive-fault-lockstep");
+    let faulted =
+        format!("{} --scenario paper-adaptive --drive-fault 600..700:0x7500", bin("plant-sim").display());
     let o = conform_driver(&faulted, &prefix, &["--mode", "lockstep"]);
     for check in CHECKED_IN_LOCKSTEP {
         assert_eq!(o.verdict(check), "PASS", "lockstep: {check}\n{}", o.stdout);

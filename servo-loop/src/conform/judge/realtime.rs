@@ -374,11 +374,13 @@ fn follow_segment(
     // Coverage: a state right after a state that conform answered, with no period skipped in
     // between, must report a command of the segment (the one just sent, or a later one that
     // came late). States after a driver's overrun or a stall of conform's are left out: there
-    // the watchdog may rightly have zeroed the output.
+    // the watchdog may rightly have zeroed the output. So are the periods of a drive not
+    // enabled at either end (it takes no command: the `drive state` check judges them).
     let judged: Vec<&Seen> = states
         .windows(2)
         .filter(|p| p[1].state.seq == p[0].state.seq + 1 && p[1].state.seq > from && p[1].state.seq <= to)
         .filter(|p| sent_at(p[0].state.seq).is_some())
+        .filter(|p| p.iter().all(|s| s.state.drive_state().is_enabled()))
         .map(|p| &p[1])
         .collect();
     let naming = judged.iter().filter(|s| (from..to).contains(&s.state.cmd_seq_applied)).count();

@@ -33,6 +33,7 @@ use monitor::hlog::{self, HlogReadError};
 use monitor::latency::Metric;
 use monitor::{Recorder, Report};
 use plant_sim::delay::{DelaySource, DelayTable};
+use plant_sim::drive::{DriveArgs, DriveSchedule};
 use plant_sim::{EmulatedDriver, Emulator};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -66,6 +67,14 @@ impl<L: ControlLaw> OfflineLoop<L> {
             gate: CommandGate::new(GateMode::Lockstep, scenario.limits().u_max_cmd_v),
             recorder: Recorder::untimed(scenario, trace_every),
         }
+    }
+
+    /// The same loop, its emulated drive following `schedule` (`--drive-*`), as plant-sim's
+    /// does with the same flags.
+    #[must_use]
+    pub fn with_drive(mut self, schedule: DriveSchedule) -> Self {
+        self.plant = Emulator::new(&self.scenario).with_drive(schedule);
+        self
     }
 
     /// Runs every step and returns the wall time of the loop alone (s). Allocation-free.
@@ -297,6 +306,13 @@ impl<L: ControlLaw> DelayedLoop<L> {
         }
     }
 
+    /// The same loop, its emulated drive following `schedule` (`--drive-*`).
+    #[must_use]
+    pub fn with_drive(mut self, schedule: DriveSchedule) -> Self {
+        self.driver = EmulatedDriver::with_drive(&self.scenario, schedule);
+        self
+    }
+
     /// Runs every step and returns the wall time of the loop alone (s). Allocation-free.
     ///
     /// Long because it is the loop: one period top to bottom (the driver's read and gate, the
@@ -410,14 +426,25 @@ pub(crate) fn simulate_with<L: ControlLaw>(
     table: Option<Arc<DelayTable>>,
     trace_every: u64,
 ) -> (Recorder, Report, DelayStats) {
+    simulate_with_drive(scenario, law, table, trace_every, DriveSchedule::enabled())
+}
+
+/// [`simulate_with`], the emulated drive following `drive` (`--drive-*`).
+fn simulate_with_drive<L: ControlLaw>(
+    scenario: &Scenario,
+    law: L,
+    table: Option<Arc<DelayTable>>,
+    trace_every: u64,
+    drive: DriveSchedule,
+) -> (Recorder, Report, DelayStats) {
     if scenario.delay().is_zero() {
-        let mut run = OfflineLoop::with_law(scenario, law, trace_every);
+        let mut run = OfflineLoop::with_law(scenario, law, trace_every).with_drive(drive);
         let loop_s = run.run();
         let report = run.recorder.report("sim", loop_s);
         (run.recorder, report, DelayStats::default())
     } else {
         let delay = DelaySource::for_scenario(scenario, table);
-        let mut run = DelayedLoop::with_law(scenario, law, delay, trace_every);
+        let mut run = DelayedLoop::with_law(scenario, law, delay, trace_every).with_drive(drive);
         let loop_s = run.run();
         let report = run.recorder.report("sim", loop_s);
         (run.recorder, report, run.stats)
@@ -432,9 +459,18 @@ pub(crate) fn delay_table(scenario: &Scenario) -> Result<Option<Arc<DelayTable>>
 /// Runs `scenario` offline, its `[delay]` included; fails only if its `delay.from_hlog` cannot
 /// be read.
 pub fn try_simulate(scenario: &Scenario, trace_every: u64) -> Result<(Recorder, Report), DelayLoadError> {
+    try_simulate_with_drive(scenario, trace_every, DriveSchedule::enabled())
+}
+
+/// [`try_simulate`], the emulated drive following `drive` (`sim --drive-*`).
+pub fn try_simulate_with_drive(
+    scenario: &Scenario,
+    trace_every: u64,
+    drive: DriveSchedule,
+) -> Result<(Recorder, Report), DelayLoadError> {
     let table = delay_table(scenario)?;
     let law = Law::new(scenario.controller(), scenario.dt_s());
-    let (recorder, report, _) = simulate_with(scenario, law, table, trace_every);
+    let (recorder, report, _) = simulate_with_drive(scenario, law, table, trace_every, drive);
     Ok((recorder, report))
 }
 
@@ -465,6 +501,10 @@ pub struct SimArgs {
     /// Keep every N-th step in trace.csv (1 keeps all).
     #[arg(long, default_value_t = 10)]
     pub trace_every: u64,
+    /// `--drive-disable`, `--drive-quick-stop`, `--drive-fault`: the emulated drive's state,
+    /// as plant-sim takes them.
+    #[command(flatten)]
+    pub drive: DriveArgs,
 }
 
 /// Why `servo-loop sim` failed.
@@ -476,6 +516,9 @@ pub enum SimError {
     /// Its `delay.from_hlog` cannot be used (exit 2).
     #[error(transparent)]
     Delay(#[from] DelayLoadError),
+    /// Two `--drive-*` windows overlap (exit 2).
+    #[error(transparent)]
+    Drive(#[from] plant_sim::drive::OverlappingWindows),
     /// The output could not be written (exit 1).
     #[error(transparent)]
     Write(#[from] monitor::output::OutputWriteError),
@@ -490,7 +533,8 @@ impl common::exit::Fault for SimError {
 /// `servo-loop sim`: runs the scenario offline, writes `DIR/`, prints the report's summary.
 pub fn main(args: &SimArgs) -> Result<(), SimError> {
     let scenario = crate::scenarios::load_with(&args.scenario, &args.set)?;
-    let (recorder, report) = try_simulate(&scenario, args.trace_every)?;
+    let drive = args.drive.schedule()?;
+    let (recorder, report) = try_simulate_with_drive(&scenario, args.trace_every, drive)?;
     monitor::output::write_run(&args.out, &recorder, &report)?;
     print!("{}", report.summary());
     println!("  wrote {}", args.out.display());
@@ -521,6 +565,52 @@ mod tests {
             assert_eq!(delayed.stats().applied, s.steps());
             assert_eq!(delayed.stats().deadline_misses, 0);
         }
+    }
+
+    /// The drive in fault over steps 10 000..15 000: the loop answers 0 V, the amplifier puts
+    /// out 0 V, the estimates hold bit for bit, and the loop comes back to the reference — in
+    /// the plain loop and in the delayed one (whose driver is the realtime one).
+    #[test]
+    fn a_faulted_drive_gets_zero_volts_the_estimates_hold_and_the_loop_recovers() {
+        use plant_sim::drive::parse_fault;
+        let s = Scenario::validate(short("paper-adaptive", 3.0)).unwrap();
+        let (from, to) = (10_000usize, 15_000usize);
+        let schedule = || DriveSchedule::new(vec![parse_fault("10000..15000:0x7500").unwrap()]).unwrap();
+        let mut plain = OfflineLoop::new(&s, 1).with_drive(schedule());
+        plain.run();
+        let mut delayed = DelayedLoop::new(&s, DelaySource::Fixed(0), 1).with_drive(schedule());
+        delayed.run();
+        let mut enabled = OfflineLoop::new(&s, 1);
+        enabled.run();
+        for (what, rows) in [("plain", plain.recorder().rows()), ("delayed", delayed.recorder().rows())] {
+            // Row k holds what the amplifier put out over period k: 0 V from the sample that
+            // reported the fault (row from − 1 ends there) to the one that reported it gone.
+            assert!(rows[from - 1..to].iter().all(|r| r.u_v == 0.0 && r.torque_v == 0.0), "{what}");
+            // The controller's answers to the states in fault: 0 V.
+            assert!(rows[from..to].iter().all(|r| r.w_v == 0.0), "{what}");
+            assert!(rows[from - 2].u_v != 0.0 && rows[to].u_v != 0.0, "{what}: before and after, the law's");
+            let est = |r: &monitor::trace::TraceRow| (r.j_hat, r.b_hat, r.d_plus_hat_v, r.d_minus_hat_v);
+            assert!(rows[from..=to].iter().all(|r| est(r) == est(&rows[from])), "{what}: frozen bit for bit");
+            assert_ne!(est(&rows[to + 1]), est(&rows[to]), "{what}: adapting again");
+            // The motor coasted off the reference; the law brings it back.
+            assert!(rows[to].e_rad.abs() > 0.1, "{what}: {}", rows[to].e_rad);
+            let late = rows[25_000..].iter().map(|r| r.e_rad.abs()).fold(0.0, f64::max);
+            assert!(late < 0.05, "{what}: recovered to {late} rad");
+        }
+        assert_eq!(
+            plain.recorder().rows(),
+            delayed.recorder().rows(),
+            "the delayed loop with no delay is the loop"
+        );
+        assert_eq!(
+            plain.recorder().rows()[..from - 1],
+            enabled.recorder().rows()[..from - 1],
+            "nothing changes before"
+        );
+        let report = plain.recorder().report("sim", 0.0);
+        let d = report.drive_state.expect("states were recorded");
+        assert_eq!((d.transitions, d.into.fault, d.into.enabled, d.states_not_enabled), (2, 1, 1, 5_000));
+        assert_eq!((d.first[0].step, d.first[0].error_code), (10_000, 0x7500));
     }
 
     #[test]

@@ -235,7 +235,7 @@ impl<A: Application> Esc<A> {
         esc.mem[reg::FMMU_COUNT + 1] = SYNC_MANAGERS as u8;
         esc.mem[reg::FMMU_COUNT + 2] = ((MEMORY - PROCESS_RAM) / 1024) as u8;
         esc.mem[reg::FMMU_COUNT + 3] = 0x0F; // ports 0 and 1: MII; 2, 3: not implemented
-        // FMMU bit operations not supported (byte-aligned mapping only), DC, 64-bit DC.
+                                             // FMMU bit operations not supported (byte-aligned mapping only), DC, 64-bit DC.
         esc.put16(reg::FEATURES, 0x0001 | 0x0004 | 0x0008);
         esc.put16(reg::DL_STATUS, DL_STATUS);
         esc.put16(reg::PDI_CONTROL, sii::word(&esc.sii, 0));
@@ -497,7 +497,9 @@ impl<A: Application> Esc<A> {
         if addr + len <= PROCESS_RAM {
             return None;
         }
-        (0..SYNC_MANAGERS).map(|n| (n, self.sm(n))).find(|(_, sm)| sm.enabled && sm.len > 0 && sm.overlaps(addr, len))
+        (0..SYNC_MANAGERS)
+            .map(|n| (n, self.sm(n)))
+            .find(|(_, sm)| sm.enabled && sm.len > 0 && sm.overlaps(addr, len))
     }
 
     /// A master read of `out.len()` bytes at `addr` (ORed in for broadcasts): false if a
@@ -736,7 +738,8 @@ impl<A: Application> Esc<A> {
         if act & 0x03 == 0x03 {
             let start = self.get64(reg::DC_START_TIME);
             let now = self.system_time(self.now_ns);
-            let first = if start >= now || cycle == 0 { start } else { start + cycle * ((now - start) / cycle + 1) };
+            let first =
+                if start >= now || cycle == 0 { start } else { start + cycle * ((now - start) / cycle + 1) };
             self.next_sync0 = Some(first);
             self.put64(reg::DC_START_TIME, first);
             // Sync0 active; bit 2 would say the start time was not plausible.
@@ -794,7 +797,11 @@ impl<A: Application> Esc<A> {
         let desc = self.app.description();
         let (out, inn) = (self.sm(0), self.sm(1));
         let ok = |sm: SmConfig, (start, len): (u16, u16), writes: bool| {
-            sm.enabled && sm.mailbox && sm.master_writes == writes && sm.start == usize::from(start) && sm.len == usize::from(len)
+            sm.enabled
+                && sm.mailbox
+                && sm.master_writes == writes
+                && sm.start == usize::from(start)
+                && sm.len == usize::from(len)
         };
         if ok(out, desc.mailbox_out, true) && ok(inn, desc.mailbox_in, false) {
             Ok(())
@@ -807,7 +814,8 @@ impl<A: Application> Esc<A> {
     fn check_process_data(&self) -> Result<(), u16> {
         let (outputs, inputs) = self.app.process_data_len();
         let ok = |sm: SmConfig, len: usize, writes: bool| {
-            len == 0 && !sm.enabled || sm.enabled && !sm.mailbox && sm.master_writes == writes && sm.len == len
+            len == 0 && !sm.enabled
+                || sm.enabled && !sm.mailbox && sm.master_writes == writes && sm.len == len
         };
         if !ok(self.sm(2), outputs, true) {
             return Err(al_status::INVALID_OUTPUT_CONFIG);
@@ -949,7 +957,7 @@ mod tests {
     /// Sends one datagram through the ESC: (data back, working counter, ADP back).
     fn one(esc: &mut Esc<Echo>, cmd: Command, address: u32, data: &[u8], now: u64) -> (Vec<u8>, u16, u16) {
         let mut buf = [0u8; 1514];
-        let at = put_datagram(&mut buf, ETH_HEADER + ECAT_HEADER, cmd, 1, address, data, false, 0);
+        let at = put_datagram(&mut buf, ETH_HEADER + ECAT_HEADER, cmd, 1, address, data, false);
         let n = put_headers(&mut buf, [0x10, 0, 0, 0, 0, 1], at - ETH_HEADER - ECAT_HEADER);
         esc.process_frame(&mut buf[..n], now).expect("a well-formed frame");
         let d = ETH_HEADER + ECAT_HEADER + DATAGRAM_HEADER;
@@ -1086,7 +1094,11 @@ mod tests {
         let (data, wkc, _) = one(&mut esc, Command::Lrw, 0x10000, &[1, 2, 3, 4, 0, 0, 0, 0], 0);
         assert_eq!((wkc, &data[4..]), (3, &[1u8, 2, 3, 4][..]));
         let (data, wkc, _) = one(&mut esc, Command::Lrw, 0x10000, &[5, 6, 7, 8, 0, 0, 0, 0], 0);
-        assert_eq!((wkc, &data[..4]), (3, &[5u8, 6, 7, 8][..]), "a write-only FMMU leaves the frame's outputs");
+        assert_eq!(
+            (wkc, &data[..4]),
+            (3, &[5u8, 6, 7, 8][..]),
+            "a write-only FMMU leaves the frame's outputs"
+        );
         let (data, wkc, _) = one(&mut esc, Command::Lrd, 0x10004, &[0; 4], 0);
         assert_eq!((wkc, data.as_slice()), (1, &[5u8, 6, 7, 8][..]));
         assert_eq!(one(&mut esc, Command::Lwr, 0x10000, &[0; 4], 0).1, 1);

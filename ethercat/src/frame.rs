@@ -254,9 +254,17 @@ pub fn parse_header(buf: &[u8], at: usize, end: usize) -> Result<Header, FrameEr
     Ok(header)
 }
 
-/// Writes a datagram (header, `data`, working counter) at `buf[at..]` and returns the offset
-/// after it. For tests and tools that build frames; the ESC never builds one.
-pub fn put_datagram(buf: &mut [u8], at: usize, cmd: Command, index: u8, address: u32, data: &[u8], more: bool, wkc: u16) -> usize {
+/// Writes a datagram (header, `data`, working counter 0) at `buf[at..]` and returns the
+/// offset after it. For tests and tools that build frames; the ESC never builds one.
+pub fn put_datagram(
+    buf: &mut [u8],
+    at: usize,
+    cmd: Command,
+    index: u8,
+    address: u32,
+    data: &[u8],
+    more: bool,
+) -> usize {
     let lenf = (data.len() as u16 & 0x07FF) | if more { 0x8000 } else { 0 };
     buf[at] = cmd as u8;
     buf[at + 1] = index;
@@ -265,7 +273,7 @@ pub fn put_datagram(buf: &mut [u8], at: usize, cmd: Command, index: u8, address:
     buf[at + 8..at + 10].copy_from_slice(&[0, 0]);
     let d = at + DATAGRAM_HEADER;
     buf[d..d + data.len()].copy_from_slice(data);
-    buf[d + data.len()..d + data.len() + WKC_LEN].copy_from_slice(&wkc.to_le_bytes());
+    buf[d + data.len()..d + data.len() + WKC_LEN].copy_from_slice(&[0, 0]);
     d + data.len() + WKC_LEN
 }
 
@@ -328,7 +336,8 @@ mod tests {
     /// Addressing and auto-increment: (command, ADP in, station, alias) → (read, write, ADP out).
     #[test]
     fn addressing_and_auto_increment_of_each_command() {
-        let table: &[(Command, u16, u16, Option<u16>, bool, bool, u16)] = &[
+        type Row = (Command, u16, u16, Option<u16>, bool, bool, u16);
+        let table: &[Row] = &[
             (Aprd, 0, 0x1001, None, true, false, 1),
             (Aprd, 0xFFFF, 0x1001, None, false, false, 0),
             (Apwr, 0, 0x1001, None, false, true, 1),
@@ -369,8 +378,9 @@ mod tests {
     fn a_built_frame_parses_back() {
         let mut buf = [0u8; 128];
         let mut at = ETH_HEADER + ECAT_HEADER;
-        at = put_datagram(&mut buf, at, Fprd, 7, 0x0130_1001, &[0; 2], true, 0);
-        at = put_datagram(&mut buf, at, Lrw, 8, 0x0001_0000, &[1, 2, 3, 4], false, 5);
+        at = put_datagram(&mut buf, at, Fprd, 7, 0x0130_1001, &[0; 2], true);
+        at = put_datagram(&mut buf, at, Lrw, 8, 0x0001_0000, &[1, 2, 3, 4], false);
+        buf[at - 2] = 5;
         let n = put_headers(&mut buf, [2, 0, 0, 0, 0, 1], at - ETH_HEADER - ECAT_HEADER);
         assert_eq!(n, 60);
         let (start, end) = datagrams_span(&buf[..n]).expect("a frame we built");

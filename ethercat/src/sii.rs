@@ -127,7 +127,8 @@ fn pdo_category(pdos: &[Pdo], strings: &mut Strings) -> Vec<u8> {
 /// 0xFFFF as in an erased EEPROM.
 pub fn image(desc: &DeviceDescription, alias: u16) -> Vec<u8> {
     let mut w = vec![0u8; WORD_CATEGORIES * 2];
-    let put16 = |w: &mut Vec<u8>, word: usize, v: u16| w[word * 2..word * 2 + 2].copy_from_slice(&v.to_le_bytes());
+    let put16 =
+        |w: &mut Vec<u8>, word: usize, v: u16| w[word * 2..word * 2 + 2].copy_from_slice(&v.to_le_bytes());
     put16(&mut w, 0x0000, PDI_CONTROL);
     put16(&mut w, 0x0004, alias);
     let crc = crc8(&w[0..14]);
@@ -146,9 +147,10 @@ pub fn image(desc: &DeviceDescription, alias: u16) -> Vec<u8> {
     put16(&mut w, 0x003F, 1);
 
     let mut strings = Strings::default();
+    // The name first: SOEM takes string 1 as the device's name, whatever NameIdx says.
+    let name = strings.index(desc.name);
     let group = strings.index(desc.group);
     let order = strings.index(desc.order);
-    let name = strings.index(desc.name);
     let rx = pdo_category(desc.rx_pdos, &mut strings);
     let tx = pdo_category(desc.tx_pdos, &mut strings);
 
@@ -263,7 +265,10 @@ mod tests {
         assert_eq!(word(&img, 0x0B), 0x1234);
         assert_eq!(word(&img, 0x0C), 3);
         assert_eq!(word(&img, 0x0E), 42);
-        assert_eq!([word(&img, 0x18), word(&img, 0x19), word(&img, 0x1A), word(&img, 0x1B)], [0x1000, 128, 0x1080, 128]);
+        assert_eq!(
+            [word(&img, 0x18), word(&img, 0x19), word(&img, 0x1A), word(&img, 0x1B)],
+            [0x1000, 128, 0x1080, 128]
+        );
         assert_eq!(word(&img, 0x1C), PROTOCOL_COE);
         assert_eq!(word(&img, 5000), 0xFFFF);
     }

@@ -1,0 +1,175 @@
+#!/usr/bin/env python3
+"""SOEM (PyPI pysoem) as an independent EtherCAT master against ecat-drive-sim.
+
+Brings the one SubDevice on IFACE to OP, reads its identity (SII through SOEM's scan, and
+0x1018 by SDO unless --no-sdo), maps the PDOs (config_map), exchanges CYCLES process-data
+cycles and checks each against what the device behind it must answer:
+
+- ``--expect echo``: the test stand-in, whose 4 input bytes echo the 4 output bytes;
+- ``--expect drive``: the CiA 402 drive, taken through shutdown / switch on / enable
+  operation, whose statusword must reach "operation enabled" and whose position must move
+  in the direction of the target torque.
+
+Prints one JSON line with what it saw and exits 0, or prints the failure and exits 1.
+"""
+import argparse
+import json
+import struct
+import sys
+import time
+
+import pysoem
+
+
+def fail(msg):
+    print(f"ecat_pysoem: {msg}", file=sys.stderr)
+    sys.exit(1)
+
+
+def state_name(s):
+    return {1: "INIT", 2: "PRE-OP", 3: "BOOT", 4: "SAFE-OP", 8: "OP"}.get(s & 0x0F, hex(s))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("iface")
+    ap.add_argument("--expect", choices=["echo", "drive"], required=True)
+    ap.add_argument("--cycles", type=int, default=1000)
+    ap.add_argument("--period", type=float, default=0.001, help="seconds between cycles")
+    ap.add_argument("--no-sdo", action="store_true", help="the device has no SDO server")
+    ap.add_argument("--dc", action="store_true", help="configure DC and Sync0 at --period")
+    a = ap.parse_args()
+
+    m = pysoem.Master()
+    m.open(a.iface)
+    found = m.config_init()
+    if found != 1:
+        fail(f"config_init found {found} SubDevices, expected 1")
+    dev = m.slaves[0]
+    seen = {"name": dev.name, "man": dev.man, "id": dev.id, "rev": dev.rev}
+    if not a.no_sdo:
+        ident = [struct.unpack("<I", dev.sdo_read(0x1018, sub))[0] for sub in (1, 2, 3, 4)]
+        seen["sdo_1018"] = ident
+        if ident[:3] != [dev.man, dev.id, dev.rev]:
+            fail(f"0x1018 {ident} does not match the SII's identity {seen}")
+        seen["sdo_1000"] = struct.unpack("<I", dev.sdo_read(0x1000, 0))[0]
+
+    iomap = m.config_map()
+    seen["iomap_bytes"] = iomap
+    seen["out_bytes"] = len(dev.output)
+    seen["in_bytes"] = len(dev.input)
+    if a.dc:
+        m.config_dc()
+        dev.dc_sync(True, int(a.period * 1e9))
+    if m.state_check(pysoem.SAFEOP_STATE, 500_000) != pysoem.SAFEOP_STATE:
+        m.read_state()
+        fail(f"not SAFE-OP: {state_name(dev.state)} AL status {dev.al_status:#06x}")
+    expected = m.expected_wkc
+    seen["expected_wkc"] = expected
+
+    m.send_processdata()
+    m.receive_processdata(2000)
+    m.state = pysoem.OP_STATE
+    m.write_state()
+    deadline = time.monotonic() + 5
+    while m.state_check(pysoem.OP_STATE, 50_000) != pysoem.OP_STATE:
+        m.send_processdata()
+        m.receive_processdata(2000)
+        if time.monotonic() > deadline:
+            m.read_state()
+            fail(f"not OP: {state_name(dev.state)} AL status {dev.al_status:#06x}")
+    seen["reached"] = "OP"
+
+    bad_wkc = 0
+    mismatches = 0
+    out_len = len(dev.output)
+    if a.expect == "echo":
+        for i in range(a.cycles):
+            value = struct.pack("<I", 0x1000 + i)
+            dev.output = value + bytes(out_len - 4)
+            m.send_processdata()
+            wkc = m.receive_processdata(2000)
+            if wkc != expected:
+                bad_wkc += 1
+                print(f"ecat_pysoem: cycle {i}: working counter {wkc}, expected {expected}", file=sys.stderr)
+            elif bytes(dev.input[:4]) != value:
+                mismatches += 1
+            time.sleep(a.period)
+    else:
+        drive_cycles(a, m, dev, expected, seen)
+        bad_wkc = seen.pop("bad_wkc")
+        mismatches = seen.pop("mismatches")
+    seen["cycles"] = a.cycles
+    seen["bad_wkc"] = bad_wkc
+    seen["mismatches"] = mismatches
+
+    m.state = pysoem.INIT_STATE
+    m.write_state()
+    m.close()
+    print(json.dumps(seen))
+    if bad_wkc or mismatches:
+        fail(f"{bad_wkc} cycles with a wrong working counter, {mismatches} with wrong inputs")
+
+
+def drive_cycles(a, m, dev, expected, seen):
+    """The CiA 402 sequence on the default mapping (RxPDO: controlword, modes of operation,
+    target torque; TxPDO: statusword, position, velocity, torque, error code, modes display),
+    then torque: the position must follow its sign."""
+    out = bytearray(len(dev.output))
+    bad_wkc = 0
+    states = []
+    positions = []
+
+    def cycle(control, torque):
+        nonlocal bad_wkc
+        struct.pack_into("<HbH", out, 0, control, 10, torque & 0xFFFF)
+        dev.output = bytes(out)
+        m.send_processdata()
+        wkc = m.receive_processdata(2000)
+        if wkc != expected:
+            bad_wkc += 1
+        inp = bytes(dev.input)
+        status, position = struct.unpack_from("<Hi", inp, 0)
+        time.sleep(a.period)
+        return status, position
+
+    def state(status):
+        s = status & 0x6F
+        if s & 0x4F == 0x40:
+            return "switch on disabled"
+        return {0x21: "ready to switch on", 0x23: "switched on", 0x27: "operation enabled",
+                0x07: "quick stop active"}.get(s, f"{status:#06x}")
+
+    enabled_at = None
+    for i in range(a.cycles):
+        if enabled_at is None:
+            status, _ = cycle(0x0000, 0)
+            st = state(status)
+            control = {"switch on disabled": 0x0006, "ready to switch on": 0x0007,
+                       "switched on": 0x000F}.get(st, 0x0080 if status & 0x08 else 0x0006)
+            status, position = cycle(control, 0)
+            if state(status) == "operation enabled":
+                enabled_at = i
+            if not states or states[-1] != state(status):
+                states.append(state(status))
+        else:
+            # +20 % of rated torque: the position must increase.
+            status, position = cycle(0x000F, 200)
+            positions.append(position)
+    seen["states"] = states
+    seen["enabled_at_cycle"] = enabled_at
+    mismatches = 0
+    if enabled_at is None:
+        mismatches += 1
+        print("ecat_pysoem: never reached operation enabled", file=sys.stderr)
+    elif len(positions) < 2 or positions[-1] <= positions[0]:
+        mismatches += 1
+        print(f"ecat_pysoem: position did not increase under +torque: {positions[:1]} → {positions[-1:]}",
+              file=sys.stderr)
+    seen["position_first_last"] = [positions[0], positions[-1]] if positions else []
+    seen["bad_wkc"] = bad_wkc
+    seen["mismatches"] = mismatches
+
+
+if __name__ == "__main__":
+    main()

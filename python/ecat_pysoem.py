@@ -111,64 +111,98 @@ def main():
         fail(f"{bad_wkc} cycles with a wrong working counter, {mismatches} with wrong inputs")
 
 
+def controlword(status):
+    """The master's side of the CiA 402 state machine: the controlword that takes the drive
+    from the state its statusword shows one step towards "operation enabled"."""
+    if status & 0x4F == 0x08:
+        return 0x0080  # fault: fault reset
+    if status & 0x4F == 0x40:
+        return 0x0006  # switch on disabled: shutdown
+    if status & 0x6F == 0x21:
+        return 0x0007  # ready to switch on: switch on
+    if status & 0x6F in (0x23, 0x27):
+        return 0x000F  # switched on / operation enabled: enable operation
+    return 0x0006  # quick stop active, not ready: shutdown when possible
+
+
+def state_of(status):
+    if status & 0x4F == 0x40:
+        return "switch on disabled"
+    if status & 0x4F == 0x08:
+        return "fault"
+    return {0x21: "ready to switch on", 0x23: "switched on", 0x27: "operation enabled",
+            0x07: "quick stop active"}.get(status & 0x6F, f"{status:#06x}")
+
+
 def drive_cycles(a, m, dev, expected, seen):
-    """The CiA 402 sequence on the default mapping (RxPDO: controlword, modes of operation,
-    target torque; TxPDO: statusword, position, velocity, torque, error code, modes display),
-    then torque: the position must follow its sign."""
+    """The CiA 402 sequence on the default mapping (RxPDO: controlword, modes of operation =
+    CST, target torque; TxPDO: statusword, position, velocity, torque, error code, modes
+    display), then torque: +20 % of rated for half the remaining cycles, −20 % for the rest.
+    The drive must reach "operation enabled", show CST, report the torque it was given, and
+    its position must rise under + torque and fall back under − torque."""
     out = bytearray(len(dev.output))
     bad_wkc = 0
     states = []
-    positions = []
+    status = 0
 
     def cycle(control, torque):
         nonlocal bad_wkc
-        struct.pack_into("<HbH", out, 0, control, 10, torque & 0xFFFF)
+        struct.pack_into("<Hbh", out, 0, control, 10, torque)
         dev.output = bytes(out)
         m.send_processdata()
         wkc = m.receive_processdata(2000)
         if wkc != expected:
             bad_wkc += 1
-        inp = bytes(dev.input)
-        status, position = struct.unpack_from("<Hi", inp, 0)
-        time.sleep(a.period)
-        return status, position
-
-    def state(status):
-        s = status & 0x6F
-        if s & 0x4F == 0x40:
-            return "switch on disabled"
-        return {0x21: "ready to switch on", 0x23: "switched on", 0x27: "operation enabled",
-                0x07: "quick stop active"}.get(s, f"{status:#06x}")
+            print(f"ecat_pysoem: working counter {wkc}, expected {expected}", file=sys.stderr)
+        if a.period:
+            time.sleep(a.period)
+        return struct.unpack_from("<HiihHb", bytes(dev.input), 0)
 
     enabled_at = None
+    trace = []
     for i in range(a.cycles):
         if enabled_at is None:
-            status, _ = cycle(0x0000, 0)
-            st = state(status)
-            control = {"switch on disabled": 0x0006, "ready to switch on": 0x0007,
-                       "switched on": 0x000F}.get(st, 0x0080 if status & 0x08 else 0x0006)
-            status, position = cycle(control, 0)
-            if state(status) == "operation enabled":
+            status, *_ = cycle(controlword(status), 0)
+            if not states or states[-1] != state_of(status):
+                states.append(state_of(status))
+            if state_of(status) == "operation enabled":
                 enabled_at = i
-            if not states or states[-1] != state(status):
-                states.append(state(status))
         else:
-            # +20 % of rated torque: the position must increase.
-            status, position = cycle(0x000F, 200)
-            positions.append(position)
+            torque = 200 if i < (enabled_at + a.cycles) // 2 else -200
+            status, position, velocity, torque_actual, error, mode = cycle(0x000F, torque)
+            trace.append((torque, position, velocity, torque_actual, status, mode))
     seen["states"] = states
     seen["enabled_at_cycle"] = enabled_at
-    mismatches = 0
+    problems = []
     if enabled_at is None:
-        mismatches += 1
-        print("ecat_pysoem: never reached operation enabled", file=sys.stderr)
-    elif len(positions) < 2 or positions[-1] <= positions[0]:
-        mismatches += 1
-        print(f"ecat_pysoem: position did not increase under +torque: {positions[:1]} → {positions[-1:]}",
-              file=sys.stderr)
-    seen["position_first_last"] = [positions[0], positions[-1]] if positions else []
+        problems.append("never reached operation enabled")
+    else:
+        up = [t for t in trace if t[0] > 0]
+        down = [t for t in trace if t[0] < 0]
+        if not up or not down:
+            problems.append("too few cycles after operation enabled")
+        else:
+            seen["position_up"] = [up[0][1], up[-1][1]]
+            seen["position_down"] = [down[0][1], down[-1][1]]
+            if up[-1][1] <= up[0][1]:
+                problems.append(f"position did not rise under +torque: {up[0][1]} → {up[-1][1]}")
+            if down[-1][2] >= down[0][2]:
+                problems.append(f"velocity did not fall under −torque: {down[0][2]} → {down[-1][2]}")
+            if any(state_of(t[4]) != "operation enabled" for t in trace):
+                problems.append("left operation enabled under torque")
+            if any(t[5] != 10 for t in trace):
+                problems.append("modes of operation display is not CST (10)")
+            # Torque actual is the amplifier's output after its deadzone: 0 or the target's
+            # sign, never more than the target; above the deadzone on the way up.
+            wrong = [t for t in trace if not (0 <= t[3] <= t[0] or t[0] <= t[3] <= 0)]
+            if all(t[3] == 0 for t in up):
+                problems.append("torque actual stayed 0 under +torque")
+            if wrong:
+                problems.append(f"torque actual is not the target torque less the deadzone: {wrong[:3]}")
+    for p in problems:
+        print(f"ecat_pysoem: {p}", file=sys.stderr)
     seen["bad_wkc"] = bad_wkc
-    seen["mismatches"] = mismatches
+    seen["mismatches"] = len(problems)
 
 
 if __name__ == "__main__":

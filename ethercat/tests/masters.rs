@@ -64,3 +64,80 @@ fn soem_brings_the_stand_in_to_op_and_exchanges_1000_cycles() {
     assert_eq!((seen["bad_wkc"].as_u64(), seen["mismatches"].as_u64()), (Some(0), Some(0)));
     assert!(stderr.contains("child_echo_device: frames received"), "the device's summary:\n{stderr}");
 }
+
+/// The lab's arguments for the drive: lockstep (deterministic), the frame loop under
+/// SCHED_FIFO so that SOEM's 2 ms frame timeout holds on a loaded 2-core machine.
+fn drive_sim_args(capture: &str) -> Vec<&str> {
+    vec!["--scenario", "paper-adaptive", "--mode", "lockstep", "--fifo-priority", "40", "--capture", capture]
+}
+
+/// tshark's lines for `filter` on `capture` (its "running as root" banner is on stderr).
+fn tshark(capture: &std::path::Path, args: &[&str]) -> Vec<String> {
+    let out =
+        std::process::Command::new("tshark").arg("-r").arg(capture).args(args).output().expect("tshark runs");
+    assert!(out.status.success(), "tshark {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).lines().map(str::to_owned).collect()
+}
+
+#[test]
+fn soem_brings_the_drive_to_op_through_cia402_and_tshark_dissects_the_capture() {
+    let test = "soem_brings_the_drive_to_op_through_cia402_and_tshark_dissects_the_capture";
+    let Some(py) = python(test) else { return };
+    if !lab_available(test) {
+        return;
+    }
+    let dir = support::temp_dir("soem-drive");
+    let capture = dir.join("soem.pcapng");
+    let script = repo("python/ecat_pysoem.py");
+    let out = lab(
+        Sim::Drive(&drive_sim_args(capture.to_str().unwrap())),
+        &[&py, script.to_str().unwrap(), "{iface}", "--expect", "drive", "--cycles", "1000", "--period", "0"],
+        &[],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "pysoem against the drive failed:\n{stderr}");
+    let seen = json_line(&out);
+    // The SII's identity (SOEM's scan) and 0x1018 by SDO agree with the drive's.
+    use ethercat::drive;
+    assert_eq!(seen["man"].as_u64(), Some(u64::from(drive::VENDOR_ID)));
+    assert_eq!(seen["id"].as_u64(), Some(u64::from(drive::PRODUCT_CODE)));
+    assert_eq!(seen["rev"].as_u64(), Some(u64::from(drive::REVISION)));
+    let ident: Vec<u64> = seen["sdo_1018"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    let d = drive::DESCRIPTION;
+    assert_eq!(ident, [d.vendor_id, d.product_code, d.revision, d.serial].map(u64::from));
+    assert_eq!(seen["name"], d.name);
+    assert_eq!(seen["sdo_1000"].as_u64(), Some(u64::from(ethercat::od::DEVICE_TYPE)));
+    // The default mapping: 5 bytes out, 15 in; LRW's working counter 3.
+    assert_eq!((seen["out_bytes"].as_u64(), seen["in_bytes"].as_u64()), (Some(5), Some(15)));
+    assert_eq!(seen["expected_wkc"], 3);
+    assert_eq!(seen["reached"], "OP");
+    let states: Vec<&str> = seen["states"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    assert_eq!(states.last(), Some(&"operation enabled"), "{states:?}");
+    assert_eq!((seen["bad_wkc"].as_u64(), seen["mismatches"].as_u64()), (Some(0), Some(0)));
+
+    if support::tool(test, "tshark").is_none() {
+        return;
+    }
+    assert!(tshark(&capture, &["-Y", "_ws.malformed"]).is_empty(), "tshark found malformed frames");
+    let ecat = tshark(&capture, &["-Y", "ecat"]).len();
+    let all = tshark(&capture, &[]).len();
+    assert!(ecat > 2000 && ecat == all, "{ecat} EtherCAT frames of {all}: only EtherCAT crosses the lab");
+    // Every process-data frame (LRW) comes back with working counter 3, having left with 0.
+    let lrw =
+        tshark(&capture, &["-Y", "ecat.cmd == 12", "-T", "fields", "-e", "frame.p2p_dir", "-e", "ecat.cnt"]);
+    let (mut sent, mut back) = (0, 0);
+    for line in &lrw {
+        match line.split('\t').collect::<Vec<_>>()[..] {
+            ["1", "0"] => sent += 1,
+            ["0", "3"] => back += 1,
+            _ => panic!("an LRW with an unexpected direction or working counter: {line:?}"),
+        }
+    }
+    assert!(sent >= 1000 && back == sent, "{sent} LRW in, {back} back with 3");
+    // The SII reads: each answered with working counter 1 (one device).
+    let sii = tshark(
+        &capture,
+        &["-Y", "ecat.ado == 0x0508 && frame.p2p_dir == 0", "-T", "fields", "-e", "ecat.cnt"],
+    );
+    assert!(!sii.is_empty() && sii.iter().all(|w| w == "1"), "SII data reads: {sii:?}");
+}

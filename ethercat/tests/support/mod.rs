@@ -99,8 +99,37 @@ pub fn lab(sim: Sim<'_>, master: &[&str], env: &[(&str, &str)]) -> Output {
         cmd.env(k, v);
     }
     cmd.arg("--").args(master);
-    cmd.output().expect("ecat-lab runs")
+    cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped());
+    let child = cmd.spawn().expect("ecat-lab runs");
+    // A run that hangs is stopped with SIGTERM (the lab then removes its namespace) and
+    // fails, instead of blocking the suite.
+    let pid = child.id() as i32;
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = done.clone();
+    let guard = std::thread::spawn(move || {
+        let deadline = std::time::Instant::now() + LAB_LIMIT;
+        while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+            if std::time::Instant::now() > deadline {
+                // SAFETY: signalling our own child, which has not been waited for yet.
+                #[allow(unsafe_code)]
+                unsafe {
+                    libc::kill(pid, libc::SIGTERM)
+                };
+                return true;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        false
+    });
+    let out = child.wait_with_output().expect("ecat-lab's output");
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let timed_out = guard.join().expect("the guard thread");
+    assert!(!timed_out, "the lab ran past {LAB_LIMIT:?}:\n{}", String::from_utf8_lossy(&out.stderr));
+    out
 }
+
+/// The longest a lab run may take on a loaded 2-core machine.
+pub const LAB_LIMIT: std::time::Duration = std::time::Duration::from_secs(120);
 
 /// This process is the lab's device child for test `name` (and not a normal test run): its
 /// interface.

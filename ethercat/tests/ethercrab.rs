@@ -1,0 +1,165 @@
+//! ethercrab 0.7 (crates.io), the MainDevice the next issue's driver is built on, brings the
+//! emulated drive to OP on the peer end of the lab's veth pair: identity from the SII and
+//! 0x1018 by SDO, the CiA 402 walk to "operation enabled" (its master side: the drive crate's
+//! table-tested `master_controlword`), 1000 cycles with working counter 3 and torque moving
+//! the position. The master runs as this test binary's child inside the lab's namespace.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
+
+mod support;
+
+use std::time::Duration;
+
+use ethercat::cia402::{master_controlword, state_of, State};
+use ethercat::drive;
+use ethercrab::std::{ethercat_now, tx_rx_task};
+use ethercrab::{MainDevice, MainDeviceConfig, PduStorage, Timeouts};
+use support::{child_iface, lab, lab_available, Sim};
+
+const MAX_SUBDEVICES: usize = 2;
+const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
+const MAX_FRAMES: usize = 16;
+const PDI_LEN: usize = 64;
+static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
+
+/// The marker of the child's result line on stdout.
+const MARK: &str = "ETHERCRAB-RESULT ";
+
+/// What the child master saw, one `key=value` per field.
+async fn master(iface: &str) -> Result<String, String> {
+    let (tx, rx, pdu_loop) = PDU_STORAGE.try_split().map_err(|()| "PDU storage split twice")?;
+    let maindevice = MainDevice::new(
+        pdu_loop,
+        Timeouts {
+            wait_loop_delay: Duration::from_millis(1),
+            mailbox_response: Duration::from_millis(1000),
+            ..Default::default()
+        },
+        MainDeviceConfig::default(),
+    );
+    smol::spawn(tx_rx_task(iface, tx, rx).map_err(|e| format!("tx/rx task on {iface}: {e}"))?).detach();
+    let group = maindevice
+        .init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now)
+        .await
+        .map_err(|e| format!("init: {e}"))?;
+    let mut fields = vec![format!("subdevices={}", group.len())];
+    for sub in group.iter(&maindevice) {
+        let id = sub.identity();
+        let sdo: u32 = sub.sdo_read(0x1018, 1).await.map_err(|e| format!("SDO 0x1018:01: {e}"))?;
+        let serial: u32 = sub.sdo_read(0x1018, 4).await.map_err(|e| format!("SDO 0x1018:04: {e}"))?;
+        // ethercrab's name is the SII's order string; its description the name string.
+        let description = sub.description().await.map_err(|e| format!("description: {e}"))?;
+        fields.push(format!("name={}", sub.name()));
+        fields.push(format!("description={}", description.as_deref().unwrap_or("").replace(' ', "_")));
+        fields.push(format!(
+            "vendor={:#x} product={:#x} revision={:#x}",
+            id.vendor_id, id.product_id, id.revision
+        ));
+        fields.push(format!("sdo_vendor={sdo:#x} sdo_serial={serial:#x}"));
+    }
+    let group = group.into_op(&maindevice).await.map_err(|e| format!("into OP: {e}"))?;
+    fields.push("reached=OP".into());
+    let (mut control, mut enabled_at, mut bad_wkc) = (0u16, None, 0u32);
+    let (mut first, mut last) = (None, 0i32);
+    let mut sizes = (0, 0);
+    for cycle in 0..1000u32 {
+        let response = group.tx_rx(&maindevice).await.map_err(|e| format!("tx_rx: {e}"))?;
+        if response.working_counter != 3 {
+            bad_wkc += 1;
+        }
+        let sub = group.subdevice(&maindevice, 0).map_err(|e| format!("subdevice 0: {e}"))?;
+        // One guard for both halves: separate input and output guards would take the PDI's
+        // lock twice.
+        let mut io = sub.io_raw_mut();
+        let inputs = io.inputs();
+        let status = u16::from_le_bytes([inputs[0], inputs[1]]);
+        let position = i32::from_le_bytes([inputs[2], inputs[3], inputs[4], inputs[5]]);
+        let in_len = inputs.len();
+        if enabled_at.is_none() && state_of(status) == State::OperationEnabled {
+            enabled_at = Some(cycle);
+            first = Some(position);
+        }
+        last = position;
+        control = master_controlword(status, control);
+        // CST, +20 % of rated torque once enabled.
+        let torque: i16 = if enabled_at.is_some() { 200 } else { 0 };
+        let outputs = io.outputs();
+        sizes = (outputs.len(), in_len);
+        outputs[0..2].copy_from_slice(&control.to_le_bytes());
+        outputs[2] = 10;
+        outputs[3..5].copy_from_slice(&torque.to_le_bytes());
+        drop(io);
+        smol::Timer::after(Duration::from_micros(200)).await;
+    }
+    fields.push(format!("out_bytes={} in_bytes={}", sizes.0, sizes.1));
+    fields.push(format!(
+        "bad_wkc={bad_wkc} enabled_at={enabled_at:?} position_first={first:?} position_last={last}"
+    ));
+    let group = group.into_safe_op(&maindevice).await.map_err(|e| format!("into SAFE-OP: {e}"))?;
+    let group = group.into_pre_op(&maindevice).await.map_err(|e| format!("into PRE-OP: {e}"))?;
+    group.into_init(&maindevice).await.map_err(|e| format!("into INIT: {e}"))?;
+    fields.push("back=INIT".into());
+    Ok(fields.join(" "))
+}
+
+#[test]
+#[ignore = "the lab's master child, not a test of its own"]
+fn child_ethercrab_master() {
+    let Some(iface) = child_iface("child_ethercrab_master") else { return };
+    match smol::block_on(master(&iface)) {
+        Ok(line) => println!("\n{MARK}{line}"),
+        Err(e) => {
+            eprintln!("ethercrab master: {e}");
+            std::process::exit(1);
+        }
+    }
+}
+
+#[test]
+fn ethercrab_brings_the_drive_to_op_and_enables_it() {
+    let test = "ethercrab_brings_the_drive_to_op_and_enables_it";
+    if !lab_available(test) {
+        return;
+    }
+    let me = std::env::current_exe().unwrap();
+    let out = lab(
+        Sim::Drive(&["--scenario", "paper-adaptive", "--mode", "lockstep", "--fifo-priority", "40"]),
+        &[
+            me.to_str().unwrap(),
+            "--exact",
+            "child_ethercrab_master",
+            "--ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ],
+        &[("ECAT_CHILD", "child_ethercrab_master")],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "ethercrab's run failed:\n{stdout}\n{stderr}");
+    let line = stdout
+        .lines()
+        .find_map(|l| l.split_once(MARK).map(|(_, r)| r.to_owned()))
+        .expect("the child's result line");
+    let d = drive::DESCRIPTION;
+    for want in [
+        "subdevices=1".to_owned(),
+        format!("name={}", d.order),
+        format!("description={}", d.name.replace(' ', "_")),
+        format!("vendor={:#x} product={:#x} revision={:#x}", d.vendor_id, d.product_code, d.revision),
+        format!("sdo_vendor={:#x} sdo_serial={:#x}", d.vendor_id, d.serial),
+        "reached=OP".to_owned(),
+        "out_bytes=5 in_bytes=15".to_owned(),
+        "bad_wkc=0".to_owned(),
+        "back=INIT".to_owned(),
+    ] {
+        assert!(line.contains(&want), "{want:?} not in {line:?}");
+    }
+    let field = |k: &str| {
+        line.split(' ').find_map(|f| f.strip_prefix(k)).unwrap_or_else(|| panic!("{k} in {line}")).to_owned()
+    };
+    assert!(field("enabled_at=").starts_with("Some("), "operation enabled never reached: {line}");
+    let first: i32 =
+        field("position_first=").trim_start_matches("Some(").trim_end_matches(')').parse().unwrap();
+    let last: i32 = field("position_last=").parse().unwrap();
+    assert!(last > first, "+torque must move the position up: {first} → {last}");
+}

@@ -13,6 +13,9 @@ use support::{child_iface, lab, lab_available, python, repo, say, Echo, Sim};
 #[ignore = "the lab's device child, not a test of its own"]
 fn child_echo_device() {
     let Some(iface) = child_iface("child_echo_device") else { return };
+    // As the emulator's --fifo-priority: SOEM's 2 ms frame timeout on a loaded machine.
+    let rt = common::rt::RtSettings { core: None, fifo_priority: Some(40), lock_memory: false };
+    let _ = common::rt::apply_rt(&rt);
     let opts = DeviceOptions { iface, tick_ns: 1_000_000, ..DeviceOptions::default() };
     let (stats, esc) = run_device(Echo::default(), &opts).expect("the stand-in serves its interface");
     say(&format!("child_echo_device: {}", summary(&stats, &esc)));

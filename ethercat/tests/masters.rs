@@ -144,3 +144,35 @@ fn soem_brings_the_drive_to_op_through_cia402_and_tshark_dissects_the_capture() 
     );
     assert!(!sii.is_empty() && sii.iter().all(|w| w == "1"), "SII data reads: {sii:?}");
 }
+
+#[test]
+fn kickcat_brings_the_drive_to_op_and_enables_it() {
+    let test = "kickcat_brings_the_drive_to_op_and_enables_it";
+    let Some(py) = python(test) else { return };
+    if !lab_available(test) {
+        return;
+    }
+    let dir = support::temp_dir("kickcat-drive");
+    let capture = dir.join("kickcat.pcapng");
+    let script = repo("python/ecat_kickcat.py");
+    let out = lab(
+        Sim::Drive(&drive_sim_args(capture.to_str().unwrap())),
+        &[&py, script.to_str().unwrap(), "{iface}", "--cycles", "1000"],
+        &[],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "kickcat against the drive failed:\n{stderr}");
+    let seen = json_line(&out);
+    let d = ethercat::drive::DESCRIPTION;
+    let ident: Vec<u64> = seen["sdo_1018"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+    assert_eq!(ident, [d.vendor_id, d.product_code, d.revision, d.serial].map(u64::from));
+    assert_eq!((seen["out_bytes"].as_u64(), seen["in_bytes"].as_u64()), (Some(5), Some(15)));
+    assert_eq!(seen["reached"], "OP");
+    assert_eq!(seen["errors"], 0, "KickCAT checks every cycle's working counter");
+    assert!(seen["enabled_at_cycle"].is_u64(), "operation enabled: {seen}");
+    let pos = seen["position_first_last"].as_array().unwrap();
+    assert!(pos[1].as_i64() > pos[0].as_i64(), "+torque moves the position up: {pos:?}");
+    if support::tool(test, "tshark").is_some() {
+        assert!(tshark(&capture, &["-Y", "_ws.malformed"]).is_empty(), "tshark found malformed frames");
+    }
+}

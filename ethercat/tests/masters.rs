@@ -95,10 +95,15 @@ fn soem_brings_the_drive_to_op_through_cia402_and_tshark_dissects_the_capture() 
     let out = lab(
         Sim::Drive(&drive_sim_args(capture.to_str().unwrap())),
         &[&py, script.to_str().unwrap(), "{iface}", "--expect", "drive", "--cycles", "1000", "--period", "0"],
-        &[],
+        &[(common::alloc_count::REPORT_ENV, "1")],
     );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "pysoem against the drive failed:\n{stderr}");
+    // From the first OP to SIGTERM, capture included, the emulator's frame loop allocated nothing.
+    assert!(
+        stderr.contains("ecat-drive-sim: allocations in the loop: 0,"),
+        "the emulator's allocation report:\n{stderr}"
+    );
     let seen = json_line(&out);
     // The SII's identity (SOEM's scan) and 0x1018 by SDO agree with the drive's.
     use ethercat::drive;

@@ -40,7 +40,9 @@ def main():
     a = ap.parse_args()
 
     link = kickcat.create_link(a.iface, "")
-    link.set_timeout(timedelta(milliseconds=10))
+    # A frame's timeout: generous, the lab shares 2 cores with builds (on a dedicated NIC a
+    # frame comes back in microseconds).
+    link.set_timeout(timedelta(milliseconds=100))
     bus = kickcat.Bus(link)
     bus.init(timedelta(seconds=1))
     slaves = bus.slaves()

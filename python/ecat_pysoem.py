@@ -38,6 +38,11 @@ def main():
     ap.add_argument("--period", type=float, default=0.001, help="seconds between cycles")
     ap.add_argument("--no-sdo", action="store_true", help="the device has no SDO server")
     ap.add_argument("--dc", action="store_true", help="configure DC and Sync0 at --period")
+    ap.add_argument("--tolerate-wkc", action="store_true",
+                    help="count wrong working counters without failing (fault injection)")
+    ap.add_argument("--watchdog-ms", type=float, default=1000,
+                    help="the SM (process-data) watchdog: long, so that a Python hiccup on a "
+                         "loaded machine is not an expiry")
     a = ap.parse_args()
 
     m = pysoem.Master()
@@ -55,6 +60,7 @@ def main():
         seen["sdo_1000"] = struct.unpack("<I", dev.sdo_read(0x1000, 0))[0]
 
     iomap = m.config_map()
+    dev.set_watchdog("processdata", a.watchdog_ms)
     seen["iomap_bytes"] = iomap
     seen["out_bytes"] = len(dev.output)
     seen["in_bytes"] = len(dev.input)
@@ -107,7 +113,7 @@ def main():
     m.write_state()
     m.close()
     print(json.dumps(seen))
-    if bad_wkc or mismatches:
+    if (bad_wkc and not a.tolerate_wkc) or mismatches:
         fail(f"{bad_wkc} cycles with a wrong working counter, {mismatches} with wrong inputs")
 
 
@@ -153,7 +159,8 @@ def drive_cycles(a, m, dev, expected, seen):
         wkc = m.receive_processdata(2000)
         if wkc != expected:
             bad_wkc += 1
-            print(f"ecat_pysoem: working counter {wkc}, expected {expected}", file=sys.stderr)
+            if not a.tolerate_wkc:
+                print(f"ecat_pysoem: working counter {wkc}, expected {expected}", file=sys.stderr)
         if a.period:
             time.sleep(a.period)
         return struct.unpack_from("<HiihHb", bytes(dev.input), 0)
@@ -194,7 +201,12 @@ def drive_cycles(a, m, dev, expected, seen):
                 problems.append("modes of operation display is not CST (10)")
             # Torque actual is the amplifier's output after its deadzone: 0 or the target's
             # sign, never more than the target; above the deadzone on the way up.
-            wrong = [t for t in trace if not (0 <= t[3] <= t[0] or t[0] <= t[3] <= 0)]
+            # In realtime the inputs are latched before the frame's outputs act (at Sync0, or
+            # as the frame arrives): the torque actual may still be the previous cycle's.
+            def fits(actual, target):
+                return 0 <= actual <= target or target <= actual <= 0
+            wrong = [t for k, t in enumerate(trace)
+                     if not (fits(t[3], t[0]) or (k > 0 and fits(t[3], trace[k - 1][0])))]
             if all(t[3] == 0 for t in up):
                 problems.append("torque actual stayed 0 under +torque")
             if wrong:

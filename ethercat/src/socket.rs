@@ -225,22 +225,24 @@ impl Pcapng {
     }
 }
 
-/// Faults the serve loop injects, each counted in frames received (1-based).
+/// Faults the serve loop injects. Drops and short working counters are counted in the frames
+/// that arrive while the device is in OP (the cyclic traffic a fieldbus fault disturbs; start-up
+/// stays clean, so every master reaches OP first); the silent link in all frames.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Faults {
-    /// Every Nth frame is dropped: neither processed nor answered (lost on the wire).
+    /// Every Nth frame in OP is dropped: neither processed nor answered (lost on the wire).
     pub drop_every: Option<u64>,
-    /// Every Nth frame is processed but its working counters are left as they arrived, as
-    /// if the device had not taken part.
+    /// Every Nth frame in OP is processed but its working counters are left as they arrived,
+    /// as if the device had not taken part.
     pub short_wkc_every: Option<u64>,
     /// After N frames the link goes silent: nothing more is answered.
     pub silent_after: Option<u64>,
 }
 
 impl Faults {
-    /// What to do with the `n`th frame (1-based).
-    pub fn verdict(&self, n: u64) -> Verdict {
-        let hits = |every: Option<u64>| every.is_some_and(|e| e > 0 && n.is_multiple_of(e));
+    /// What to do with the `n`th frame (1-based), the `op`th of those in OP (0: not in OP).
+    pub fn verdict(&self, n: u64, op: u64) -> Verdict {
+        let hits = |every: Option<u64>| every.is_some_and(|e| e > 0 && op > 0 && op.is_multiple_of(e));
         if self.silent_after.is_some_and(|s| n > s) {
             Verdict::Silent
         } else if hits(self.drop_every) {
@@ -304,6 +306,7 @@ pub fn serve<A: Application>(
     let mut stats = ServeStats::default();
     let mut next_tick = monotonic_ns();
     let mut reached_op = false;
+    let mut op_frames = 0u64;
     while !stop.load(Ordering::Relaxed) {
         let now = monotonic_ns();
         if now >= next_tick || esc.next_deadline().is_some_and(|d| now >= d) {
@@ -318,7 +321,11 @@ pub fn serve<A: Application>(
         if let Some(c) = capture.as_deref_mut() {
             c.packet(&buf[..n], realtime_ns(), true)?;
         }
-        let verdict = faults.verdict(stats.received);
+        if esc.state() == AlState::Op {
+            op_frames += 1;
+        }
+        let op = if esc.state() == AlState::Op { op_frames } else { 0 };
+        let verdict = faults.verdict(stats.received, op);
         match verdict {
             Verdict::Drop => {
                 stats.dropped += 1;
@@ -484,13 +491,15 @@ mod tests {
     #[test]
     fn fault_verdicts() {
         let f = Faults { drop_every: Some(10), short_wkc_every: Some(4), silent_after: Some(25) };
-        let v: Vec<Verdict> = (1..=30).map(|n| f.verdict(n)).collect();
+        let v: Vec<Verdict> = (1..=30).map(|n| f.verdict(n, n)).collect();
         assert_eq!(v[3], Verdict::ShortWkc);
         assert_eq!(v[9], Verdict::Drop);
         assert_eq!(v[19], Verdict::Drop, "a drop wins over a short counter");
         assert_eq!(v[24], Verdict::Answer);
         assert!(v[25..].iter().all(|&x| x == Verdict::Silent));
-        assert_eq!(Faults::default().verdict(7), Verdict::Answer);
+        assert_eq!(Faults::default().verdict(7, 7), Verdict::Answer);
+        assert_eq!(f.verdict(10, 0), Verdict::Answer, "outside OP only the silent link");
+        assert_eq!(f.verdict(26, 0), Verdict::Silent);
     }
 
     #[test]

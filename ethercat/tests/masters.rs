@@ -181,3 +181,177 @@ fn kickcat_brings_the_drive_to_op_and_enables_it() {
         assert!(tshark(&capture, &["-Y", "_ws.malformed"]).is_empty(), "tshark found malformed frames");
     }
 }
+
+/// A count in the emulator's summary line: `key N`.
+fn summary_count(stderr: &str, key: &str) -> u64 {
+    let line =
+        stderr.lines().find(|l| l.starts_with("ecat-drive-sim: frames")).expect("the emulator's summary");
+    let at = line.find(&format!(" {key} ")).unwrap_or_else(|| panic!("{key} in {line}")) + key.len() + 2;
+    line[at..].split(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn soem_runs_distributed_clocks_with_sync0_in_realtime() {
+    let test = "soem_runs_distributed_clocks_with_sync0_in_realtime";
+    let Some(py) = python(test) else { return };
+    if !lab_available(test) {
+        return;
+    }
+    let dir = support::temp_dir("soem-dc");
+    let capture = dir.join("dc.pcapng");
+    let script = repo("python/ecat_pysoem.py");
+    let cap = capture.to_str().unwrap();
+    let sim =
+        ["--scenario", "paper-adaptive", "--mode", "realtime", "--fifo-priority", "40", "--capture", cap];
+    let out = lab(
+        Sim::Drive(&sim),
+        &[
+            &py,
+            script.to_str().unwrap(),
+            "{iface}",
+            "--expect",
+            "drive",
+            "--cycles",
+            "600",
+            "--period",
+            "0.001",
+            "--dc",
+        ],
+        &[],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "pysoem with DC failed:\n{stderr}");
+    // Sync0 at 1 ms from SOEM's start time on: the run lasts > 600 ms after it.
+    let sync0 = summary_count(&stderr, "sync0");
+    assert!(sync0 >= 400, "{sync0} Sync0 pulses:\n{stderr}");
+    if support::tool(test, "tshark").is_none() {
+        return;
+    }
+    assert!(tshark(&capture, &["-Y", "_ws.malformed"]).is_empty(), "tshark found malformed frames");
+    // SOEM's DC set-up reached the device: the latch, offset, Sync0 cycle, start, activation.
+    for reg in ["0x0900", "0x0920", "0x09a0", "0x0990", "0x0981"] {
+        let back = tshark(
+            &capture,
+            &["-Y", &format!("ecat.ado == {reg} && frame.p2p_dir == 0"), "-T", "fields", "-e", "ecat.cnt"],
+        );
+        assert!(!back.is_empty() && back.iter().all(|w| w == "1"), "{reg}: {back:?}");
+    }
+    // Each cycle's frame: LRW (3) and the reference clock's FRMW of the system time (1).
+    let cycles = tshark(
+        &capture,
+        &[
+            "-Y",
+            "ecat.sub2.cmd == 0x0e && frame.p2p_dir == 0",
+            "-T",
+            "fields",
+            "-e",
+            "ecat.sub1.cnt",
+            "-e",
+            "ecat.sub2.cnt",
+        ],
+    );
+    assert!(
+        cycles.len() >= 600 && cycles.iter().all(|l| l == "3\t1"),
+        "{} cycles: {:?}",
+        cycles.len(),
+        &cycles[..cycles.len().min(3)]
+    );
+}
+
+#[test]
+fn injected_drops_and_short_working_counters_reach_soem_counted() {
+    let test = "injected_drops_and_short_working_counters_reach_soem_counted";
+    let Some(py) = python(test) else { return };
+    if !lab_available(test) {
+        return;
+    }
+    let script = repo("python/ecat_pysoem.py");
+    let sim = [
+        "--scenario",
+        "paper-adaptive",
+        "--mode",
+        "lockstep",
+        "--fifo-priority",
+        "40",
+        "--drop-every",
+        "50",
+        "--short-wkc-every",
+        "37",
+    ];
+    let out = lab(
+        Sim::Drive(&sim),
+        &[
+            &py,
+            script.to_str().unwrap(),
+            "{iface}",
+            "--expect",
+            "drive",
+            "--cycles",
+            "1000",
+            "--period",
+            "0",
+            "--tolerate-wkc",
+        ],
+        &[],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "pysoem under injected faults failed:\n{stderr}");
+    let seen = json_line(&out);
+    let (dropped, short) = (summary_count(&stderr, "dropped"), summary_count(&stderr, "short-wkc"));
+    // 1 in 50 and 1 in 37 of the ~1000 frames in OP (a frame that is both is dropped).
+    assert!((18..=22).contains(&dropped) && (24..=29).contains(&short), "dropped {dropped}, short {short}");
+    let bad = seen["bad_wkc"].as_u64().unwrap();
+    // Every faulted frame is a cycle SOEM counts as bad, but for the few in OP that were not
+    // process data (its state check as OP began).
+    assert!(
+        bad <= dropped + short && bad + 3 >= dropped + short,
+        "SOEM counted {bad}, injected {dropped} + {short}"
+    );
+    assert_eq!(seen["mismatches"], 0, "the drive stays enabled and moves: {seen}");
+}
+
+#[test]
+fn a_silent_link_expires_the_sm_watchdog_and_the_drive_faults() {
+    let test = "a_silent_link_expires_the_sm_watchdog_and_the_drive_faults";
+    let Some(py) = python(test) else { return };
+    if !lab_available(test) {
+        return;
+    }
+    let script = repo("python/ecat_pysoem.py");
+    // Silent after 500 frames: start-up (~250) and a few hundred cycles, then nothing.
+    let sim = [
+        "--scenario",
+        "paper-adaptive",
+        "--mode",
+        "lockstep",
+        "--fifo-priority",
+        "40",
+        "--silent-after",
+        "500",
+    ];
+    let out = lab(
+        Sim::Drive(&sim),
+        &[
+            &py,
+            script.to_str().unwrap(),
+            "{iface}",
+            "--expect",
+            "drive",
+            "--cycles",
+            "400",
+            "--period",
+            "0",
+            "--tolerate-wkc",
+            "--watchdog-ms",
+            "20",
+        ],
+        &[],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(summary_count(&stderr, "silent") > 0, "the link went silent:\n{stderr}");
+    assert_eq!(summary_count(&stderr, "expiries"), 1, "one SM watchdog expiry:\n{stderr}");
+    let summary = stderr.lines().find(|l| l.starts_with("ecat-drive-sim: frames")).unwrap();
+    assert!(summary.contains("state SafeOp code 0x001b"), "OP → SAFE-OP with 0x001B: {summary}");
+    assert!(summary.contains("drive Fault"), "the drive's fault reaction: {summary}");
+    assert!(summary.contains("held_per_mille: 0"), "torque off: {summary}");
+}

@@ -77,8 +77,14 @@ pub enum Sim<'a> {
     Child(&'a str),
 }
 
+/// One lab at a time per test binary: each runs a master that polls as fast as it can and a
+/// SCHED_FIFO device, and on 2 cores two such pairs starve the softirqs that carry the frames
+/// across the veth (a 10 ms frame timeout was seen missed).
+static ONE_LAB: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Runs `master` (its `{iface}` replaced) against `sim` in a fresh lab: the lab's output.
 pub fn lab(sim: Sim<'_>, master: &[&str], env: &[(&str, &str)]) -> Output {
+    let _one = ONE_LAB.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_ecat-lab"));
     match sim {
         Sim::Drive(args) => {

@@ -33,7 +33,11 @@ def state_name(s):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("iface")
-    ap.add_argument("--expect", choices=["echo", "drive"], required=True)
+    ap.add_argument("--expect", choices=["echo", "drive", "fault"], required=True)
+    ap.add_argument("--fault-code", type=lambda t: int(t, 0), default=0x2310,
+                    help="with --expect fault: the 0x603F the drive must show")
+    ap.add_argument("--dump-sii", type=int, default=0, metavar="WORDS",
+                    help="read the first WORDS words of the SII EEPROM (in PRE-OP) into the JSON")
     ap.add_argument("--cycles", type=int, default=1000)
     ap.add_argument("--period", type=float, default=0.001, help="seconds between cycles")
     ap.add_argument("--no-sdo", action="store_true", help="the device has no SDO server")
@@ -58,6 +62,12 @@ def main():
         if ident[:3] != [dev.man, dev.id, dev.rev]:
             fail(f"0x1018 {ident} does not match the SII's identity {seen}")
         seen["sdo_1000"] = struct.unpack("<I", dev.sdo_read(0x1000, 0))[0]
+
+    if a.dump_sii:
+        words = bytearray()
+        for w in range(0, a.dump_sii, 2):
+            words += bytes(dev.eeprom_read(w))
+        seen["sii_hex"] = words[: 2 * a.dump_sii].hex()
 
     iomap = m.config_map()
     dev.set_watchdog("processdata", a.watchdog_ms)
@@ -102,7 +112,7 @@ def main():
                 mismatches += 1
             time.sleep(a.period)
     else:
-        drive_cycles(a, m, dev, expected, seen)
+        (drive_cycles if a.expect == "drive" else fault_cycles)(a, m, dev, expected, seen)
         bad_wkc = seen.pop("bad_wkc")
         mismatches = seen.pop("mismatches")
     seen["cycles"] = a.cycles
@@ -134,6 +144,8 @@ def controlword(status):
 def state_of(status):
     if status & 0x4F == 0x40:
         return "switch on disabled"
+    if status & 0x4F == 0x0F:
+        return "fault reaction active"
     if status & 0x4F == 0x08:
         return "fault"
     return {0x21: "ready to switch on", 0x23: "switched on", 0x27: "operation enabled",
@@ -212,6 +224,42 @@ def drive_cycles(a, m, dev, expected, seen):
             if wrong:
                 problems.append(f"torque actual is not the target torque less the deadzone: {wrong[:3]}")
     for p in problems:
+        print(f"ecat_pysoem: {p}", file=sys.stderr)
+    seen["bad_wkc"] = bad_wkc
+    seen["mismatches"] = len(problems)
+
+
+def fault_cycles(a, m, dev, expected, seen):
+    """A drive fault injected at a plant step: the walk to "operation enabled" with +torque,
+    then the drive must show fault with 0x603F = --fault-code and torque actual 0; a fault
+    reset and the walk again must bring it back to "operation enabled"."""
+    out = bytearray(len(dev.output))
+    status, control, bad_wkc = 0, 0, 0
+    events = []
+    problems = []
+    for i in range(a.cycles):
+        control = controlword(status)
+        torque = 200 if state_of(status) == "operation enabled" else 0
+        struct.pack_into("<Hbh", out, 0, control, 10, torque)
+        dev.output = bytes(out)
+        m.send_processdata()
+        if m.receive_processdata(2000) != expected:
+            bad_wkc += 1
+        status, _, _, torque_actual, error, _ = struct.unpack_from("<HiihHb", bytes(dev.input), 0)
+        st = state_of(status)
+        if not events or events[-1][1] != st:
+            events.append((i, st, error))
+        if st == "fault" and torque_actual != 0:
+            problems.append(f"cycle {i}: torque actual {torque_actual} in fault")
+    seen["events"] = events
+    faults = [e for e in events if e[1] == "fault"]
+    if not faults:
+        problems.append("the drive never showed fault")
+    elif faults[0][2] != a.fault_code:
+        problems.append(f"0x603F in fault is {faults[0][2]:#06x}, expected {a.fault_code:#06x}")
+    elif not any(e[1] == "operation enabled" and e[0] > faults[0][0] for e in events):
+        problems.append("not back to operation enabled after the fault reset")
+    for p in problems[:5]:
         print(f"ecat_pysoem: {p}", file=sys.stderr)
     seen["bad_wkc"] = bad_wkc
     seen["mismatches"] = len(problems)

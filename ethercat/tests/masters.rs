@@ -94,7 +94,19 @@ fn soem_brings_the_drive_to_op_through_cia402_and_tshark_dissects_the_capture() 
     let script = repo("python/ecat_pysoem.py");
     let out = lab(
         Sim::Drive(&drive_sim_args(capture.to_str().unwrap())),
-        &[&py, script.to_str().unwrap(), "{iface}", "--expect", "drive", "--cycles", "1000", "--period", "0"],
+        &[
+            &py,
+            script.to_str().unwrap(),
+            "{iface}",
+            "--expect",
+            "drive",
+            "--cycles",
+            "1000",
+            "--period",
+            "0",
+            "--dump-sii",
+            "512",
+        ],
         &[(common::alloc_count::REPORT_ENV, "1")],
     );
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -115,6 +127,10 @@ fn soem_brings_the_drive_to_op_through_cia402_and_tshark_dissects_the_capture() 
     assert_eq!(ident, [d.vendor_id, d.product_code, d.revision, d.serial].map(u64::from));
     assert_eq!(seen["name"], d.name);
     assert_eq!(seen["sdo_1000"].as_u64(), Some(u64::from(ethercat::od::DEVICE_TYPE)));
+    // The first KiB of the EEPROM as SOEM reads it (every category) is the image we built.
+    let image = ethercat::sii::image(&d, 0);
+    let hex: String = image[..1024].iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(seen["sii_hex"].as_str(), Some(hex.as_str()), "the SII as SOEM read it");
     // The default mapping: 5 bytes out, 15 in; LRW's working counter 3.
     assert_eq!((seen["out_bytes"].as_u64(), seen["in_bytes"].as_u64()), (Some(5), Some(15)));
     assert_eq!(seen["expected_wkc"], 3);
@@ -354,4 +370,53 @@ fn a_silent_link_expires_the_sm_watchdog_and_the_drive_faults() {
     assert!(summary.contains("state SafeOp code 0x001b"), "OP → SAFE-OP with 0x001B: {summary}");
     assert!(summary.contains("drive Fault"), "the drive's fault reaction: {summary}");
     assert!(summary.contains("held_per_mille: 0"), "torque off: {summary}");
+}
+
+#[test]
+fn an_injected_drive_fault_shows_its_code_and_a_fault_reset_recovers() {
+    let test = "an_injected_drive_fault_shows_its_code_and_a_fault_reset_recovers";
+    let Some(py) = python(test) else { return };
+    if !lab_available(test) {
+        return;
+    }
+    let script = repo("python/ecat_pysoem.py");
+    // 0x5114: a CiA 402 table code chosen unlike the default (0x2310), so the flag is seen to pass.
+    let sim = [
+        "--scenario",
+        "paper-adaptive",
+        "--mode",
+        "lockstep",
+        "--fifo-priority",
+        "40",
+        "--fault-at-step",
+        "300",
+        "--fault-code",
+        "0x5114",
+    ];
+    let out = lab(
+        Sim::Drive(&sim),
+        &[
+            &py,
+            script.to_str().unwrap(),
+            "{iface}",
+            "--expect",
+            "fault",
+            "--fault-code",
+            "0x5114",
+            "--cycles",
+            "600",
+            "--period",
+            "0",
+        ],
+        &[],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "pysoem with an injected fault failed:\n{stderr}");
+    let seen = json_line(&out);
+    let events = seen["events"].as_array().unwrap();
+    let fault = events.iter().find(|e| e[1] == "fault").expect("a fault");
+    assert_eq!(fault[2].as_u64(), Some(0x5114), "0x603F: {events:?}");
+    // Plant step 300 is the 300th cycle in OP, counted from 0 (the walk takes cycles 0–2).
+    assert!((299..=302).contains(&fault[0].as_u64().unwrap()), "{events:?}");
+    assert_eq!(events.last().unwrap()[1], "operation enabled", "{events:?}");
 }

@@ -12,6 +12,7 @@
 #![allow(unsafe_code, reason = "signal handlers and kill(2) are libc calls")]
 
 use std::os::fd::AsFd;
+use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -57,6 +58,16 @@ fn sweep_stale() {
         let alive = unsafe { libc::kill(pid, 0) } == 0
             || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM);
         if !alive {
+            // Its processes outlived it only if they ignored SIGTERM (see `spawn`): end them.
+            if let Ok(out) = Command::new("ip").args(["netns", "pids", name]).output() {
+                for pid in String::from_utf8_lossy(&out.stdout)
+                    .split_whitespace()
+                    .filter_map(|p| p.parse::<i32>().ok())
+                {
+                    // SAFETY: kill(2) on a pid `ip` listed in the dead lab's namespace.
+                    unsafe { libc::kill(pid, libc::SIGKILL) };
+                }
+            }
             let _ = ip(&["netns", "del", name]);
         }
     }
@@ -98,6 +109,17 @@ impl Lab {
     ) -> Result<usize, String> {
         let mut cmd = Command::new("ip");
         cmd.args(["netns", "exec", &self.name, program]).args(args).stdin(Stdio::null());
+        // SAFETY: prctl is async-signal-safe and touches only the child's own state. The
+        // signal survives the exec of `ip` and of the command `ip netns exec` execs.
+        unsafe {
+            cmd.pre_exec(|| {
+                // When the lab dies (even by SIGKILL), what it started is told to stop.
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
         if quiet_stdout {
             let err = std::io::stderr().as_fd().try_clone_to_owned().map_err(|e| format!("stderr: {e}"))?;
             cmd.stdout(Stdio::from(err));

@@ -149,6 +149,10 @@ pub struct Drive {
     held_v: f64,
     held_seq: u64,
     dc: bool,
+    /// Realtime: the first latch of this latching source (Sync0, or frames without DC): its
+    /// time and period. Later latches are that period plus the whole periods since, rounded,
+    /// so that jitter around a period boundary neither repeats nor skips a period.
+    anchor: Option<(u64, u64)>,
     record: TorqueRecord,
 }
 
@@ -163,6 +167,7 @@ impl Drive {
             sw_version: env!("CARGO_PKG_VERSION"),
             rated_torque: units.rated_torque(),
             encoder_increments: units.counts_per_rev,
+            cycle_ns: u32::try_from(scenario.period_ns()).unwrap_or(u32::MAX),
         };
         let od = ObjectDictionary::new(fixed);
         // The default mapping is valid: its layouts exist.
@@ -190,6 +195,7 @@ impl Drive {
             held_v: 0.0,
             held_seq: NONE,
             dc: false,
+            anchor: None,
             record: TorqueRecord { off_since_ns: Some(0), ..TorqueRecord::default() },
         };
         drive.evaluate(0, false);
@@ -231,6 +237,11 @@ impl Drive {
         self.record
     }
 
+    /// The period of the inputs latched last, `None` before the first.
+    pub fn latched_period(&self) -> Option<u64> {
+        (self.latched_seq != NONE).then_some(self.latched_seq)
+    }
+
     /// Periods run in lockstep.
     pub fn steps(&self) -> u64 {
         self.step
@@ -256,10 +267,8 @@ impl Drive {
             _ => {}
         }
         self.state = s.state;
-        let v = &mut self.od.values;
-        v.modes_display = if matches!(v.modes_of_operation, 0 | MODE_CST) { v.modes_of_operation } else { 0 };
-        let cst = v.modes_display == MODE_CST;
-        v.statusword = cia402::statusword(self.state, cst);
+        let cst = self.show();
+        let v = &self.od.values;
         let torque = if self.state == State::OperationEnabled && cst && self.al == AlState::Op {
             let max = i16::try_from(v.max_torque).unwrap_or(i16::MAX);
             v.target_torque.clamp(-max, max)
@@ -267,6 +276,16 @@ impl Drive {
             0
         };
         self.hold(torque, now_ns);
+    }
+
+    /// The mode display (0x6061: 0x6060 when served, else 0 = no mode) and the statusword of
+    /// the state; whether the drive is in CST.
+    fn show(&mut self) -> bool {
+        let v = &mut self.od.values;
+        v.modes_display = if matches!(v.modes_of_operation, 0 | MODE_CST) { v.modes_of_operation } else { 0 };
+        let cst = v.modes_display == MODE_CST;
+        v.statusword = cia402::statusword(self.state, cst);
+        cst
     }
 
     /// From `now_ns` on (realtime; lockstep: from this period) the amplifier gets `per_mille`.
@@ -323,9 +342,19 @@ impl Drive {
         v.torque_actual = self.units.torque_per_mille(m.torque_v);
     }
 
-    /// Realtime: the period `now` falls in.
-    fn seq_at(&self, now_ns: u64) -> u64 {
-        self.t0_ns.map_or(0, |t0| now_ns.saturating_sub(t0) / self.period_ns.max(1))
+    /// Realtime: the period a latch at `now_ns` reads (see `anchor`).
+    fn latch_seq(&mut self, now_ns: u64) -> u64 {
+        let period = self.period_ns.max(1);
+        match self.anchor {
+            Some((at, seq)) => seq + (now_ns.saturating_sub(at) + period / 2) / period,
+            None => {
+                let t0 = self.t0_ns.unwrap_or(now_ns);
+                let seq = now_ns.saturating_sub(t0) / period;
+                let seq = if self.latched_seq == NONE { seq } else { seq.max(self.latched_seq + 1) };
+                self.anchor = Some((now_ns, seq));
+                seq
+            }
+        }
     }
 
     /// Leaving OP (asked, or the watchdog): torque off, and a drive that was enabled is
@@ -334,8 +363,7 @@ impl Drive {
         if !matches!(self.state, State::Fault | State::FaultReactionActive | State::NotReadyToSwitchOn) {
             self.state = State::SwitchOnDisabled;
         }
-        let cst = self.od.values.modes_display == MODE_CST;
-        self.od.values.statusword = cia402::statusword(self.state, cst);
+        self.show();
         self.hold(0, now_ns);
     }
 }
@@ -346,13 +374,16 @@ impl Application for Drive {
     }
 
     fn mailbox(&mut self, request: &[u8], reply: &mut [u8]) -> usize {
-        self.coe.handle(&mut self.od, self.al, request, reply)
+        let n = self.coe.handle(&mut self.od, self.al, request, reply);
+        // 0x6060 written by SDO shows in 0x6061 (and the statusword's bit 12) at once.
+        self.show();
+        n
     }
 
     fn request_state(&mut self, from: AlState, to: AlState) -> Result<(), u16> {
         match to {
             AlState::Bootstrap => return Err(al_status::BOOTSTRAP_NOT_SUPPORTED),
-            AlState::SafeOp if from == AlState::PreOp => {
+            AlState::SafeOp if from != AlState::Op && from != AlState::SafeOp => {
                 let (outputs, inputs) = self.od.layouts().ok_or(al_status::INVALID_OUTPUT_CONFIG)?;
                 self.outputs = outputs;
                 self.inputs = inputs;
@@ -412,28 +443,35 @@ impl Application for Drive {
 
     fn read_inputs(&mut self, inputs: &mut [u8]) {
         if self.timing == Timing::Realtime && !self.dc && self.t0_ns.is_some() {
-            self.latch(self.seq_at(self.now_ns));
+            let seq = self.latch_seq(self.now_ns);
+            self.latch(seq);
         }
         self.inputs.pack(&self.od.values, inputs);
     }
 
     fn sync0(&mut self, now_ns: u64) {
-        self.dc = true;
+        if !self.dc {
+            // Sync0 takes over the latching from the frames: a new anchor.
+            self.dc = true;
+            self.anchor = None;
+        }
         self.advance_to(now_ns);
         if self.timing == Timing::Realtime && self.t0_ns.is_some() {
-            self.latch(self.seq_at(now_ns));
+            let seq = self.latch_seq(now_ns);
+            self.latch(seq);
         }
     }
 
     fn watchdog_expired(&mut self, now_ns: u64) {
         self.advance_to(now_ns);
         self.record.watchdog_expiries += 1;
-        self.pending_fault = Some(WATCHDOG_ERROR_CODE);
-        let was_op = self.al == AlState::Op;
-        self.evaluate(now_ns, false);
-        if was_op {
-            self.al = AlState::SafeOp;
+        // In SAFE-OP the outputs are safe already: an expiry there is counted, not a fault.
+        if self.al != AlState::Op {
+            return;
         }
+        self.pending_fault = Some(WATCHDOG_ERROR_CODE);
+        self.evaluate(now_ns, false);
+        self.al = AlState::SafeOp;
         self.leave_op(now_ns);
     }
 

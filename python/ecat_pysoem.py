@@ -162,6 +162,7 @@ def drive_cycles(a, m, dev, expected, seen):
     bad_wkc = 0
     states = []
     status = 0
+    cycles_seen = seen["cycle_io"] = []
 
     def cycle(control, torque):
         nonlocal bad_wkc
@@ -175,7 +176,10 @@ def drive_cycles(a, m, dev, expected, seen):
                 print(f"ecat_pysoem: working counter {wkc}, expected {expected}", file=sys.stderr)
         if a.period:
             time.sleep(a.period)
-        return struct.unpack_from("<HiihHb", bytes(dev.input), 0)
+        inputs = struct.unpack_from("<HiihHb", bytes(dev.input), 0)
+        # Every cycle as sent and answered: the test replays the outputs into the drive model.
+        cycles_seen.append([bytes(out).hex(), bytes(dev.input).hex()])
+        return inputs
 
     enabled_at = None
     trace = []

@@ -139,6 +139,8 @@ fn soem_brings_the_drive_to_op_through_cia402_and_tshark_dissects_the_capture() 
     assert_eq!(states.last(), Some(&"operation enabled"), "{states:?}");
     assert_eq!((seen["bad_wkc"].as_u64(), seen["mismatches"].as_u64()), (Some(0), Some(0)));
 
+    the_plant_model_predicts_every_cycle(&seen, &stderr);
+
     if support::tool(test, "tshark").is_none() {
         return;
     }
@@ -419,4 +421,45 @@ fn an_injected_drive_fault_shows_its_code_and_a_fault_reset_recovers() {
     // Plant step 300 is the 300th cycle in OP, counted from 0 (the walk takes cycles 0–2).
     assert!((299..=302).contains(&fault[0].as_u64().unwrap()), "{events:?}");
     assert_eq!(events.last().unwrap()[1], "operation enabled", "{events:?}");
+}
+
+/// What SOEM got over the bus, cycle by cycle (lockstep), is what the drive model gives for
+/// the same outputs in process, without a bus: every input byte (statusword, position,
+/// velocity, torque, error code, mode). The drive model itself equals plant-sim's `Emulator`
+/// bit for bit (`ethercat/tests/drive_model.rs`).
+fn the_plant_model_predicts_every_cycle(seen: &serde_json::Value, stderr: &str) {
+    use ethercat::app::{AlState, Application};
+    use ethercat::drive::{Drive, Timing};
+    let hex = |s: &str| {
+        (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect::<Vec<u8>>()
+    };
+    let cycles = seen["cycle_io"].as_array().unwrap();
+    let steps = summary_count_after(stderr, "steps");
+    // SOEM's own process-data frames in OP before the script's first cycle ran with zero outputs.
+    let extra = steps - cycles.len() as u64;
+    assert!(extra < 10, "{steps} plant steps for {} cycles", cycles.len());
+    let scenario = common::config::Scenario::builtin("paper-adaptive").unwrap();
+    let mut drive = Drive::new(&scenario, ethercat::units::Units::of(&scenario), Timing::Lockstep);
+    for (from, to) in
+        [(AlState::Init, AlState::PreOp), (AlState::PreOp, AlState::SafeOp), (AlState::SafeOp, AlState::Op)]
+    {
+        drive.request_state(from, to).unwrap();
+    }
+    let mut inputs = [0u8; 15];
+    for _ in 0..extra {
+        drive.write_outputs(&[0; 5], true, 0);
+    }
+    for (k, c) in cycles.iter().enumerate() {
+        drive.write_outputs(&hex(c[0].as_str().unwrap()), true, 0);
+        drive.read_inputs(&mut inputs);
+        assert_eq!(inputs.to_vec(), hex(c[1].as_str().unwrap()), "cycle {k}: the bus and the model differ");
+    }
+}
+
+/// The drive's `steps N` in the emulator's summary.
+fn summary_count_after(stderr: &str, key: &str) -> u64 {
+    let line =
+        stderr.lines().find(|l| l.starts_with("ecat-drive-sim: frames")).expect("the emulator's summary");
+    let at = line.find(&format!("{key} ")).unwrap() + key.len() + 1;
+    line[at..].split(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap()
 }

@@ -12,7 +12,8 @@ use std::time::Duration;
 use ethercat::cia402::{master_controlword, state_of, State};
 use ethercat::drive;
 use ethercrab::std::{ethercat_now, tx_rx_task};
-use ethercrab::{MainDevice, MainDeviceConfig, PduStorage, Timeouts};
+use ethercrab::subdevice_group::{CycleInfo, DcConfiguration, TxRxResponse};
+use ethercrab::{DcSync, MainDevice, MainDeviceConfig, PduStorage, Timeouts};
 use support::{child_iface, lab, lab_available, Sim};
 
 const MAX_SUBDEVICES: usize = 2;
@@ -20,6 +21,11 @@ const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
 const MAX_FRAMES: usize = 16;
 const PDI_LEN: usize = 64;
 static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
+/// The DC child's own storage (each child process splits one once; the two are separate
+/// processes, the statics separate per test for clarity).
+static DC_PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
+/// Sync0 period of the DC run.
+const DC_PERIOD: Duration = Duration::from_millis(1);
 
 /// The marker of the child's result line on stdout.
 const MARK: &str = "ETHERCRAB-RESULT ";
@@ -162,4 +168,118 @@ fn ethercrab_brings_the_drive_to_op_and_enables_it() {
         field("position_first=").trim_start_matches("Some(").trim_end_matches(')').parse().unwrap();
     let last: i32 = field("position_last=").parse().unwrap();
     assert!(last > first, "+torque must move the position up: {first} → {last}");
+}
+
+/// ethercrab with distributed clocks: static drift compensation, Sync0 at [`DC_PERIOD`] from
+/// 100 ms after configuration, OP, then 500 cycles paced by ethercrab's `next_cycle_wait`.
+async fn dc_master(iface: &str) -> Result<String, String> {
+    let (tx, rx, pdu_loop) = DC_PDU_STORAGE.try_split().map_err(|()| "PDU storage split twice")?;
+    let maindevice = MainDevice::new(
+        pdu_loop,
+        Timeouts {
+            wait_loop_delay: Duration::from_millis(1),
+            mailbox_response: Duration::from_millis(1000),
+            ..Default::default()
+        },
+        MainDeviceConfig { dc_static_sync_iterations: 1000, ..Default::default() },
+    );
+    smol::spawn(tx_rx_task(iface, tx, rx).map_err(|e| format!("tx/rx task on {iface}: {e}"))?).detach();
+    let mut group = maindevice
+        .init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now)
+        .await
+        .map_err(|e| format!("init: {e}"))?;
+    for mut sub in group.iter_mut(&maindevice) {
+        sub.set_dc_sync(DcSync::Sync0);
+    }
+    let group = group.into_pre_op_pdi(&maindevice).await.map_err(|e| format!("PRE-OP PDI: {e}"))?;
+    let group = group
+        .configure_dc_sync(
+            &maindevice,
+            DcConfiguration {
+                start_delay: Duration::from_millis(100),
+                sync0_period: DC_PERIOD,
+                sync0_shift: DC_PERIOD / 2,
+            },
+        )
+        .await
+        .map_err(|e| format!("configure DC: {e}"))?;
+    let group = group.into_safe_op(&maindevice).await.map_err(|e| format!("into SAFE-OP: {e}"))?;
+    let group = group.request_into_op(&maindevice).await.map_err(|e| format!("request OP: {e}"))?;
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let now = std::time::Instant::now();
+        let response @ TxRxResponse { extra: CycleInfo { next_cycle_wait, .. }, .. } =
+            group.tx_rx_dc(&maindevice).await.map_err(|e| format!("tx_rx_dc: {e}"))?;
+        if response.all_op() {
+            break;
+        }
+        if now > deadline {
+            return Err("not OP within 10 s".into());
+        }
+        smol::Timer::at(now + next_cycle_wait).await;
+    }
+    let (mut bad_wkc, mut backwards, mut last_time) = (0u32, 0u32, 0u64);
+    for _ in 0..500 {
+        let now = std::time::Instant::now();
+        let TxRxResponse {
+            working_counter, extra: CycleInfo { dc_system_time, next_cycle_wait, .. }, ..
+        } = group.tx_rx_dc(&maindevice).await.map_err(|e| format!("tx_rx_dc: {e}"))?;
+        bad_wkc += u32::from(working_counter != 3);
+        backwards += u32::from(dc_system_time <= last_time);
+        last_time = dc_system_time;
+        smol::Timer::at(now + next_cycle_wait).await;
+    }
+    let group = group.into_safe_op(&maindevice).await.map_err(|e| format!("into SAFE-OP: {e}"))?;
+    let group = group.into_pre_op(&maindevice).await.map_err(|e| format!("into PRE-OP: {e}"))?;
+    group.into_init(&maindevice).await.map_err(|e| format!("into INIT: {e}"))?;
+    Ok(format!("reached=OP dc_cycles=500 bad_wkc={bad_wkc} time_not_increasing={backwards} back=INIT"))
+}
+
+#[test]
+#[ignore = "the lab's master child, not a test of its own"]
+fn child_ethercrab_dc_master() {
+    let Some(iface) = child_iface("child_ethercrab_dc_master") else { return };
+    match smol::block_on(dc_master(&iface)) {
+        Ok(line) => println!("\n{MARK}{line}"),
+        Err(e) => {
+            eprintln!("ethercrab DC master: {e}");
+            std::process::exit(1);
+        }
+    }
+}
+
+#[test]
+fn ethercrab_runs_distributed_clocks_with_sync0() {
+    let test = "ethercrab_runs_distributed_clocks_with_sync0";
+    if !lab_available(test) {
+        return;
+    }
+    let me = std::env::current_exe().unwrap();
+    let out = lab(
+        Sim::Drive(&["--scenario", "paper-adaptive", "--mode", "realtime", "--fifo-priority", "40"]),
+        &[
+            me.to_str().unwrap(),
+            "--exact",
+            "child_ethercrab_dc_master",
+            "--ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ],
+        &[("ECAT_CHILD", "child_ethercrab_dc_master")],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "ethercrab's DC run failed:\n{stdout}\n{stderr}");
+    let line = stdout
+        .lines()
+        .find_map(|l| l.split_once(MARK).map(|(_, r)| r.to_owned()))
+        .expect("the child's result line");
+    assert_eq!(line, "reached=OP dc_cycles=500 bad_wkc=0 time_not_increasing=0 back=INIT");
+    // Sync0 at 1 ms from 100 ms after configuration (the start delay) to the end of the 500
+    // cycles: ~400 pulses (measured 417 and 426), fewer if pulses were missed.
+    let summary =
+        stderr.lines().find(|l| l.starts_with("ecat-drive-sim: frames")).expect("the emulator's summary");
+    let sync0: u64 =
+        summary.split(" sync0 ").nth(1).and_then(|r| r.split(' ').next()).unwrap().parse().unwrap();
+    assert!(sync0 >= 380, "{sync0} Sync0 pulses: {summary}");
 }

@@ -235,10 +235,15 @@ fn soem_runs_distributed_clocks_with_sync0_in_realtime() {
             "0.001",
             "--dc",
         ],
-        &[],
+        &[(common::alloc_count::REPORT_ENV, "1")],
     );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "pysoem with DC failed:\n{stderr}");
+    // Realtime, Sync0 latching, ticks between frames: still no allocation after the first OP.
+    assert!(
+        stderr.contains("ecat-drive-sim: allocations in the loop: 0,"),
+        "the allocation report:\n{stderr}"
+    );
     // Sync0 at 1 ms from SOEM's start time on: the run lasts > 600 ms after it.
     let sync0 = summary_count(&stderr, "sync0");
     assert!(sync0 >= 400, "{sync0} Sync0 pulses:\n{stderr}");

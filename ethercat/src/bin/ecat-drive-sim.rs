@@ -124,7 +124,10 @@ fn main() -> ExitCode {
     }
     let opts = DeviceOptions {
         iface: args.iface.clone(),
-        tick_ns: scenario.period_ns(),
+        // Realtime: the plant runs on the wall clock, ticked each period with no frame arriving.
+        // Lockstep: the plant moves with the frames; the ESC's own deadlines (Sync0, watchdog)
+        // wake the loop anyway, so 10 ms is enough.
+        tick_ns: if timing == Timing::Lockstep { 10_000_000 } else { scenario.period_ns() },
         faults: Faults {
             drop_every: args.drop_every,
             short_wkc_every: args.short_wkc_every,

@@ -42,7 +42,7 @@ fn the_master_runs_in_the_namespace_and_its_exit_code_comes_back() {
     }
     // The master's end exists, is up, and is the only interface but loopback; IPv6 is off.
     let script = "ip -o link show {iface} | grep -q 'state UP' && [ \"$ECAT_IFACE\" = {iface} ] \
-                  && [ $(ip -o link | wc -l) -eq 3 ] && [ $(cat /proc/sys/net/ipv6/conf/all/disable_ipv6) = 1 ] \
+                  && [ $(ip -o link | wc -l) -eq 3 ] && { [ ! -e /proc/sys/net/ipv6 ] || [ $(cat /proc/sys/net/ipv6/conf/all/disable_ipv6) = 1 ]; } \
                   && echo ns=$(ip netns identify $$) && exit 7";
     let out = lab(Sim::Drive(&[]), &["sh", "-c", script], &[]);
     let stdout = String::from_utf8_lossy(&out.stdout);

@@ -84,10 +84,12 @@ impl Lab {
         let name = format!("{PREFIX}{}", std::process::id());
         ip(&["netns", "add", &name])?;
         let lab = Self { name, children: Vec::new() };
-        // No IPv6 (its router solicitations and MLD reports), so only EtherCAT crosses.
+        // No IPv6 (its router solicitations and MLD reports), so only EtherCAT crosses. Written
+        // to /proc/sys from inside the namespace (its net.* sysctls are its own), without
+        // needing procps' sysctl; a kernel without IPv6 has nothing to turn off.
         let _ = Command::new("ip")
-            .args(["netns", "exec", &lab.name, "sysctl", "-q", "-w", "net.ipv6.conf.all.disable_ipv6=1"])
-            .args(["net.ipv6.conf.default.disable_ipv6=1"])
+            .args(["netns", "exec", &lab.name, "sh", "-c"])
+            .arg("for f in all default; do echo 1 > /proc/sys/net/ipv6/conf/$f/disable_ipv6; done")
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .status();

@@ -20,6 +20,14 @@ import time
 
 import pysoem
 
+# How long SOEM waits for a frame to come back (µs). Its default, 2 ms, suits a real wire and a
+# real-time host; this shared VM stops its vCPUs for 1–50 ms at times (the loop's overruns show
+# it), so at 2 ms a frame the emulator answered is counted lost now and then. The emulator's own
+# counters (frames received = answered) say whether it answered every frame; this says how long
+# the master gives it, here or in the VM's stalls.
+FRAME_TIMEOUT_US = 50_000
+pysoem.settings.timeouts.ret = FRAME_TIMEOUT_US
+
 
 def fail(msg):
     print(f"ecat_pysoem: {msg}", file=sys.stderr)
@@ -84,13 +92,13 @@ def main():
     seen["expected_wkc"] = expected
 
     m.send_processdata()
-    m.receive_processdata(2000)
+    m.receive_processdata(FRAME_TIMEOUT_US)
     m.state = pysoem.OP_STATE
     m.write_state()
     deadline = time.monotonic() + 5
     while m.state_check(pysoem.OP_STATE, 50_000) != pysoem.OP_STATE:
         m.send_processdata()
-        m.receive_processdata(2000)
+        m.receive_processdata(FRAME_TIMEOUT_US)
         if time.monotonic() > deadline:
             m.read_state()
             fail(f"not OP: {state_name(dev.state)} AL status {dev.al_status:#06x}")
@@ -104,7 +112,7 @@ def main():
             value = struct.pack("<I", 0x1000 + i)
             dev.output = value + bytes(out_len - 4)
             m.send_processdata()
-            wkc = m.receive_processdata(2000)
+            wkc = m.receive_processdata(FRAME_TIMEOUT_US)
             if wkc != expected:
                 bad_wkc += 1
                 print(f"ecat_pysoem: cycle {i}: working counter {wkc}, expected {expected}", file=sys.stderr)
@@ -169,7 +177,7 @@ def drive_cycles(a, m, dev, expected, seen):
         struct.pack_into("<Hbh", out, 0, control, 10, torque)
         dev.output = bytes(out)
         m.send_processdata()
-        wkc = m.receive_processdata(2000)
+        wkc = m.receive_processdata(FRAME_TIMEOUT_US)
         if wkc != expected:
             bad_wkc += 1
             if not a.tolerate_wkc:
@@ -247,7 +255,7 @@ def fault_cycles(a, m, dev, expected, seen):
         struct.pack_into("<Hbh", out, 0, control, 10, torque)
         dev.output = bytes(out)
         m.send_processdata()
-        if m.receive_processdata(2000) != expected:
+        if m.receive_processdata(FRAME_TIMEOUT_US) != expected:
             bad_wkc += 1
         status, _, _, torque_actual, error, _ = struct.unpack_from("<HiihHb", bytes(dev.input), 0)
         st = state_of(status)

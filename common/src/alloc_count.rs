@@ -30,14 +30,25 @@ thread_local! {
     /// This thread is not the loop's ([`exempt_this_thread`]): its allocations are not counted.
     /// Const-initialised and without a destructor, so reading it never allocates.
     static EXEMPT: Cell<bool> = const { Cell::new(false) };
+    /// This thread's allocations ([`thread_allocations`]), exempt or not; as `EXEMPT`, it never
+    /// allocates.
+    static MINE: Cell<u64> = const { Cell::new(0) };
 }
 
 /// Counts one allocation, unless this thread is exempt.
 #[inline]
 fn count() {
+    // `try_with`: a thread being torn down has no slot left.
+    let _ = MINE.try_with(|n| n.set(n.get() + 1));
     if !EXEMPT.try_with(Cell::get).unwrap_or(false) {
         ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
     }
+}
+
+/// Allocations the calling thread has made so far: what a test of one thread's cycle counts,
+/// while a test harness allocates on threads of its own (its output capture, its timers).
+pub fn thread_allocations() -> u64 {
+    MINE.try_with(Cell::get).unwrap_or(0)
 }
 
 /// Marks the calling thread as off the loop (the monitor's record writer): its allocations are

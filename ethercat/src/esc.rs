@@ -16,6 +16,9 @@ use crate::sii;
 pub const MEMORY: usize = 0x3000;
 /// First byte of process RAM.
 pub const PROCESS_RAM: usize = 0x1000;
+/// The shortest mailbox an SM may hold: the mailbox header (6), the CoE header (2) and an SDO's
+/// command, index, subindex and data (8).
+pub const MAILBOX_MIN_LEN: usize = 16;
 /// FMMUs this ESC has.
 pub const FMMUS: usize = 4;
 /// SyncManagers this ESC has.
@@ -289,17 +292,22 @@ impl<A: Application> Esc<A> {
         &self.mem
     }
 
-    /// SyncManager `n`'s configuration.
+    /// SyncManager `n`'s configuration. One whose buffer is not inside the process RAM, or a
+    /// mailbox too short for a mailbox header and an SDO, is inactive (`enabled` false): the
+    /// master may rewrite an SM's registers in any state, and the buffer it names is sliced.
     pub fn sm(&self, n: usize) -> SmConfig {
         let r = reg::SM + 8 * n;
         let control = self.mem[r + 4];
+        let (start, len) = (usize::from(self.get16(r)), usize::from(self.get16(r + 2)));
+        let mailbox = control & 0x03 == 0x02;
+        let fits = start >= PROCESS_RAM && start + len <= MEMORY && (!mailbox || len >= MAILBOX_MIN_LEN);
         SmConfig {
-            start: usize::from(self.get16(r)),
-            len: usize::from(self.get16(r + 2)),
-            mailbox: control & 0x03 == 0x02,
+            start,
+            len,
+            mailbox,
             master_writes: (control >> 2) & 0x03 == 0x01,
             watchdog: control & 0x40 != 0,
-            enabled: self.mem[r + 6] & 0x01 != 0,
+            enabled: self.mem[r + 6] & 0x01 != 0 && fits,
             pdi_on: self.mem[r + 7] & 0x01 == 0,
         }
     }
@@ -761,9 +769,13 @@ impl<A: Application> Esc<A> {
                 self.put16(reg::AL_STATUS_CODE, al_status::NO_ERROR);
                 self.set_al();
             } else {
-                // With an error indicated, only a way down is taken before it is acknowledged.
+                // With an error indicated, only a way down is taken before it is acknowledged
+                // (and the application goes down with it, as on any way down).
                 match AlState::from_nibble(requested) {
-                    Some(to) if rank(to) < rank(self.state) => self.enter(to),
+                    Some(to) if rank(to) < rank(self.state) => {
+                        let _ = self.app.request_state(self.state, to);
+                        self.enter(to);
+                    }
                     _ => {}
                 }
                 return;
@@ -1060,6 +1072,24 @@ mod tests {
         assert_eq!((esc.state(), esc.status_code()), (PreOp, al_status::INVALID_OUTPUT_CONFIG));
         one(&mut esc, Command::Fpwr, fp(0x0120), &[0x18, 0], 0);
         assert_eq!((esc.state(), esc.status_code()), (PreOp, al_status::INVALID_STATE_CHANGE));
+    }
+
+    #[test]
+    fn sync_managers_rewritten_outside_the_process_ram_or_too_short_are_inactive() {
+        let mut esc = Esc::new(Echo::default(), 0);
+        to_op(&mut esc);
+        // SM0's buffer moved to end beyond the ESC's memory, SM1 shrunk below a reply, SM2
+        // pointed into the registers: each is inactive, and no write or read slices past memory.
+        one(&mut esc, Command::Fpwr, fp(0x0800), &sm_regs(0x2FF0, 128, 0x26), 0);
+        one(&mut esc, Command::Fpwr, fp(0x0808), &sm_regs(0x1080, 4, 0x22), 0);
+        one(&mut esc, Command::Fpwr, fp(0x0810), &sm_regs(0x0100, 4, 0x64), 0);
+        for n in 0..3 {
+            assert!(!esc.sm(n).enabled, "SM{n}: {:?}", esc.sm(n));
+        }
+        one(&mut esc, Command::Fpwr, fp(0x2FF0), &[0x55; 16], 0);
+        one(&mut esc, Command::Fpwr, fp(0x1080), &[0x55; 4], 0);
+        one(&mut esc, Command::Lrw, 0x10000, &[1, 2, 3, 4, 0, 0, 0, 0], 0);
+        assert_eq!(esc.counters().mailboxes, 0, "no mailbox was served from the moved SMs");
     }
 
     #[test]

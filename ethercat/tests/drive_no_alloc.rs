@@ -1,54 +1,20 @@
 //! The drive's cycle allocates nothing after start-up: outputs, inputs, Sync0, ticks, SDO
 //! uploads and downloads.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
-#![allow(unsafe_code, reason = "a counting global allocator")]
 
 use common::config::Scenario;
 use ethercat::app::{AlState, Application};
 use ethercat::cia402::master_controlword;
 use ethercat::drive::{Drive, Timing};
 use ethercat::units::Units;
-use std::alloc::{GlobalAlloc, Layout, System};
-
-/// The system allocator, counting this thread's allocations: the test harness allocates on its
-/// own threads meanwhile (its output capture, its timers), and must not show in the cycle's
-/// count (as servo-loop's no_alloc test counts).
-struct Counting;
-
-std::thread_local! {
-    static MINE: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
-}
-
-fn count() {
-    // `try_with`: a thread being torn down has no slot left, and is not the cycle's.
-    let _ = MINE.try_with(|n| n.set(n.get() + 1));
-}
+/// The system allocator, counting: the cycle's own thread is what is counted
+/// (`thread_allocations`), the test harness allocates on threads of its own meanwhile.
+#[global_allocator]
+static GLOBAL: common::alloc_count::CountingAllocator = common::alloc_count::CountingAllocator;
 
 fn mine() -> u64 {
-    MINE.with(std::cell::Cell::get)
+    common::alloc_count::thread_allocations()
 }
-
-// SAFETY: every call is forwarded to the system allocator with the caller's arguments; the
-// count is a thread-local integer, which allocates nothing.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: the caller's contract for `alloc`, passed on unchanged.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from this allocator, i.e. from `System`, with `layout`.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: `ptr` came from `System` with `layout`; the caller's contract, passed on.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn a_cycle_allocates_nothing_in_either_timing() {

@@ -1,7 +1,7 @@
 //! No allocation per frame: the regression fixture's frames (start-up, SDO, the CiA 402 walk,
 //! 100 process-data cycles) go through a fresh ESC and drive, and the counting allocator
-//! counts nothing from the first frame to the last. Its own test binary: the allocator counts
-//! every thread of the process.
+//! counts nothing on the frames' thread from the first frame to the last (the harness
+//! allocates on threads of its own meanwhile).
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 use common::config::Scenario;
@@ -41,13 +41,13 @@ fn a_frame_allocates_nothing() {
     let s = Scenario::builtin("paper-adaptive").unwrap();
     let mut esc = Esc::new(Drive::new(&s, Units::of(&s), Timing::Lockstep), 0);
     let t0 = frames[0].0;
-    let before = common::alloc_count::allocations();
+    let before = common::alloc_count::thread_allocations();
     for ((ts, _), buf) in frames.iter().zip(buffers.iter_mut()) {
         let now = 1_000_000_000 + (ts - t0);
         esc.tick(now);
         esc.process_frame(buf, now).unwrap();
     }
-    let after = common::alloc_count::allocations();
+    let after = common::alloc_count::thread_allocations();
     assert!(esc.counters().outputs >= 100 && esc.counters().mailboxes > 10, "{:?}", esc.counters());
     assert_eq!(after - before, 0, "allocations while {} frames were processed", frames.len());
 }

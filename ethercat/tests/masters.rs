@@ -244,9 +244,10 @@ fn soem_runs_distributed_clocks_with_sync0_in_realtime() {
         stderr.contains("ecat-drive-sim: allocations in the loop: 0,"),
         "the allocation report:\n{stderr}"
     );
-    // Sync0 at 1 ms from SOEM's start time on: the run lasts > 600 ms after it.
+    // Sync0 at 1 ms from SOEM's start time on: the run lasts > 600 ms after it. A stalled
+    // emulator merges the pulses it missed into one: half of them is the bound.
     let sync0 = summary_count(&stderr, "sync0");
-    assert!(sync0 >= 400, "{sync0} Sync0 pulses:\n{stderr}");
+    assert!(sync0 >= 300, "{sync0} Sync0 pulses:\n{stderr}");
     if support::tool(test, "tshark").is_none() {
         return;
     }

@@ -57,6 +57,7 @@ fn check_rows(doc: &Value) {
         assert!(r["error"].is_null(), "{id}: {}", r["error"]);
         let d = &r["dist_ns"];
         if (id == "cyclictest" || id == "jitterdebugger") && d.is_null() {
+            assert!(std::env::var_os("CI").is_none(), "{id}: CI installs it (.ci/run): {r}");
             assert!(r["note"].as_str().unwrap().contains("not installed"), "{r}");
             continue;
         }

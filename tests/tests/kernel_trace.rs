@@ -10,10 +10,12 @@ use std::time::Duration;
 /// Runs, each with its own hog: "10 out of 10", as the issue asks.
 const RUNS: usize = 10;
 
-/// The threshold (µs): the hog's 60 ms spins breach it by far. The machine's own hiccups must
+/// The threshold (µs): the hog's 120 ms spins breach it by far. The machine's own hiccups must
 /// not reach it first: a 2 ms threshold caught the hypervisor's steal (an idle core, the wake-up
-/// 2.4 ms late) before the hog in 1 run of 10 here, and steals of tens of ms are seen.
-const BREAK_US: &str = "30000";
+/// 2.4 ms late) before the hog in 1 run of 10 here, and 30 ms caught a 30.5 ms steal once in a
+/// full test run (the verdict said so: "nothing ran: the core was idle"); steals up to ~50 ms
+/// are seen on this VM.
+const BREAK_US: &str = "70000";
 
 /// The tid of the hog's thread named `servo-hog`, once it exists.
 fn hog_tid(pid: u32) -> Option<i64> {
@@ -32,7 +34,7 @@ fn a_fifo_hog_on_the_loops_core_is_named_by_the_trace_every_run() {
     for run in 0..RUNS {
         let logs = dir.join(format!("run-{run}"));
         std::fs::create_dir_all(&logs).unwrap();
-        let hog_args = ["bench-peer", "hog", "--core", core, "--spin-ms", "60", "--every-ms", "200"];
+        let hog_args = ["bench-peer", "hog", "--core", core, "--spin-ms", "120", "--every-ms", "300"];
         let mut hog = Proc::spawn("servo-loop", &hog_args, &logs);
         let pid = hog.child.id();
         let mut tid = None;
@@ -93,6 +95,10 @@ fn check_trace_dat(out: &std::path::Path, tid: i64, first: bool) {
     let report = std::process::Command::new("trace-cmd").arg("report").arg("-i").arg(&dat).output();
     match report {
         Err(_) => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "CI installs trace-cmd (.ci/run), but it cannot be run"
+            );
             assert!(!dat.exists(), "no trace-cmd, so no trace.dat");
             if first {
                 servo_tests::say("trace.dat not checked: trace-cmd is not installed (Debian: trace-cmd)");

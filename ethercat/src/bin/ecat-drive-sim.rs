@@ -49,7 +49,8 @@ struct Args {
     /// After N frames the link goes silent.
     #[arg(long, value_name = "N")]
     silent_after: Option<u64>,
-    /// A drive fault at plant step N (fault reaction, then fault; 0x603F set).
+    /// A drive fault at the Nth output write in OP (the plant step in lockstep; fault reaction,
+    /// then fault; 0x603F set).
     #[arg(long, value_name = "N")]
     fault_at_step: Option<u64>,
     /// The CiA 402 error code (0x603F) of --fault-at-step, hex (0x…) or decimal; default

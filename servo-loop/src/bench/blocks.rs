@@ -55,7 +55,7 @@ impl Spread {
 pub struct Block {
     /// The raw iceoryx2 busy round trip p50 (ns).
     pub ping_p50_ns: Option<u64>,
-    /// The loop's `io_latency` p50 and p99 (ns), and `wake_latency` p99.
+    /// The loop's `io_latency` p50 (ns).
     pub loop_io_p50_ns: Option<u64>,
     /// The loop's `io_latency` p99 (ns).
     pub loop_io_p99_ns: Option<u64>,

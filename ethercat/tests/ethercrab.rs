@@ -27,6 +27,9 @@ static DC_PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
 /// Sync0 period of the DC run.
 const DC_PERIOD: Duration = Duration::from_millis(1);
 
+/// How long ethercrab waits for a frame or an EEPROM read to come back.
+const PDU_TIMEOUT: Duration = Duration::from_millis(200);
+
 /// The marker of the child's result line on stdout.
 const MARK: &str = "ETHERCRAB-RESULT ";
 
@@ -38,6 +41,11 @@ async fn master(iface: &str) -> Result<String, String> {
         Timeouts {
             wait_loop_delay: Duration::from_millis(1),
             mailbox_response: Duration::from_millis(1000),
+            // ethercrab's 30 ms for a frame and 10 ms for an EEPROM read suit a real-time host;
+            // this VM stops its vCPUs for tens of ms at times (as SOEM's and KickCAT's tests,
+            // the emulator answers every frame it gets: its summary counts them).
+            pdu: PDU_TIMEOUT,
+            eeprom: PDU_TIMEOUT,
             ..Default::default()
         },
         MainDeviceConfig::default(),
@@ -179,6 +187,11 @@ async fn dc_master(iface: &str) -> Result<String, String> {
         Timeouts {
             wait_loop_delay: Duration::from_millis(1),
             mailbox_response: Duration::from_millis(1000),
+            // ethercrab's 30 ms for a frame and 10 ms for an EEPROM read suit a real-time host;
+            // this VM stops its vCPUs for tens of ms at times (as SOEM's and KickCAT's tests,
+            // the emulator answers every frame it gets: its summary counts them).
+            pdu: PDU_TIMEOUT,
+            eeprom: PDU_TIMEOUT,
             ..Default::default()
         },
         MainDeviceConfig { dc_static_sync_iterations: 1000, ..Default::default() },

@@ -282,42 +282,35 @@ fn soem_runs_distributed_clocks_with_sync0_in_realtime() {
     );
 }
 
+/// SOEM (`python/ecat_pysoem.py`, cycles back to back) in a lab against the drive in lockstep
+/// with `faults` on the emulator's command line and `script` on the script's; `None` where the
+/// test cannot run (said in one line).
+fn soem_against_the_faulty_drive(
+    test: &str,
+    faults: &[&str],
+    script: &[&str],
+) -> Option<std::process::Output> {
+    let py = python(test)?;
+    if !lab_available(test) {
+        return None;
+    }
+    let path = repo("python/ecat_pysoem.py");
+    let sim = [&["--scenario", "paper-adaptive", "--mode", "lockstep", "--fifo-priority", "40"][..], faults]
+        .concat();
+    let master = [&[py.as_str(), path.to_str().unwrap(), "{iface}"][..], script, &["--period", "0"]].concat();
+    Some(lab(Sim::Drive(&sim), &master, &[]))
+}
+
 #[test]
 fn injected_drops_and_short_working_counters_reach_soem_counted() {
     let test = "injected_drops_and_short_working_counters_reach_soem_counted";
-    let Some(py) = python(test) else { return };
-    if !lab_available(test) {
+    let Some(out) = soem_against_the_faulty_drive(
+        test,
+        &["--drop-every", "50", "--short-wkc-every", "37"],
+        &["--expect", "drive", "--cycles", "1000", "--tolerate-wkc"],
+    ) else {
         return;
-    }
-    let script = repo("python/ecat_pysoem.py");
-    let sim = [
-        "--scenario",
-        "paper-adaptive",
-        "--mode",
-        "lockstep",
-        "--fifo-priority",
-        "40",
-        "--drop-every",
-        "50",
-        "--short-wkc-every",
-        "37",
-    ];
-    let out = lab(
-        Sim::Drive(&sim),
-        &[
-            &py,
-            script.to_str().unwrap(),
-            "{iface}",
-            "--expect",
-            "drive",
-            "--cycles",
-            "1000",
-            "--period",
-            "0",
-            "--tolerate-wkc",
-        ],
-        &[],
-    );
+    };
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "pysoem under injected faults failed:\n{stderr}");
     let seen = json_line(&out);
@@ -337,40 +330,14 @@ fn injected_drops_and_short_working_counters_reach_soem_counted() {
 #[test]
 fn a_silent_link_expires_the_sm_watchdog_and_the_drive_faults() {
     let test = "a_silent_link_expires_the_sm_watchdog_and_the_drive_faults";
-    let Some(py) = python(test) else { return };
-    if !lab_available(test) {
-        return;
-    }
-    let script = repo("python/ecat_pysoem.py");
     // Silent after 500 frames: start-up (~250) and a few hundred cycles, then nothing.
-    let sim = [
-        "--scenario",
-        "paper-adaptive",
-        "--mode",
-        "lockstep",
-        "--fifo-priority",
-        "40",
-        "--silent-after",
-        "500",
-    ];
-    let out = lab(
-        Sim::Drive(&sim),
-        &[
-            &py,
-            script.to_str().unwrap(),
-            "{iface}",
-            "--expect",
-            "drive",
-            "--cycles",
-            "400",
-            "--period",
-            "0",
-            "--tolerate-wkc",
-            "--watchdog-ms",
-            "20",
-        ],
-        &[],
-    );
+    let Some(out) = soem_against_the_faulty_drive(
+        test,
+        &["--silent-after", "500"],
+        &["--expect", "drive", "--cycles", "400", "--tolerate-wkc", "--watchdog-ms", "20"],
+    ) else {
+        return;
+    };
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(summary_count(&stderr, "silent") > 0, "the link went silent:\n{stderr}");
     assert_eq!(summary_count(&stderr, "expiries"), 1, "one SM watchdog expiry:\n{stderr}");
@@ -383,41 +350,14 @@ fn a_silent_link_expires_the_sm_watchdog_and_the_drive_faults() {
 #[test]
 fn an_injected_drive_fault_shows_its_code_and_a_fault_reset_recovers() {
     let test = "an_injected_drive_fault_shows_its_code_and_a_fault_reset_recovers";
-    let Some(py) = python(test) else { return };
-    if !lab_available(test) {
-        return;
-    }
-    let script = repo("python/ecat_pysoem.py");
     // 0x5114: a CiA 402 table code chosen unlike the default (0x2310), so the flag is seen to pass.
-    let sim = [
-        "--scenario",
-        "paper-adaptive",
-        "--mode",
-        "lockstep",
-        "--fifo-priority",
-        "40",
-        "--fault-at-step",
-        "300",
-        "--fault-code",
-        "0x5114",
-    ];
-    let out = lab(
-        Sim::Drive(&sim),
-        &[
-            &py,
-            script.to_str().unwrap(),
-            "{iface}",
-            "--expect",
-            "fault",
-            "--fault-code",
-            "0x5114",
-            "--cycles",
-            "600",
-            "--period",
-            "0",
-        ],
-        &[],
-    );
+    let Some(out) = soem_against_the_faulty_drive(
+        test,
+        &["--fault-at-step", "300", "--fault-code", "0x5114"],
+        &["--expect", "fault", "--fault-code", "0x5114", "--cycles", "600"],
+    ) else {
+        return;
+    };
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "pysoem with an injected fault failed:\n{stderr}");
     let seen = json_line(&out);

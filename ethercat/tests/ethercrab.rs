@@ -115,17 +115,41 @@ async fn master(iface: &str) -> Result<String, String> {
     Ok(fields.join(" "))
 }
 
+/// The child's end: its result line on stdout after [`MARK`], or its error and exit code 1.
+fn report(result: Result<String, String>, what: &str) {
+    match result {
+        Ok(line) => println!("\n{MARK}{line}"),
+        Err(e) => {
+            eprintln!("{what}: {e}");
+            std::process::exit(1);
+        }
+    }
+}
+
+/// Runs this test binary's ignored `child` as the master in a lab, the drive in `mode`:
+/// the child's result line and the lab's standard error (the emulator's summary is there).
+fn in_lab(mode: &str, child: &str) -> (String, String) {
+    let me = std::env::current_exe().unwrap();
+    let out = lab(
+        Sim::Drive(&["--scenario", "paper-adaptive", "--mode", mode, "--fifo-priority", "40"]),
+        &[me.to_str().unwrap(), "--exact", child, "--ignored", "--nocapture", "--test-threads=1"],
+        &[("ECAT_CHILD", child)],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{child} failed:\n{stdout}\n{stderr}");
+    let line = stdout
+        .lines()
+        .find_map(|l| l.split_once(MARK).map(|(_, r)| r.to_owned()))
+        .expect("the child's result line");
+    (line, stderr)
+}
+
 #[test]
 #[ignore = "the lab's master child, not a test of its own"]
 fn child_ethercrab_master() {
     let Some(iface) = child_iface("child_ethercrab_master") else { return };
-    match smol::block_on(master(&iface)) {
-        Ok(line) => println!("\n{MARK}{line}"),
-        Err(e) => {
-            eprintln!("ethercrab master: {e}");
-            std::process::exit(1);
-        }
-    }
+    report(smol::block_on(master(&iface)), "ethercrab master");
 }
 
 #[test]
@@ -134,26 +158,7 @@ fn ethercrab_brings_the_drive_to_op_and_enables_it() {
     if !lab_available(test) {
         return;
     }
-    let me = std::env::current_exe().unwrap();
-    let out = lab(
-        Sim::Drive(&["--scenario", "paper-adaptive", "--mode", "lockstep", "--fifo-priority", "40"]),
-        &[
-            me.to_str().unwrap(),
-            "--exact",
-            "child_ethercrab_master",
-            "--ignored",
-            "--nocapture",
-            "--test-threads=1",
-        ],
-        &[("ECAT_CHILD", "child_ethercrab_master")],
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "ethercrab's run failed:\n{stdout}\n{stderr}");
-    let line = stdout
-        .lines()
-        .find_map(|l| l.split_once(MARK).map(|(_, r)| r.to_owned()))
-        .expect("the child's result line");
+    let (line, _) = in_lab("lockstep", "child_ethercrab_master");
     let d = drive::DESCRIPTION;
     for want in [
         "subdevices=1".to_owned(),
@@ -252,13 +257,7 @@ async fn dc_master(iface: &str) -> Result<String, String> {
 #[ignore = "the lab's master child, not a test of its own"]
 fn child_ethercrab_dc_master() {
     let Some(iface) = child_iface("child_ethercrab_dc_master") else { return };
-    match smol::block_on(dc_master(&iface)) {
-        Ok(line) => println!("\n{MARK}{line}"),
-        Err(e) => {
-            eprintln!("ethercrab DC master: {e}");
-            std::process::exit(1);
-        }
-    }
+    report(smol::block_on(dc_master(&iface)), "ethercrab DC master");
 }
 
 #[test]
@@ -267,26 +266,7 @@ fn ethercrab_runs_distributed_clocks_with_sync0() {
     if !lab_available(test) {
         return;
     }
-    let me = std::env::current_exe().unwrap();
-    let out = lab(
-        Sim::Drive(&["--scenario", "paper-adaptive", "--mode", "realtime", "--fifo-priority", "40"]),
-        &[
-            me.to_str().unwrap(),
-            "--exact",
-            "child_ethercrab_dc_master",
-            "--ignored",
-            "--nocapture",
-            "--test-threads=1",
-        ],
-        &[("ECAT_CHILD", "child_ethercrab_dc_master")],
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "ethercrab's DC run failed:\n{stdout}\n{stderr}");
-    let line = stdout
-        .lines()
-        .find_map(|l| l.split_once(MARK).map(|(_, r)| r.to_owned()))
-        .expect("the child's result line");
+    let (line, stderr) = in_lab("realtime", "child_ethercrab_dc_master");
     assert_eq!(line, "reached=OP dc_cycles=500 bad_wkc=0 time_not_increasing=0 back=INIT");
     // Sync0 at 1 ms from 100 ms after configuration (the start delay) to the end of the 500
     // cycles: ~400 pulses (measured 417 and 426). A stalled emulator merges the pulses it

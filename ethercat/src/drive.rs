@@ -7,7 +7,11 @@
 //! - **lockstep**: each output write in OP is one period: the command held over it, then
 //!   `hold(u, k, k·dt, dt)` — the very call the offline runner makes — and the inputs show the
 //!   state of period k+1 (latched at once). A master that reads the inputs of period k, then
-//!   writes the command answering them, runs the contract's lockstep loop exactly.
+//!   writes the command answering them, runs the contract's lockstep loop exactly. Period 0 is
+//!   the first write that finds the drive "operation enabled": the writes of the master's walk
+//!   there run the state machine only, so that the plant's step k is the loop's `seq` k (from
+//!   then on every write is a period, whatever the drive's state: a fault holds 0 V while the
+//!   plant's time goes on).
 //! - **realtime**: the plant runs on the caller's clock (`now_ns`) from the first call after
 //!   SAFE-OP was entered, integrated from the last event to now with the torque held (in pieces
 //!   that never cross a period boundary, so RK4 keeps its step and the disturbance acts at its
@@ -138,6 +142,8 @@ pub struct Drive {
     dt_s: f64,
     /// Lockstep: periods run. Realtime: unused.
     step: u64,
+    /// Lockstep: period 0 has run (the first write that found the drive enabled).
+    clock_started: bool,
     /// The `seq` of the last latched measurement, `NONE` before the first.
     latched_seq: u64,
     /// Realtime: `now_ns` at the plant's time 0, once started.
@@ -188,6 +194,7 @@ impl Drive {
             period_ns: scenario.period_ns(),
             dt_s: scenario.dt_s(),
             step: 0,
+            clock_started: false,
             latched_seq: NONE,
             t0_ns: None,
             plant_ns: 0,
@@ -202,7 +209,8 @@ impl Drive {
         drive
     }
 
-    /// A drive fault at output write `step` (0-based, counted in OP) with 0x603F `code`.
+    /// A drive fault at output write `step` (0-based, counted in OP; in lockstep the plant's
+    /// step, counted from period 0) with 0x603F `code`.
     pub fn inject_fault(&mut self, step: u64, code: u16) {
         self.injection = Some((step, code));
     }
@@ -420,8 +428,11 @@ impl Application for Drive {
             return;
         }
         self.outputs.unpack(outputs, &mut self.od.values);
+        let lockstep = self.timing == Timing::Lockstep;
+        self.clock_started |= lockstep && self.state == State::OperationEnabled;
+        let at_write = if lockstep { self.step } else { self.record.writes };
         if let Some((at, code)) = self.injection {
-            if at == self.record.writes {
+            if at == at_write && (self.clock_started || !lockstep) {
                 self.pending_fault = Some(code);
                 self.injection = None;
             }
@@ -430,13 +441,13 @@ impl Application for Drive {
         self.record.writes += 1;
         self.record.last_write_ns = now_ns;
         self.record.periods_with_torque_since_write = 0;
-        if self.timing == Timing::Lockstep {
+        if lockstep && self.clock_started {
             let k = self.step;
             // k·dt, multiplied as `Scenario::t_of_step` does: the offline runner's numbers.
             self.plant.hold(self.held_v, k, k as f64 * self.dt_s, self.dt_s);
             self.step += 1;
             self.latch(self.step);
-        } else {
+        } else if !lockstep {
             self.held_seq = self.record.writes - 1;
         }
     }

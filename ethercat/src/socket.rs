@@ -104,6 +104,11 @@ impl RawSocket {
         self.ifindex
     }
 
+    /// The socket's file descriptor (to poll it with others).
+    pub fn raw_fd(&self) -> i32 {
+        self.fd.as_raw_fd()
+    }
+
     /// Waits up to `timeout_ns` for a frame and receives it into `buf`: its length, or `None`
     /// on timeout (or a signal). Frames this host sent are skipped.
     pub fn recv(&self, buf: &mut [u8], timeout_ns: u64) -> io::Result<Option<usize>> {

@@ -124,14 +124,18 @@ fn command_v(k: u64) -> f64 {
     0.6 * (k as f64 * 1e-3).sin() + 0.123_456
 }
 
-/// Runs `steps` lockstep cycles from the drive's current state, checking every input against
-/// `reference` stepped with what the drive should apply; returns the steps in operation enabled.
-fn run_checked(drive: &mut Drive, reference: &mut Emulator, units: &Units, from: u64, steps: u64) -> u64 {
+/// Runs lockstep cycles from the drive's current state until the plant has run `until_step`
+/// periods, checking every input against `reference` stepped with what the drive should apply;
+/// returns the writes that left the drive operation enabled. A write runs a period once the
+/// clock has started: from the first write that finds the drive enabled (period 0) on.
+fn run_checked(drive: &mut Drive, reference: &mut Emulator, units: &Units, until_step: u64) -> u64 {
     let dt = scenario().dt_s();
     let mut previous = 0u16;
     let mut enabled = 0;
     let mut seen = inputs(drive);
-    for k in from..from + steps {
+    while drive.steps() < until_step {
+        let k = drive.steps();
+        let runs = k > 0 || cia402::state_of(seen.statusword) == State::OperationEnabled;
         let cw = master_controlword(seen.statusword, previous);
         previous = cw;
         let u = command_v(k);
@@ -139,6 +143,12 @@ fn run_checked(drive: &mut Drive, reference: &mut Emulator, units: &Units, from:
         seen = inputs(drive);
         let on = cia402::state_of(seen.statusword) == State::OperationEnabled;
         enabled += u64::from(on);
+        assert_eq!(drive.steps(), k + u64::from(runs), "write at step {k}: a period iff the clock runs");
+        if !runs {
+            // The master's walk to "operation enabled": the inputs still show period 0.
+            assert_eq!((seen.position, seen.velocity, seen.torque), (0, 0, 0), "walk");
+            continue;
+        }
         // The reference gets the unquantised volts: its amplifier's quantum does the rest.
         reference.hold(if on { u } else { 0.0 }, k, k as f64 * dt, dt);
         let m = reference.measure(k + 1);
@@ -167,8 +177,10 @@ fn remapped_pdos_enable_the_drive_and_the_plant_moves_as_the_emulator_predicts()
     assert_eq!((first.statusword, first.position, first.error), (0x0250, 0, 0));
     let mut reference = Emulator::new(&s);
     reference.measure(0);
-    let enabled = run_checked(&mut drive, &mut reference, &units, 0, 3000);
-    assert_eq!(enabled, 3000 - 2, "shutdown, switch on, then enable operation: on from the third write");
+    let enabled = run_checked(&mut drive, &mut reference, &units, 3000);
+    // Shutdown, switch on, enable operation: on from the third write, and period 0 is the
+    // fourth (the first write that finds the drive enabled).
+    assert_eq!(enabled, 3000 + 1);
     assert!(drive.plant().servo().theta_rad() > 0.5, "it moved: {}", drive.plant().servo().theta_rad());
     // The identity and units read back by SDO, in OP too.
     assert_eq!(master.read(&mut drive, 0x1018, 1), Ok(ethercat::drive::VENDOR_ID));
@@ -188,7 +200,7 @@ fn an_injected_fault_stops_the_torque_until_reset_and_re_enable() {
     drive.inject_fault(500, INJECTED_ERROR_CODE);
     let mut reference = Emulator::new(&s);
     reference.measure(0);
-    run_checked(&mut drive, &mut reference, &units, 0, 500);
+    run_checked(&mut drive, &mut reference, &units, 500);
     // Write 500: fault reaction (13), torque off; write 501: fault (14), error code shown.
     let torque = units.torque_per_mille(1.0);
     drive.write_outputs(&outputs(0x0F, torque, 10), true, 0);
@@ -203,7 +215,7 @@ fn an_injected_fault_stops_the_torque_until_reset_and_re_enable() {
     reference.hold(0.0, 501, 501.0 * s.dt_s(), s.dt_s());
     reference.measure(502);
     // The master's function resets and re-enables; the error code clears with the reset.
-    let enabled = run_checked(&mut drive, &mut reference, &units, 502, 200);
+    let enabled = run_checked(&mut drive, &mut reference, &units, 702);
     assert_eq!(enabled, 200 - 3, "fault reset, shutdown, switch on, then enable operation");
     assert_eq!((drive.state(), inputs(&mut drive).error), (State::OperationEnabled, 0));
 }
@@ -217,7 +229,7 @@ fn the_watchdog_cuts_the_torque_and_faults_the_drive() {
     to_op(&mut drive, &mut master);
     let mut reference = Emulator::new(&s);
     reference.measure(0);
-    run_checked(&mut drive, &mut reference, &units, 0, 10);
+    run_checked(&mut drive, &mut reference, &units, 10);
     assert_ne!(drive.record().held_per_mille, 0);
     drive.watchdog_expired(1_000);
     let record = drive.record();
@@ -261,15 +273,23 @@ fn realtime_on_the_grid_is_lockstep_and_a_late_frame_acts_from_its_arrival() {
         drive.sync0(t0 + 400 * period);
         (drive.plant().servo().theta_rad(), drive.plant().servo().omega_rad_s(), drive)
     };
+    // Lockstep's clock starts once the drive is enabled, realtime's at once: the realtime
+    // drive walks to enabled in its periods 0 and 1 (0 V held), so lockstep walks first and
+    // then holds 0 V over its periods 0 and 1.
     let mut lock = Drive::new(&s, units, Timing::Lockstep);
     to_op(&mut lock, &mut Master { counter: 0 });
     let mut previous = 0;
-    for k in 0..400u64 {
+    let mut k = 0u64;
+    while k < 400 {
         let i = inputs(&mut lock);
         let cw = master_controlword(i.statusword, previous);
         previous = cw;
-        lock.write_outputs(&outputs(cw, units.torque_per_mille(command_v(k)), 10), true, 0);
+        let on = cia402::state_of(i.statusword) == State::OperationEnabled;
+        let u = if k < 2 { 0.0 } else { command_v(k) };
+        lock.write_outputs(&outputs(cw, units.torque_per_mille(u), 10), true, 0);
+        k += u64::from(on);
     }
+    assert_eq!(lock.steps(), 400);
     let (theta, omega, mut drive) = run(None);
     let l = lock.plant().servo();
     assert_eq!((theta.to_bits(), omega.to_bits()), (l.theta_rad().to_bits(), l.omega_rad_s().to_bits()));

@@ -380,10 +380,10 @@ fn the_plant_model_predicts_every_cycle(seen: &serde_json::Value, stderr: &str) 
         (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect::<Vec<u8>>()
     };
     let cycles = seen["cycle_io"].as_array().unwrap();
-    let steps = summary_count_after(stderr, "steps");
+    let writes = summary_count_after(stderr, "writes:");
     // SOEM's own process-data frames in OP before the script's first cycle ran with zero outputs.
-    let extra = steps - cycles.len() as u64;
-    assert!(extra < 10, "{steps} plant steps for {} cycles", cycles.len());
+    let extra = writes - cycles.len() as u64;
+    assert!(extra < 10, "{writes} output writes for {} cycles", cycles.len());
     let scenario = common::config::Scenario::builtin("paper-adaptive").unwrap();
     let mut drive = Drive::new(&scenario, ethercat::units::Units::of(&scenario), Timing::Lockstep);
     for (from, to) in
@@ -402,7 +402,7 @@ fn the_plant_model_predicts_every_cycle(seen: &serde_json::Value, stderr: &str) 
     }
 }
 
-/// The drive's `steps N` in the emulator's summary.
+/// The count after `key ` in the emulator's summary (`steps N`, `writes: N`).
 fn summary_count_after(stderr: &str, key: &str) -> u64 {
     let line =
         stderr.lines().find(|l| l.starts_with("ecat-drive-sim: frames")).expect("the emulator's summary");

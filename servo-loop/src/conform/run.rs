@@ -215,14 +215,15 @@ pub(super) fn answer(
     record: &mut Record,
 ) -> Result<(), ConformRunError> {
     if let Some((u_v, layout)) = plan.profile.command_at(offset) {
-        let (u_v, layout) = if s.state.flags.intersects(Flags::DRIVE_NOT_ENABLED) {
+        let drive_not_enabled = s.state.flags.intersects(Flags::DRIVE_NOT_ENABLED);
+        let (u_v, layout) = if drive_not_enabled {
             (0.0, LAYOUT_VERSION)
         } else {
             (u_v, layout)
         };
         let sent = ports.send(&s.state, s.rx_ns, u_v, layout)?;
         let valid = is_valid_command(&sent, plan.scenario.limits().u_max_cmd_v);
-        record.sent.push(Sent { seq: s.state.seq, u_v, valid });
+        record.sent.push(Sent { seq: s.state.seq, u_v, valid, drive_not_enabled });
     }
     Ok(())
 }

@@ -323,7 +323,7 @@ mod tests {
             }
             let Some((v, layout)) = plan.profile.command_at(k) else { continue };
             let valid = plan.valid(v, layout);
-            record.sent.push(Sent { seq: k, u_v: v, valid });
+            record.sent.push(Sent { seq: k, u_v: v, valid, drive_not_enabled: false });
             let next = if valid || fault == Fault::AppliesInvalid { (v, k) } else { (0.0, NONE) };
             (u, cmd_seq) = match fault {
                 Fault::OnePeriodLate => late.replace(next).unwrap_or((0.0, NONE)),

@@ -361,7 +361,9 @@ fn follow_segment(
         if c < from || c >= to || c == NONE {
             continue;
         }
-        if let Some(cmd) = sent_at(c) {
+        // A command answering a drive that was not enabled is 0 V by the contract, whatever
+        // the segment's voltage: the `drive state` check judges it.
+        if let Some(cmd) = sent_at(c).filter(|cmd| !cmd.drive_not_enabled) {
             let u = s.state.u_applied_v;
             if failure.is_none() && !close(u, expected, tol) {
                 failure = Some(format!(
@@ -565,7 +567,7 @@ pub(super) mod tests {
             record.states.push(Seen { state, rx_ns: state.t_publish_ns + 1000 });
             if let Some((v, layout)) = plan.profile.command_at(k) {
                 let valid = plan.valid(v, layout);
-                record.sent.push(Sent { seq: k, u_v: v, valid });
+                record.sent.push(Sent { seq: k, u_v: v, valid, drive_not_enabled: false });
                 if valid || apply_invalid {
                     (u, cmd_seq, last_cmd_period) = (v, k, Some(k));
                 } else {

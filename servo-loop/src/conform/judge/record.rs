@@ -23,6 +23,8 @@ pub struct Sent {
     pub u_v: f64,
     /// Whether the contract calls it valid.
     pub valid: bool,
+    /// It answers a state of a drive not enabled: 0 V, whatever the profile says.
+    pub drive_not_enabled: bool,
 }
 
 /// What a run recorded, for the analysis.

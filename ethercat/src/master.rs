@@ -26,7 +26,8 @@ use common::sample::DriveState;
 /// RxPDO 0x1600 entries, as 0x1600:01.. values (index << 16 | subindex << 8 | bits).
 pub const RX_MAPPING: [u32; 3] = [0x6040_0010, 0x6060_0008, 0x6071_0010];
 /// TxPDO 0x1A00 entries, see [`RX_MAPPING`].
-pub const TX_MAPPING: [u32; 6] = [0x6041_0010, 0x6064_0020, 0x606C_0020, 0x6077_0010, 0x603F_0010, 0x6061_0008];
+pub const TX_MAPPING: [u32; 6] =
+    [0x6041_0010, 0x6064_0020, 0x606C_0020, 0x6077_0010, 0x603F_0010, 0x6061_0008];
 /// Output bytes of [`RX_MAPPING`].
 pub const OUTPUTS_LEN: usize = 5;
 /// Input bytes of [`TX_MAPPING`].
@@ -199,7 +200,7 @@ impl Sensing {
 /// 655.35 ms, 100 µs units beyond (up to 6553.5 ms); `None` for 0 (off: time 0). The time is
 /// rounded up, so the watchdog never fires before `ms`.
 pub fn sm_watchdog(ms: f64) -> Option<(u16, u16)> {
-    if !(ms > 0.0) {
+    if ms.is_nan() || ms <= 0.0 {
         return None;
     }
     // The divider counts 40 ns ticks, minus 2: 248 → 10 µs, 2498 → 100 µs.
@@ -294,7 +295,10 @@ mod tests {
         let mut sensing = Sensing::new(&s, units);
         let at = |position, velocity| CstInputs { position, velocity, ..CstInputs::default() };
         let first = sensing.measure(0, &at(100, 999));
-        assert_eq!((first.omega_rad_s, first.encoder.count, first.encoder.counts_per_rev), (Some(0.0), 100, 16384));
+        assert_eq!(
+            (first.omega_rad_s, first.encoder.count, first.encoder.counts_per_rev),
+            (Some(0.0), 100, 16384)
+        );
         assert_eq!(first.theta_rad, 100.0 * (core::f64::consts::TAU / 16384.0));
         let next = sensing.measure(1, &at(103, 999));
         let want = (103.0 * units.count_rad() - 100.0 * units.count_rad()) / (1.0 * s.dt_s());

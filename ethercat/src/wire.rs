@@ -55,7 +55,12 @@ impl Wake for Notify {
 
 /// Runs the wire on `socket` until `wire.stop` or a socket error (returned). Call it on a
 /// thread of its own.
-pub fn run(socket: &RawSocket, mut tx: PduTx<'static>, mut rx: PduRx<'static>, wire: &Wire) -> io::Result<()> {
+pub fn run(
+    socket: &RawSocket,
+    mut tx: PduTx<'static>,
+    mut rx: PduRx<'static>,
+    wire: &Wire,
+) -> io::Result<()> {
     // SAFETY: plain eventfd(2) call; the result is checked before use.
     let raw = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
     if raw < 0 {

@@ -364,8 +364,9 @@ fn an_injected_drive_fault_shows_its_code_and_a_fault_reset_recovers() {
     let events = seen["events"].as_array().unwrap();
     let fault = events.iter().find(|e| e[1] == "fault").expect("a fault");
     assert_eq!(fault[2].as_u64(), Some(0x5114), "0x603F: {events:?}");
-    // Plant step 300 is the 300th cycle in OP, counted from 0 (the walk takes cycles 0–2).
-    assert!((299..=302).contains(&fault[0].as_u64().unwrap()), "{events:?}");
+    // Plant step 300 is the 301st write from the first that found the drive enabled (the
+    // walk's cycles 0–2 run no period in lockstep): the script sees it near cycle 303.
+    assert!((301..=306).contains(&fault[0].as_u64().unwrap()), "{events:?}");
     assert_eq!(events.last().unwrap()[1], "operation enabled", "{events:?}");
 }
 

@@ -39,8 +39,8 @@ use ethercrab::error::{Error as BusError, TimeoutError};
 use ethercrab::std::ethercat_now;
 use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op};
 use ethercrab::{
-    DcSync, DefaultLock, MainDevice, MainDeviceConfig, PduStorage, RegisterAddress, SubDeviceGroup, SubDeviceState,
-    Timeouts,
+    DcSync, DefaultLock, MainDevice, MainDeviceConfig, PduStorage, RegisterAddress, SubDeviceGroup,
+    SubDeviceState, Timeouts,
 };
 use hdrhistogram::Histogram;
 
@@ -76,7 +76,11 @@ enum FaultReset {
 }
 
 #[derive(Parser, Debug)]
-#[command(name = "ecat-driver", version, about = "servo-loop driver for a CiA 402 EtherCAT drive (ethercrab)")]
+#[command(
+    name = "ecat-driver",
+    version,
+    about = "servo-loop driver for a CiA 402 EtherCAT drive (ethercrab)"
+)]
 struct Args {
     #[command(flatten)]
     common: LoopArgs,
@@ -137,7 +141,12 @@ impl OpGroup {
     }
 
     /// `f(inputs, outputs)` on the drive's slice of the process image.
-    fn with_io<R>(&self, md: &MainDevice<'_>, index: usize, f: impl FnOnce(&[u8], &mut [u8]) -> R) -> Option<R> {
+    fn with_io<R>(
+        &self,
+        md: &MainDevice<'_>,
+        index: usize,
+        f: impl FnOnce(&[u8], &mut [u8]) -> R,
+    ) -> Option<R> {
         macro_rules! io {
             ($g:expr) => {{
                 let sub = $g.subdevice(md, index).ok()?;
@@ -349,10 +358,13 @@ impl Bus<'_> {
         self.last_recovery = Some(Instant::now());
         self.stats.al_recoveries += 1;
         let timeout = self.frame_timeout.max(Duration::from_millis(1));
-        let _ = smol::block_on(smol::future::or(self.group.set_al_control(self.md, self.index, AL_OP_ACK), async {
-            smol::Timer::after(timeout).await;
-            Err(BusError::Timeout(TimeoutError::Pdu))
-        }));
+        let _ = smol::block_on(smol::future::or(
+            self.group.set_al_control(self.md, self.index, AL_OP_ACK),
+            async {
+                smol::Timer::after(timeout).await;
+                Err(BusError::Timeout(TimeoutError::Pdu))
+            },
+        ));
     }
 
     /// Lockstep: the frame again until it comes back (a lost frame did not run the period),
@@ -408,7 +420,11 @@ impl Bus<'_> {
             }
         };
         // The drive's own watchdog has cut the torque after this many lost periods.
-        let drive = if self.lost_in_row >= self.watchdog_periods { DriveState::Disabled } else { drive_state(&self.inputs) };
+        let drive = if self.lost_in_row >= self.watchdog_periods {
+            DriveState::Disabled
+        } else {
+            drive_state(&self.inputs)
+        };
         let on = drive.is_enabled();
         let m = Measurement {
             u_applied_v: if on { self.units.torque_v(self.torque) } else { 0.0 },
@@ -549,7 +565,8 @@ async fn configure(
     }
     // The CST mapping, over CoE (PRE-OP): assignment off, entries, count, assignment on.
     let sdo = run_err("SDO write of the PDO mapping");
-    for (assign, pdo, entries) in [(0x1C12u16, 0x1600u16, &RX_MAPPING[..]), (0x1C13, 0x1A00, &TX_MAPPING[..])] {
+    for (assign, pdo, entries) in [(0x1C12u16, 0x1600u16, &RX_MAPPING[..]), (0x1C13, 0x1A00, &TX_MAPPING[..])]
+    {
         sub.sdo_write(assign, 0, 0u8).await.map_err(&sdo)?;
         sub.sdo_write(pdo, 0, 0u8).await.map_err(&sdo)?;
         for (i, &entry) in entries.iter().enumerate() {
@@ -559,7 +576,7 @@ async fn configure(
         sub.sdo_write(assign, 1, pdo).await.map_err(&sdo)?;
         sub.sdo_write(assign, 0, 1u8).await.map_err(&sdo)?;
     }
-    sub.sdo_write(0x6060, 0, ethercat::od::MODE_CST as i8).await.map_err(run_err("SDO 0x6060 (CST)"))?;
+    sub.sdo_write(0x6060, 0, ethercat::od::MODE_CST).await.map_err(run_err("SDO 0x6060 (CST)"))?;
     // The SM watchdog: lockstep has no wall clock (a period lasts as long as the controller
     // takes), so it is off; realtime: `ethercat.watchdog_ms`, else `loop.watchdog_periods`.
     let ms = match args.common.mode {
@@ -587,7 +604,10 @@ fn main() -> ExitCode {
         Err(e) => return fail(PROCESS, &e),
     };
     if !(args.link_lost_ms.is_finite() && args.link_lost_ms > 0.0) {
-        return fail(PROCESS, &InputError(format!("--link-lost-ms = {} (must be finite and > 0)", args.link_lost_ms)));
+        return fail(
+            PROCESS,
+            &InputError(format!("--link-lost-ms = {} (must be finite and > 0)", args.link_lost_ms)),
+        );
     }
     if args.frame_timeout_us == Some(0) {
         return fail(PROCESS, &InputError("--frame-timeout-us = 0 (must be > 0)".into()));
@@ -617,7 +637,10 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
             wait_loop_delay: Duration::from_millis(1),
             ..Timeouts::default()
         },
-        MainDeviceConfig { dc_static_sync_iterations: if dc { 1000 } else { 0 }, ..MainDeviceConfig::default() },
+        MainDeviceConfig {
+            dc_static_sync_iterations: if dc { 1000 } else { 0 },
+            ..MainDeviceConfig::default()
+        },
     );
     let socket = ethercat::socket::RawSocket::open(&args.iface)
         .map_err(|e| StartError::Run(format!("cannot open a raw socket (needs CAP_NET_RAW): {e}")))?;
@@ -667,7 +690,11 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
         let g = g
             .configure_dc_sync(
                 &md,
-                DcConfiguration { start_delay: Duration::from_millis(100), sync0_period: period, sync0_shift: Duration::ZERO },
+                DcConfiguration {
+                    start_delay: Duration::from_millis(100),
+                    sync0_period: period,
+                    sync0_shift: Duration::ZERO,
+                },
             )
             .await
             .map_err(run_err("DC configuration"))?;
@@ -738,7 +765,10 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
         // Well inside the SM watchdog, which is armed by now.
         std::thread::sleep(period / 4);
     }
-    eprintln!("{PROCESS}: {described}: OP, operation enabled in CST{}", if dc { ", DC Sync0 every period" } else { "" });
+    eprintln!(
+        "{PROCESS}: {described}: OP, operation enabled in CST{}",
+        if dc { ", DC Sync0 every period" } else { "" }
+    );
     let stop_keeper = AtomicBool::new(false);
     let (result, mut bus) = std::thread::scope(|s| {
         let mut handover = if realtime {

@@ -216,11 +216,7 @@ pub(super) fn answer(
 ) -> Result<(), ConformRunError> {
     if let Some((u_v, layout)) = plan.profile.command_at(offset) {
         let drive_not_enabled = s.state.flags.intersects(Flags::DRIVE_NOT_ENABLED);
-        let (u_v, layout) = if drive_not_enabled {
-            (0.0, LAYOUT_VERSION)
-        } else {
-            (u_v, layout)
-        };
+        let (u_v, layout) = if drive_not_enabled { (0.0, LAYOUT_VERSION) } else { (u_v, layout) };
         let sent = ports.send(&s.state, s.rx_ns, u_v, layout)?;
         let valid = is_valid_command(&sent, plan.scenario.limits().u_max_cmd_v);
         record.sent.push(Sent { seq: s.state.seq, u_v, valid, drive_not_enabled });

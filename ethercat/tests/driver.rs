@@ -1,0 +1,207 @@
+//! `ecat-driver` (the ethercrab MainDevice that speaks the driver contract) against the
+//! emulated drive on the lab's veth pair: `servo-loop conform` in lockstep and in realtime at
+//! 1 ms, a lockstep run over the bus against `servo-loop sim` column by column, and a link
+//! that goes silent.
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use support::{lab, lab_available, temp_dir, Sim};
+
+/// A workspace binary beside `ecat-lab` (`cargo test --workspace` builds them all).
+fn bin(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_BIN_EXE_ecat-lab")).parent().unwrap();
+    let path = dir.join(name);
+    assert!(path.exists(), "{} not built: run `cargo build --release --workspace` first", path.display());
+    path
+}
+
+fn driver_cmd(extra: &str) -> String {
+    format!("{} --iface {{iface}}{extra}", env!("CARGO_BIN_EXE_ecat-driver"))
+}
+
+/// The emulator's arguments: the drive is the hardware, above the loop's SCHED_FIFO 80.
+fn drive_args<'a>(scenario: &'a str, mode: &'a str) -> [&'a str; 6] {
+    ["--scenario", scenario, "--mode", mode, "--fifo-priority", "90"]
+}
+
+/// paper-adaptive at `dt_s`, as a file in `dir`.
+fn scenario_at(dir: &Path, dt_s: &str) -> String {
+    let out =
+        std::process::Command::new(bin("servo-loop")).args(["scenario", "paper-adaptive"]).output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let text: String = text
+        .lines()
+        .map(|l| if l.starts_with("dt_s = ") { format!("dt_s = {dt_s}\n") } else { format!("{l}\n") })
+        .collect();
+    let path = dir.join(format!("paper-adaptive-{dt_s}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path.to_str().unwrap().to_owned()
+}
+
+fn conform(test: &str, scenario: &str, mode: &str) {
+    let sl = bin("servo-loop");
+    let out = lab(
+        Sim::Drive(&drive_args(scenario, mode)),
+        &[
+            sl.to_str().unwrap(),
+            "conform",
+            "--driver",
+            &driver_cmd(""),
+            "--mode",
+            mode,
+            "--scenario",
+            scenario,
+            "--prefix",
+            &format!("ecat-{test}-{}", std::process::id()),
+        ],
+        &[],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "conform failed:\n{stdout}\n{stderr}");
+    assert!(stdout.contains("checks passed") && !stdout.contains("FAIL"), "{stdout}");
+}
+
+#[test]
+fn ecat_driver_passes_conform_in_lockstep() {
+    let test = "ecat_driver_passes_conform_in_lockstep";
+    if lab_available(test) {
+        conform("conform-lockstep", "paper-adaptive", "lockstep");
+    }
+}
+
+#[test]
+fn ecat_driver_passes_conform_in_realtime_at_1_ms() {
+    let test = "ecat_driver_passes_conform_in_realtime_at_1_ms";
+    if lab_available(test) {
+        let dir = temp_dir("conform-1ms");
+        conform("conform-1ms", &scenario_at(&dir, "0.001"), "realtime");
+    }
+}
+
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().split(',').map(str::to_owned).collect();
+    (header, lines.map(|l| l.split(',').map(str::to_owned).collect()).collect())
+}
+
+/// Lockstep over the bus is `sim` with the drive's torque quantum, bit for bit, in every column
+/// the loop computes: what differs is what a real drive cannot give (the plant's true θ and θ̇,
+/// which `sim` knows and the bus does not carry: `theta`, `e` and `omega` there are the
+/// measured ones) and the torque, which crosses as ‰ of rated (0x6077) and is read back
+/// within a rounding of the exact D_d(u).
+#[test]
+fn lockstep_over_the_bus_equals_sim_in_every_column_the_loop_computes() {
+    let test = "lockstep_over_the_bus_equals_sim_in_every_column_the_loop_computes";
+    if !lab_available(test) {
+        return;
+    }
+    let dir = temp_dir("bus-vs-sim");
+    let (bus, sim) = (dir.join("bus"), dir.join("sim"));
+    let sl = bin("servo-loop");
+    let scenario = "encoder-16k-observer";
+    let quantum = "amplifier.command_quantum_v=0.001";
+    let prefix = format!("ecat-bus-vs-sim-{}", std::process::id());
+    let out = lab(
+        Sim::Drive(&drive_args(scenario, "lockstep")),
+        &[
+            sl.to_str().unwrap(),
+            "run",
+            "--driver",
+            &driver_cmd(""),
+            "--mode",
+            "lockstep",
+            "--scenario",
+            scenario,
+            "--set",
+            quantum,
+            "--duration",
+            "1",
+            "--prefix",
+            &prefix,
+            "--out",
+            bus.to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert!(out.status.success(), "run over the bus:\n{}", String::from_utf8_lossy(&out.stderr));
+    let s = std::process::Command::new(&sl)
+        .args(["sim", "--scenario", scenario, "--set", quantum, "--set", "run.duration_s=1", "--out"])
+        .arg(&sim)
+        .output()
+        .unwrap();
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let truth_only = ["theta", "e", "omega"];
+    for file in ["trace.csv", "sensing.csv"] {
+        let (h, a) = read_csv(&bus.join(file));
+        let (h2, b) = read_csv(&sim.join(file));
+        assert_eq!(h, h2);
+        assert_eq!(a.len(), b.len(), "{file}: rows");
+        assert!(a.len() > 900, "{file}: {} rows", a.len());
+        for (j, name) in h.iter().enumerate() {
+            let differ = a.iter().zip(&b).filter(|(x, y)| x[j] != y[j]).count();
+            if truth_only.contains(&name.as_str()) {
+                continue;
+            }
+            if name == "torque" {
+                let worst = a
+                    .iter()
+                    .zip(&b)
+                    .map(|(x, y)| (x[j].parse::<f64>().unwrap() - y[j].parse::<f64>().unwrap()).abs());
+                let worst = worst.fold(0.0, f64::max);
+                assert!(worst < 1e-12, "{file}: torque within a rounding of D_d(u): {worst}");
+                continue;
+            }
+            assert_eq!(differ, 0, "{file}: column {name} differs in {differ} rows");
+        }
+    }
+}
+
+/// The emulator goes silent after 4000 frames: the driver counts the lost periods, says the
+/// link is gone, and exits 1; the drive's SM watchdog had cut the torque by then.
+#[test]
+fn a_silent_link_puts_the_output_safe_and_the_driver_exits_1() {
+    let test = "a_silent_link_puts_the_output_safe_and_the_driver_exits_1";
+    if !lab_available(test) {
+        return;
+    }
+    let dir = temp_dir("silent");
+    let scenario = scenario_at(&dir, "0.001");
+    let sl = bin("servo-loop");
+    let prefix = format!("ecat-silent-{}", std::process::id());
+    let mut args = drive_args(&scenario, "realtime").to_vec();
+    args.extend(["--silent-after", "4000"]);
+    let out = lab(
+        Sim::Drive(&args),
+        &[
+            sl.to_str().unwrap(),
+            "run",
+            "--driver",
+            &driver_cmd(""),
+            "--mode",
+            "realtime",
+            "--scenario",
+            &scenario,
+            "--duration",
+            "20",
+            "--prefix",
+            &prefix,
+            "--out",
+            dir.join("run").to_str().unwrap(),
+        ],
+        &[],
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the run must fail:\n{stderr}");
+    assert!(stderr.contains("the link is gone"), "{stderr}");
+    assert!(stderr.contains("driver exited with code 1"), "{stderr}");
+    let summary =
+        stderr.lines().find(|l| l.starts_with("ecat-drive-sim: frames")).expect("the emulator's summary");
+    assert!(summary.contains("held_per_mille: 0"), "the torque is off: {summary}");
+    assert!(!summary.contains("watchdog expiries 0;"), "the SM watchdog fired: {summary}");
+    assert!(dir.join("run/report.json").exists(), "what was recorded is written out");
+}

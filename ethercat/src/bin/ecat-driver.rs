@@ -195,6 +195,50 @@ fn copy32(b: &[u8]) -> [u8; 32] {
     out
 }
 
+/// Polls `f` on this thread until it is ready or `deadline` passes (`None`; the future is
+/// dropped, which gives its frame back to ethercrab). The waker unparks this thread: no timer
+/// of an executor's, no allocation after the first call on a thread.
+fn block_on_until<F: std::future::Future>(f: F, deadline: Instant) -> Option<F::Output> {
+    use std::task::{Context, Poll, Wake, Waker};
+    struct Unpark(std::thread::Thread);
+    impl Wake for Unpark {
+        fn wake(self: std::sync::Arc<Self>) {
+            self.0.unpark();
+        }
+        fn wake_by_ref(self: &std::sync::Arc<Self>) {
+            self.0.unpark();
+        }
+    }
+    thread_local! {
+        static WAKER: Waker = Waker::from(std::sync::Arc::new(Unpark(std::thread::current())));
+    }
+    let mut f = std::pin::pin!(f);
+    WAKER.with(|waker| {
+        let mut cx = Context::from_waker(waker);
+        loop {
+            if let Poll::Ready(out) = f.as_mut().poll(&mut cx) {
+                return Some(out);
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return None;
+            }
+            std::thread::park_timeout(deadline - now);
+        }
+    })
+}
+
+/// What came of one cyclic frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Outcome {
+    /// Back with the full working counter: the inputs are new.
+    Answered,
+    /// Back with a short working counter (the drive did not take part): counted, inputs kept.
+    Short,
+    /// Not back within the frame timeout, or not sent: counted.
+    Lost,
+}
+
 /// The bus's figures, kept without allocation in the loop.
 struct BusStats {
     frames: u64,
@@ -295,33 +339,30 @@ struct Bus<'a> {
 }
 
 impl Bus<'_> {
-    /// One frame with the outputs as they are now: the inputs it brings, or false when it was
-    /// lost (timeout, short working counter, bus error).
-    fn exchange(&mut self) -> bool {
+    /// One frame with the outputs as they are now, and what came of it.
+    fn exchange(&mut self) -> Outcome {
         let was_fault = matches!(drive_state(&self.inputs), DriveState::Fault { .. });
         self.controlword = next_controlword(self.inputs.statusword, self.controlword, self.reset_faults);
         let torque = if drive_state(&self.inputs).is_enabled() { self.torque } else { 0 };
         let cw = self.controlword;
         if self.group.with_io(self.md, self.index, |_, out| pack_outputs(out, cw, torque)) != Some(true) {
             self.stats.errors += 1;
-            return false;
+            return Outcome::Lost;
         }
         let started = Instant::now();
         let timeout = self.frame_timeout;
-        let result = smol::block_on(smol::future::or(self.group.cycle(self.md, self.index), async {
-            smol::Timer::after(timeout).await;
-            Err(BusError::Timeout(TimeoutError::Pdu))
-        }));
+        let result = block_on_until(self.group.cycle(self.md, self.index), started + timeout)
+            .unwrap_or(Err(BusError::Timeout(TimeoutError::Pdu)));
         let rtt = u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX);
         let (wkc, al, dc_offset) = match result {
             Ok(r) => r,
             Err(BusError::Timeout(_)) => {
                 self.stats.timeouts += 1;
-                return false;
+                return Outcome::Lost;
             }
             Err(_) => {
                 self.stats.errors += 1;
-                return false;
+                return Outcome::Lost;
             }
         };
         self.stats.frames += 1;
@@ -335,18 +376,18 @@ impl Bus<'_> {
         }
         if wkc != self.expected_wkc {
             self.stats.short_wkc += 1;
-            return false;
+            return Outcome::Short;
         }
         match self.group.with_io(self.md, self.index, |inputs, _| CstInputs::parse(inputs)) {
             Some(Some(inputs)) => self.inputs = inputs,
             _ => {
                 self.stats.errors += 1;
-                return false;
+                return Outcome::Short;
             }
         }
         let is_fault = matches!(drive_state(&self.inputs), DriveState::Fault { .. });
         self.stats.drive_faults += u64::from(is_fault && !was_fault);
-        true
+        Outcome::Answered
     }
 
     /// A drive that fell out of OP (its SM watchdog, a stall of this host): OP requested again
@@ -358,32 +399,29 @@ impl Bus<'_> {
         self.last_recovery = Some(Instant::now());
         self.stats.al_recoveries += 1;
         let timeout = self.frame_timeout.max(Duration::from_millis(1));
-        let _ = smol::block_on(smol::future::or(
+        let _ = block_on_until(
             self.group.set_al_control(self.md, self.index, AL_OP_ACK),
-            async {
-                smol::Timer::after(timeout).await;
-                Err(BusError::Timeout(TimeoutError::Pdu))
-            },
-        ));
+            Instant::now() + timeout,
+        );
     }
 
-    /// Lockstep: the frame again until it comes back (a lost frame did not run the period),
-    /// until the link is declared lost.
+    /// Lockstep: the frame again while it is lost on the way (it ran no period), until the
+    /// link is declared lost; a short working counter came back, so the frame is not sent
+    /// again (the period is lost).
     fn exchange_until_answered(&mut self) {
         let from = Instant::now();
-        while !self.exchange() {
-            if self.inputs_short_wkc_only() || from.elapsed() >= self.link_lost {
-                self.lose_period();
-                return;
+        loop {
+            match self.exchange() {
+                Outcome::Answered => {
+                    self.lost_in_row = 0;
+                    self.lost_since = None;
+                    return;
+                }
+                Outcome::Short => return self.lose_period(),
+                Outcome::Lost if from.elapsed() >= self.link_lost => return self.lose_period(),
+                Outcome::Lost => {}
             }
         }
-        self.lost_in_row = 0;
-        self.lost_since = None;
-    }
-
-    /// A short working counter was answered (the drive processed the frame): not sent again.
-    fn inputs_short_wkc_only(&self) -> bool {
-        self.stats.short_wkc > 0 && self.stats.timeouts == 0
     }
 
     fn lose_period(&mut self) {
@@ -444,7 +482,7 @@ impl Driver for Bus<'_> {
         }
         self.seq = seq;
         if self.mode == Mode::Realtime {
-            if self.exchange() {
+            if self.exchange() == Outcome::Answered {
                 self.lost_in_row = 0;
                 self.lost_since = None;
             } else {
@@ -515,7 +553,6 @@ fn run_err(what: &str) -> impl Fn(BusError) -> StartError + '_ {
 /// Checks the drive's identity and profile, maps the CST PDOs and sets the SM watchdog (in
 /// PRE-OP).
 async fn configure(
-    md: &MainDevice<'_>,
     sub: &ethercrab::SubDeviceRef<'_, &ethercrab::SubDevice>,
     scenario: &Scenario,
     args: &Args,
@@ -529,7 +566,6 @@ async fn configure(
         id.product_id,
         id.revision
     );
-    let _ = md;
     if !args.any_drive {
         if let Some(v) = e.expected_vendor_id.filter(|&v| v != id.vendor_id) {
             return Err(StartError::Input(format!(
@@ -677,7 +713,7 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
     }
     let described = {
         let sub = group.subdevice(&md, index).map_err(run_err("SubDevice"))?;
-        configure(&md, &sub, scenario, args).await?
+        configure(&sub, scenario, args).await?
     };
     let period = Duration::from_nanos(scenario.period_ns());
     let group = if dc {
@@ -752,7 +788,7 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
     // its period 0 is the first write that finds the drive enabled).
     let deadline = Instant::now() + ENABLE_TIMEOUT;
     loop {
-        let ok = bus.exchange();
+        let ok = bus.exchange() == Outcome::Answered;
         if ok && drive_state(&bus.inputs).is_enabled() {
             break;
         }

@@ -1,6 +1,6 @@
 //! The master's side of one CST drive, as pure functions and plain data: what `ecat-driver`
 //! maps, writes and reads each cycle, and how it turns the drive's inputs into the contract's
-//! [`Measurement`]. No bus here (the binary owns ethercrab); everything is table-tested.
+//! [`Measurement`](common::driver::Measurement). No bus here (the binary owns ethercrab); everything is table-tested.
 //!
 //! - **The process image** ([`RX_MAPPING`], [`TX_MAPPING`]): RxPDO 0x1600 = controlword,
 //!   modes of operation, target torque (5 bytes); TxPDO 0x1A00 = statusword, position actual,

@@ -30,6 +30,7 @@ use common::config::Scenario;
 use common::driver::{run_driver, Driver, DriverOptions, Measurement};
 use common::exit::{fail, InputError};
 use common::sample::{DriveState, NONE};
+use ethercat::cia402;
 use ethercat::master::{
     drive_state, next_controlword, pack_outputs, sm_watchdog, CstInputs, Sensing, CIA402_PROFILE, RX_MAPPING,
     SUPPORTS_CST, TX_MAPPING,
@@ -336,14 +337,20 @@ struct Bus<'a> {
     last_recovery: Option<Instant>,
     stats: BusStats,
     fatal: Option<String>,
+    /// The end: "disable voltage" and 0 torque in every frame.
+    disabling: bool,
 }
 
 impl Bus<'_> {
     /// One frame with the outputs as they are now, and what came of it.
     fn exchange(&mut self) -> Outcome {
         let was_fault = matches!(drive_state(&self.inputs), DriveState::Fault { .. });
-        self.controlword = next_controlword(self.inputs.statusword, self.controlword, self.reset_faults);
-        let torque = if drive_state(&self.inputs).is_enabled() { self.torque } else { 0 };
+        self.controlword = if self.disabling {
+            cia402::cw::DISABLE_VOLTAGE
+        } else {
+            next_controlword(self.inputs.statusword, self.controlword, self.reset_faults)
+        };
+        let torque = if drive_state(&self.inputs).is_enabled() && !self.disabling { self.torque } else { 0 };
         let cw = self.controlword;
         if self.group.with_io(self.md, self.index, |_, out| pack_outputs(out, cw, torque)) != Some(true) {
             self.stats.errors += 1;
@@ -783,6 +790,7 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
         last_recovery: None,
         stats,
         fatal: None,
+        disabling: false,
     };
     // The walk to "operation enabled" (lockstep: these writes run no period of the emulator;
     // its period 0 is the first write that finds the drive enabled).
@@ -806,7 +814,7 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
         if dc { ", DC Sync0 every period" } else { "" }
     );
     let stop_keeper = AtomicBool::new(false);
-    let (result, mut bus) = std::thread::scope(|s| {
+    let (result, bus) = std::thread::scope(|s| {
         let mut handover = if realtime {
             let keeper = s.spawn(|| {
                 let mut bus = bus;
@@ -824,46 +832,50 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
         let _ = handover.bus();
         (result, handover.bus.take())
     });
-    // The end: torque 0 and "disable voltage", then the bus down to INIT.
-    let code = match bus.as_mut() {
-        Some(bus) => {
-            bus.torque = 0;
-            for _ in 0..3 {
-                bus.controlword = 0;
-                let cw = 0u16;
-                let _ = bus.group.with_io(bus.md, bus.index, |_, out| pack_outputs(out, cw, 0));
-                let _ = smol::block_on(bus.group.cycle(bus.md, bus.index));
-            }
-            eprintln!("{}", bus.stats.line());
-            eprintln!(
-                "{PROCESS}: wire: {} frames sent, {} answered, {} late answers dropped",
-                wire.sent.load(Ordering::Relaxed),
-                wire.answered.load(Ordering::Relaxed),
-                wire.late.load(Ordering::Relaxed)
-            );
-            if let Some(path) = &args.bus_report {
-                write_report(path, bus, dc, frame_timeout);
-            }
-            match (&result, &bus.fatal) {
-                (_, Some(why)) => {
-                    eprintln!("{PROCESS}: {}: {why}", args.iface);
-                    ExitCode::from(1)
-                }
-                (Ok(_), None) => ExitCode::SUCCESS,
-                (Err(e), None) => fail(PROCESS, e),
-            }
-        }
-        None => ExitCode::from(1),
-    };
+    // The end: torque 0 and "disable voltage", then the bus down to INIT at once (the SM
+    // watchdog stops with OP), then what the bus did.
+    let Some(mut bus) = bus else { return Ok(ExitCode::from(1)) };
+    bus.disabling = true;
+    for _ in 0..3 {
+        let _ = bus.exchange();
+    }
+    let lines = [
+        bus.stats.line(),
+        format!(
+            "{PROCESS}: wire: {} frames sent, {} answered, {} late answers dropped",
+            wire.sent.load(Ordering::Relaxed),
+            wire.answered.load(Ordering::Relaxed),
+            wire.late.load(Ordering::Relaxed)
+        ),
+    ];
+    let report = report_json(&bus, dc, frame_timeout);
+    let fatal = bus.fatal.take();
     drop(bus);
     if let Err(e) = group.down(&md).await {
         eprintln!("{PROCESS}: {}: bringing the bus down to INIT: {e}", args.iface);
     }
+    for line in lines {
+        eprintln!("{line}");
+    }
+    if let Some(path) = &args.bus_report {
+        if let Err(e) = std::fs::write(path, report + "\n") {
+            eprintln!("{PROCESS}: cannot write {}: {e}", path.display());
+        }
+    }
+    let code = match (&result, fatal) {
+        (_, Some(why)) => {
+            eprintln!("{PROCESS}: {}: {why}", args.iface);
+            ExitCode::from(1)
+        }
+        (Ok(_), None) => ExitCode::SUCCESS,
+        (Err(e), None) => fail(PROCESS, e),
+    };
     common::alloc_count::report_if_requested(PROCESS);
     Ok(code)
 }
 
-fn write_report(path: &std::path::Path, bus: &Bus<'_>, dc: bool, frame_timeout: Duration) {
+/// The bus's figures as JSON (`--bus-report`).
+fn report_json(bus: &Bus<'_>, dc: bool, frame_timeout: Duration) -> String {
     let s = &bus.stats;
     let report = serde_json::json!({
         "frames": s.frames,
@@ -880,8 +892,5 @@ fn write_report(path: &std::path::Path, bus: &Bus<'_>, dc: bool, frame_timeout: 
         "round_trip_us": BusStats::quantiles_us(&s.rtt_ns),
         "dc_sync_offset_us": BusStats::quantiles_us(&s.dc_offset_ns),
     });
-    let text = serde_json::to_string_pretty(&report).unwrap_or_default();
-    if let Err(e) = std::fs::write(path, text + "\n") {
-        eprintln!("{PROCESS}: cannot write {}: {e}", path.display());
-    }
+    serde_json::to_string_pretty(&report).unwrap_or_default()
 }

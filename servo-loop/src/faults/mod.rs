@@ -3,6 +3,8 @@
 //! against injected, samples lost. Each run uses its own service prefix and output folder.
 #![allow(unsafe_code, reason = "kill: the loop processes that outlived their launcher are stopped")]
 
+mod bus;
+
 use crate::child::{Child, Group};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -21,14 +23,18 @@ pub struct FaultsArgs {
     #[arg(long, default_value = "servo-faults")]
     pub prefix: String,
     /// Run only these rows (repeatable): kill-controller, stop-controller, kill-plant,
-    /// kill-monitor, inject-nan, second-controller, second-driver, second-monitor, kill-launcher.
+    /// kill-monitor, inject-nan, second-controller, second-driver, second-monitor, kill-launcher,
+    /// and the bus rows bus-kill-driver, bus-drive-fault, bus-wkc-errors, bus-link-silent.
     #[arg(long, value_name = "ROW", value_parser = parse_row)]
     pub only: Vec<Row>,
+    /// Add the EtherCAT rows: `ecat-driver` against `ecat-drive-sim` in a lab each run (root).
+    #[arg(long)]
+    pub bus: bool,
 }
 
 fn parse_row(name: &str) -> Result<Row, String> {
-    ROWS.into_iter().find(|r| r.id() == name).ok_or_else(|| {
-        let ids: Vec<&str> = ROWS.iter().map(|r| r.id()).collect();
+    ROWS.into_iter().chain(BUS_ROWS).find(|r| r.id() == name).ok_or_else(|| {
+        let ids: Vec<&str> = ROWS.iter().chain(&BUS_ROWS).map(|r| r.id()).collect();
         format!("no row {name:?}; the rows are {}", ids.join(", "))
     })
 }
@@ -73,7 +79,18 @@ pub enum Row {
     SecondMonitor,
     /// SIGKILL `servo-loop run` at a random instant.
     KillLauncher,
+    /// SIGKILL `ecat-driver` at a random instant: the drive's SM watchdog must cut the torque.
+    BusKillDriver,
+    /// A drive fault at a random step (lockstep): 0 V and frozen estimates, then reset and on.
+    BusDriveFault,
+    /// One frame in 100 answered with a short working counter: the loop survives, counted.
+    BusWkcErrors,
+    /// The link goes silent at a random frame: the driver goes safe and exits 1.
+    BusLinkSilent,
 }
+
+/// The EtherCAT rows (`--bus`).
+const BUS_ROWS: [Row; 4] = [Row::BusKillDriver, Row::BusDriveFault, Row::BusWkcErrors, Row::BusLinkSilent];
 
 const ROWS: [Row; 9] = [
     Row::KillController,
@@ -99,6 +116,10 @@ impl Row {
             Self::SecondDriver => "a second driver",
             Self::SecondMonitor => "a second monitor",
             Self::KillLauncher => "SIGKILL servo-loop run",
+            Self::BusKillDriver => "bus: SIGKILL ecat-driver",
+            Self::BusDriveFault => "bus: drive fault at step N",
+            Self::BusWkcErrors => "bus: short WKC 1 in 100 frames",
+            Self::BusLinkSilent => "bus: link goes silent",
         }
     }
 
@@ -114,6 +135,10 @@ impl Row {
             Self::SecondDriver => "second-driver",
             Self::SecondMonitor => "second-monitor",
             Self::KillLauncher => "kill-launcher",
+            Self::BusKillDriver => "bus-kill-driver",
+            Self::BusDriveFault => "bus-drive-fault",
+            Self::BusWkcErrors => "bus-wkc-errors",
+            Self::BusLinkSilent => "bus-link-silent",
         }
     }
 }
@@ -342,6 +367,111 @@ fn run_once(
                     r["steps"].as_u64().unwrap_or(0) > 0
                 })
         }
+        Row::BusKillDriver => {
+            // Realtime at 1 ms with the SM watchdog at 3 periods; the emulator's record after
+            // the kill: the period boundaries crossed with torque after the last frame.
+            let scenario = bus::scenario_file(dir)?;
+            let sim = ["--scenario", scenario.as_str(), "--mode", "realtime", "--fifo-priority", "90"];
+            let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "30"];
+            let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
+            let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, "")?;
+            let Some(pid) = bus::wait_for_driver(prefix) else {
+                lab.signal(libc::SIGTERM);
+                let _ = lab.wait_timeout(LIMIT);
+                return Ok(false);
+            };
+            // The loop runs from about a second after the driver starts (its start-up, then
+            // the peers' handshake).
+            std::thread::sleep(ctx.random_ms(1500, 3000));
+            // SAFETY: kill has no memory preconditions; the driver of this run.
+            unsafe { libc::kill(pid, libc::SIGKILL) };
+            let _ = lab.wait_timeout(LIMIT);
+            let record = bus::drive_record(&bus::lab_stderr(dir));
+            record.is_some_and(|r| {
+                tally.worst_time_to_safe = tally.worst_time_to_safe.max(r.periods_with_torque);
+                r.held_per_mille == 0 && r.watchdog_expiries >= 1 && r.periods_with_torque <= 3
+            })
+        }
+        Row::BusDriveFault => {
+            // Lockstep (deterministic): a fault at step N, the controller answers 0 V with its
+            // estimates frozen, the driver resets it and the loop goes on.
+            let n = ctx.random_ms(2000, 8000).as_millis().to_string();
+            let sim = ["--scenario", "paper-adaptive", "--mode", "lockstep", "--fault-at-step", &n];
+            let run = ["--scenario", "paper-adaptive", "--mode", "lockstep", "--duration", "1"];
+            let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
+            let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, "")?;
+            let ok = wait_ok(&mut lab, LIMIT);
+            let r = read_report(&out);
+            ok && r.is_some_and(|r| {
+                let d = &r["drive_state"];
+                let first = d["first"].as_array().cloned().unwrap_or_default();
+                let at: u64 = n.parse().unwrap_or(0);
+                let fault = first.iter().find(|t| t["to"] == "fault");
+                let fault_ok = fault.is_some_and(|t| {
+                    t["error_code"].as_u64() == Some(0x2310)
+                        && t["step"].as_u64().is_some_and(|s| s.abs_diff(at) <= 2)
+                });
+                fault_ok
+                    && first.last().is_some_and(|t| t["to"] == "enabled")
+                    && counter(&r, "stale_states_with_output") == 0
+            })
+        }
+        Row::BusWkcErrors => {
+            let scenario = bus::scenario_file(dir)?;
+            let sim = [
+                "--scenario",
+                scenario.as_str(),
+                "--mode",
+                "realtime",
+                "--fifo-priority",
+                "90",
+                "--short-wkc-every",
+                "100",
+            ];
+            let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "3"];
+            let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
+            let report = dir.join("bus.json");
+            let extra = format!(" --bus-report {}", report.display());
+            let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, &extra)?;
+            let ok = wait_ok(&mut lab, LIMIT);
+            let record = bus::drive_record(&bus::lab_stderr(dir));
+            let seen: Option<serde_json::Value> =
+                std::fs::read_to_string(&report).ok().and_then(|t| serde_json::from_str(&t).ok());
+            let short = seen.as_ref().and_then(|b| b["short_working_counters"].as_u64()).unwrap_or(0);
+            let injected = record.map_or(0, |r| r.short_wkc);
+            tally.injected += injected;
+            tally.rejected += short;
+            tally.lost += seen.as_ref().and_then(|b| b["lost_periods"].as_u64()).unwrap_or(0);
+            // Every short answer the emulator gave the driver counted it: all but possibly the
+            // last, when the frame that takes the drive out of OP at the end (not a cyclic one)
+            // was the hundredth.
+            ok && injected > 0 && short <= injected && short + 1 >= injected && read_report(&out).is_some()
+        }
+        Row::BusLinkSilent => {
+            let scenario = bus::scenario_file(dir)?;
+            let after = ctx.random_ms(3000, 6000).as_millis().to_string();
+            let sim = [
+                "--scenario",
+                scenario.as_str(),
+                "--mode",
+                "realtime",
+                "--fifo-priority",
+                "90",
+                "--silent-after",
+                &after,
+            ];
+            let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "30"];
+            let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
+            let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, "")?;
+            let code = wait_code(&mut lab, LIMIT);
+            let stderr = bus::lab_stderr(dir);
+            let record = bus::drive_record(&stderr);
+            code.is_some_and(|c| c != 0)
+                && stderr.contains("the link is gone")
+                && stderr.contains("driver exited with code 1")
+                && record.is_some_and(|r| r.held_per_mille == 0 && r.watchdog_expiries >= 1)
+                && read_report(&out).is_some()
+        }
         Row::InjectNan => {
             let args = base("lockstep", "1");
             let mut m = ctx.spawn("monitor", &monitor_args(&args, &out_s), dir)?;
@@ -388,8 +518,23 @@ pub fn run(args: &FaultsArgs, bin_dir: &Path) -> Result<(), FaultsRunError> {
         "{:<32} {:>5} {:>7} {:>15} {:>16} {:>17} {:>8}",
         "fault", "runs", "failed", "worst to-safe", "stale with volts", "rejected/injected", "lost"
     );
-    let rows: Vec<Row> = if args.only.is_empty() { ROWS.to_vec() } else { args.only.clone() };
+    let rows: Vec<Row> = match (args.only.is_empty(), args.bus) {
+        (false, _) => args.only.clone(),
+        (true, false) => ROWS.to_vec(),
+        (true, true) => ROWS.iter().chain(&BUS_ROWS).copied().collect(),
+    };
     for row in rows {
+        if BUS_ROWS.contains(&row) {
+            for name in ["ecat-lab", "ecat-driver", "ecat-drive-sim"] {
+                if !ctx.bin.join(name).is_file() {
+                    return Err(FaultsRunError::MissingBinary(name));
+                }
+            }
+            if let Err(why) = bus::lab_possible() {
+                println!("{:<32} skipped: {why}", row.name());
+                continue;
+            }
+        }
         let mut tally = Tally::default();
         for i in 0..args.runs {
             let dir = args.out.join(format!("{row:?}-{i}"));
@@ -410,6 +555,7 @@ pub fn run(args: &FaultsArgs, bin_dir: &Path) -> Result<(), FaultsRunError> {
         let to_safe = match row {
             Row::KillController | Row::StopController => format!("{} periods", tally.worst_time_to_safe),
             Row::KillLauncher => format!("{:.0} ms to exit", tally.worst_exit.as_secs_f64() * 1e3),
+            Row::BusKillDriver => format!("{} periods", tally.worst_time_to_safe),
             _ => "-".to_owned(),
         };
         let rejects = if tally.injected > 0 {

@@ -7,7 +7,7 @@
 mod support;
 
 use std::path::{Path, PathBuf};
-use support::{lab, lab_available, temp_dir, Sim};
+use support::{lab, lab_available, lab_turn, temp_dir, Sim};
 
 /// A workspace binary beside `ecat-lab` (`cargo test --workspace` builds them all).
 fn bin(name: &str) -> PathBuf {
@@ -204,4 +204,34 @@ fn a_silent_link_puts_the_output_safe_and_the_driver_exits_1() {
     assert!(summary.contains("held_per_mille: 0"), "the torque is off: {summary}");
     assert!(!summary.contains("watchdog expiries 0;"), "the SM watchdog fired: {summary}");
     assert!(dir.join("run/report.json").exists(), "what was recorded is written out");
+}
+
+/// `servo-loop faults --bus`, one run of each bus row (each its own lab): SIGKILL of the driver
+/// (the SM watchdog cuts the torque within 3 periods, from the emulator's record), a drive fault
+/// at step N, short working counters 1 in 100, the link going silent.
+#[test]
+fn the_bus_rows_of_servo_loop_faults_keep_their_rules() {
+    let test = "the_bus_rows_of_servo_loop_faults_keep_their_rules";
+    if !lab_available(test) {
+        return;
+    }
+    let dir = temp_dir("faults-bus");
+    let _turn = lab_turn();
+    let out = std::process::Command::new(bin("servo-loop"))
+        .args(["faults", "--bus", "--runs", "1", "--prefix", &format!("ecat-faults-{}", std::process::id())])
+        .args(["--only", "bus-kill-driver", "--only", "bus-drive-fault", "--only", "bus-wkc-errors"])
+        .args(["--only", "bus-link-silent", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("bus: ")).collect();
+    assert_eq!(rows.len(), 4, "{stdout}");
+    for row in rows {
+        assert!(!row.contains("skipped"), "{row}");
+        // The name is 32 columns wide, then runs and failed.
+        let fields: Vec<&str> = row[32..].split_whitespace().collect();
+        assert_eq!((fields[0], fields[1]), ("1", "0"), "runs 1, failed 0: {row}");
+    }
 }

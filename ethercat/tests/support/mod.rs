@@ -82,9 +82,15 @@ pub enum Sim<'a> {
 /// across the veth (a 10 ms frame timeout was seen missed).
 static ONE_LAB: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// This test binary's turn to run a lab (held while one runs; see [`ONE_LAB`]).
+#[allow(dead_code, reason = "not every test binary runs labs of its own making")]
+pub fn lab_turn() -> std::sync::MutexGuard<'static, ()> {
+    ONE_LAB.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// Runs `master` (its `{iface}` replaced) against `sim` in a fresh lab: the lab's output.
 pub fn lab(sim: Sim<'_>, master: &[&str], env: &[(&str, &str)]) -> Output {
-    let _one = ONE_LAB.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _one = lab_turn();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_ecat-lab"));
     match sim {
         Sim::Drive(args) => {

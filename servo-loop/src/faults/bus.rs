@@ -20,10 +20,23 @@ pub(super) struct DriveRecord {
     pub held_per_mille: i64,
     /// Period boundaries crossed with torque since the last output write.
     pub periods_with_torque: u64,
+    /// The last output write (the drive's clock, ns).
+    pub last_write_ns: u64,
+    /// Since when the torque is off (ns), `None` while it is on.
+    pub off_since_ns: Option<u64>,
     /// SM watchdog expiries.
     pub watchdog_expiries: u64,
     /// Frames answered with a short working counter on purpose.
     pub short_wkc: u64,
+}
+
+impl DriveRecord {
+    /// How long the torque stayed on after the driver's last frame, in periods of `dt_s`
+    /// (`None` while it is on, or off since before the last frame).
+    pub(super) fn torque_after_last_frame_periods(&self, dt_s: f64) -> Option<f64> {
+        let off = self.off_since_ns?;
+        (off >= self.last_write_ns).then(|| (off - self.last_write_ns) as f64 * 1e-9 / dt_s)
+    }
 }
 
 /// The number after `key` in `line`.
@@ -41,6 +54,8 @@ pub(super) fn drive_record(stderr: &str) -> Option<DriveRecord> {
     Some(DriveRecord {
         held_per_mille: number_after(line, "held_per_mille:")?,
         periods_with_torque: count("periods_with_torque_since_write:")?,
+        last_write_ns: count("last_write_ns:")?,
+        off_since_ns: count("off_since_ns: Some("),
         watchdog_expiries: count("watchdog expiries")?,
         short_wkc: count("short-wkc")?,
     })

@@ -149,10 +149,19 @@ mod tests {
     fn the_emulators_summary_is_read() {
         let line = "ecat-drive-sim: frames received 3107 answered 3107 dropped 0 short-wkc 12 silent 0 malformed 0; outputs 1641 mailboxes 38 sync0 847 watchdog expiries 4; state Init code 0x001b; drive Fault, steps 0, TorqueRecord { writes: 1635, last_write_ns: 29812134, held_per_mille: -3, off_since_ns: None, periods_with_torque_since_write: 2, watchdog_expiries: 4 }";
         let r = drive_record(&format!("noise\n{line}\n")).unwrap();
-        assert_eq!(
-            r,
-            DriveRecord { held_per_mille: -3, periods_with_torque: 2, watchdog_expiries: 4, short_wkc: 12 }
-        );
+        let want = DriveRecord {
+            held_per_mille: -3,
+            periods_with_torque: 2,
+            last_write_ns: 29812134,
+            off_since_ns: None,
+            watchdog_expiries: 4,
+            short_wkc: 12,
+        };
+        assert_eq!(r, want);
+        let off = line.replace("off_since_ns: None", "off_since_ns: Some(29815160)");
+        let r = drive_record(&off).unwrap();
+        assert_eq!(r.off_since_ns, Some(29815160));
+        assert_eq!(r.torque_after_last_frame_periods(1e-3), Some((29815160.0 - 29812134.0) * 1e-9 / 1e-3));
         assert_eq!(drive_record("no summary"), None);
     }
 }

@@ -38,6 +38,7 @@ fn main() -> ExitCode {
         duration_s: None,
         lockstep_runs: if quick { 1 } else { 5 },
         loads: Vec::new(),
+        bus_dt_us: None,
         command: "cargo bench -p servo-loop --bench ipc".into(),
     };
     match run(&opts) {

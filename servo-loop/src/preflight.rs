@@ -235,7 +235,8 @@ fn limit_text(v: u64) -> String {
     }
 }
 
-fn is_root() -> bool {
+/// Whether this process runs as root (uid 0).
+pub(crate) fn is_root() -> bool {
     // SAFETY: geteuid has no preconditions.
     unsafe { libc::geteuid() == 0 }
 }

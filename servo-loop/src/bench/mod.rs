@@ -33,6 +33,7 @@
 //! `report.rs` (`bench.json`, the table).
 
 mod blocks;
+mod bus;
 mod calibrate;
 mod loads;
 mod lockstep;
@@ -86,6 +87,8 @@ pub struct BenchOptions {
     pub lockstep_runs: usize,
     /// `--load`: the loop and cyclictest under each of these loads, one at a time.
     pub loads: Vec<LoadKind>,
+    /// `--bus`: the loop over EtherCAT at this period (µs) beside shared memory, or `None`.
+    pub bus_dt_us: Option<f64>,
     /// The command line, as recorded in the results.
     pub command: String,
 }
@@ -130,6 +133,13 @@ pub struct BenchArgs {
     /// over N µs stops it and the loop's report names what held its core (`rt.break_us`).
     #[arg(long, value_name = "N")]
     pub break_us: Option<u32>,
+    /// Also the realtime loop over EtherCAT (`ecat-driver` against `ecat-drive-sim` in a lab:
+    /// root), paper-pd at --bus-dt-us, beside the same loop over shared memory.
+    #[arg(long)]
+    pub bus: bool,
+    /// The period of the --bus loops (µs).
+    #[arg(long, value_name = "US", default_value_t = 1000.0)]
+    pub bus_dt_us: f64,
 }
 
 /// Invalid `bench` arguments, or a bench that could not run.
@@ -146,6 +156,9 @@ pub enum BenchMainError {
         "--stress and --load: choose one (--stress loads the whole bench, --load runs each load on its own)"
     )]
     StressAndLoad,
+    /// `--bus-dt-us` is not a usable period.
+    #[error("--bus-dt-us = {0} (must be finite and >= 50)")]
+    BusPeriod(f64),
     /// `--duration` is not a positive number of seconds.
     #[error("--duration = {0} (must be finite and > 0)")]
     Duration(f64),
@@ -163,7 +176,14 @@ pub enum BenchMainError {
 impl common::exit::Fault for BenchMainError {
     /// The arguments were at fault (exit code 2) rather than the run (1).
     fn is_input(&self) -> bool {
-        matches!(self, Self::Scenario(_) | Self::Duration(_) | Self::BreakUs(_) | Self::StressAndLoad)
+        matches!(
+            self,
+            Self::Scenario(_)
+                | Self::Duration(_)
+                | Self::BreakUs(_)
+                | Self::StressAndLoad
+                | Self::BusPeriod(_)
+        )
     }
 }
 
@@ -217,6 +237,12 @@ pub fn main(args: &BenchArgs, exe: &std::io::Result<PathBuf>) -> Result<(), Benc
         let names: Vec<&str> = loads.iter().map(|k| k.name()).collect();
         command += &format!(" --load {}", names.join(","));
     }
+    if args.bus {
+        if !(args.bus_dt_us.is_finite() && args.bus_dt_us >= 50.0) {
+            return Err(BenchMainError::BusPeriod(args.bus_dt_us));
+        }
+        command += &format!(" --bus --bus-dt-us {}", args.bus_dt_us);
+    }
     let opts = BenchOptions {
         exe,
         out: args.out.clone(),
@@ -226,6 +252,7 @@ pub fn main(args: &BenchArgs, exe: &std::io::Result<PathBuf>) -> Result<(), Benc
         duration_s: args.duration,
         lockstep_runs: if args.quick { 1 } else { 3 },
         loads,
+        bus_dt_us: args.bus.then_some(args.bus_dt_us),
         command,
     };
     let report = run(&opts)?;
@@ -372,11 +399,14 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
         std::iter::once(idle).chain(loads::under_loads(&bench, &opts.loads)).collect()
     };
 
+    // 9. `--bus`: the loop over EtherCAT beside shared memory.
+    let bus = opts.bus_dt_us.map(|dt_us| bus::bus_vs_shm(&bench, dt_us, bench.plan.loop_s));
     let ratios = ratios(&rows, lockstep.as_ref(), offline.as_ref(), &blocks);
     let failures = rows.iter().filter(|r| r.error.is_some()).count()
         + lockstep.as_ref().map_or(0, |l| l.failures.len())
         + blocks.failures.len()
-        + loads.iter().map(|l| l.errors.len()).sum::<usize>();
+        + loads.iter().map(|l| l.errors.len()).sum::<usize>()
+        + bus.as_ref().map_or(0, |b| b.errors.iter().filter(|e| !e.starts_with("skipped")).count());
     let report = BenchReport {
         date_utc: machine::utc_now(),
         command: opts.command.clone(),
@@ -393,6 +423,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
         offline,
         blocks,
         loads,
+        bus,
         failures,
         out: opts.out.display().to_string(),
     };

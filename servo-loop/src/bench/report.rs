@@ -89,6 +89,9 @@ pub struct BenchReport {
     /// `--load`: the idle column, then one per load.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub loads: Vec<super::loads::LoadResult>,
+    /// `--bus`: the loop over EtherCAT beside the same loop over shared memory.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bus: Option<super::bus::BusResult>,
     /// Parts that failed (cyclictest not being installed is not a failure).
     pub failures: usize,
     /// The output folder (the peers' logs are in `logs/` there).
@@ -288,6 +291,9 @@ pub fn table(r: &BenchReport) -> String {
     }
     blocks_table(&mut out, &r.blocks);
     loads_table(&mut out, &r.loads);
+    if let Some(b) = &r.bus {
+        bus_table(&mut out, b);
+    }
     let worst_steal =
         r.rows.iter().filter_map(|row| row.machine_meanwhile).map(|n| n.steal_pct).fold(0.0, f64::max);
     let _ = writeln!(
@@ -398,5 +404,44 @@ fn loads_table(out: &mut String, loads: &[super::loads::LoadResult]) {
         for e in &l.errors {
             let _ = writeln!(out, "        FAILED {e}");
         }
+    }
+}
+
+fn bus_table(out: &mut String, b: &super::bus::BusResult) {
+    let _ = writeln!(out, "\nthe loop over EtherCAT (ecat-driver ↔ ecat-drive-sim, lab) beside shared memory, paper-pd at {} µs (µs):", b.dt_us);
+    let three = |d: &Option<Dist>| {
+        d.as_ref().map_or_else(|| "n/a".to_owned(), |d| format!("{}/{}/{}", us(d.p50), us(d.p99), us(d.max)))
+    };
+    let _ = writeln!(
+        out,
+        "  {:<9} {:>25} {:>25} {:>7} {:>10}",
+        "transport", "io p50/p99/max", "wake p50/p99/max", "misses", "late max|e|"
+    );
+    for (name, t) in [("bus", &b.bus), ("shm", &b.shm)] {
+        let _ = writeln!(
+            out,
+            "  {:<9} {:>25} {:>25} {:>7} {:>10}",
+            name,
+            three(&t.io_ns),
+            three(&t.wake_ns),
+            t.deadline_misses.map_or_else(|| "n/a".to_owned(), |v| v.to_string()),
+            t.late_max_abs_e_rad.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.3e}")),
+        );
+    }
+    if let Some(f) = &b.bus_figures {
+        let dc = f
+            .dc_sync_offset_us
+            .map_or_else(|| "no DC".to_owned(), |d| format!("{:.0}/{:.0}/{:.0}", d[0], d[1], d[2]));
+        let _ = writeln!(
+            out,
+            "  frames {} (lost {}), lost periods {}, drive faults {}; frame round trip p50/p99/max {:.0}/{:.0}/{:.0}; DC offset p50/p99/max {dc}",
+            f.frames, f.lost_frames, f.lost_periods, f.drive_faults, f.round_trip_us[0], f.round_trip_us[1], f.round_trip_us[2]
+        );
+    }
+    if let Some(r) = b.io_p50_bus_over_shm {
+        let _ = writeln!(out, "  io_latency p50, bus over shared memory: {r:.2}");
+    }
+    for e in &b.errors {
+        let _ = writeln!(out, "  FAILED {e}");
     }
 }

@@ -130,8 +130,7 @@ pub(super) fn lab_stderr(dir: &Path) -> String {
 
 /// Whether this process may make a lab (root, and `ip` on PATH).
 pub(super) fn lab_possible() -> Result<(), &'static str> {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
+    if !crate::preflight::is_root() {
         return Err("needs root (a network namespace and a veth pair)");
     }
     let ip = Command::new("ip").arg("-V").stdout(Stdio::null()).stderr(Stdio::null()).status();

@@ -433,7 +433,7 @@ pub fn summary<A: Application>(stats: &ServeStats, esc: &Esc<A>) -> String {
     let c = esc.counters();
     format!(
         "frames received {} answered {} dropped {} short-wkc {} silent {} malformed {}; \
-         outputs {} mailboxes {} sync0 {} watchdog expiries {}; state {:?} code {:#06x}",
+         outputs {} mailboxes {} sync0 {} watchdog expiries {} (set to {} ns); state {:?} code {:#06x}",
         stats.received,
         stats.answered,
         stats.dropped,
@@ -444,6 +444,7 @@ pub fn summary<A: Application>(stats: &ServeStats, esc: &Esc<A>) -> String {
         c.mailboxes,
         c.sync0,
         c.watchdog_expiries,
+        esc.watchdog_ns().unwrap_or(0),
         esc.state(),
         esc.status_code()
     )

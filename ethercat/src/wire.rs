@@ -24,6 +24,8 @@ use crate::socket::{RawSocket, MAX_FRAME};
 
 /// The longest sleep with nothing to do (the stop flag is looked at this often).
 const IDLE_NS: i64 = 10_000_000;
+/// After a refused send, the wait before the next try.
+const RETRY_NS: i64 = 1_000_000;
 
 /// What the wire thread counts, shared with the loop.
 #[derive(Debug, Default)]
@@ -34,6 +36,8 @@ pub struct Wire {
     pub answered: AtomicU64,
     /// Answers to frames ethercrab had given up on (dropped).
     pub late: AtomicU64,
+    /// Sends the socket refused (tried again after [`RETRY_NS`]).
+    pub send_errors: AtomicU64,
     /// Set to end the thread.
     pub stop: AtomicBool,
 }
@@ -71,21 +75,32 @@ pub fn run(
     let event_fd = notify.0.as_raw_fd();
     let waker = Waker::from(notify);
     let mut buf = [0u8; MAX_FRAME];
+    let mut send_errors_seen = 0;
     tx.replace_waker(&waker);
     while !wire.stop.load(Ordering::Relaxed) {
+        // A frame the socket refused (the link down, no buffer) goes back to ethercrab's
+        // queue: the next try is after the poll below, not at once (no spin at SCHED_FIFO).
         while let Some(frame) = tx.next_sendable_frame() {
             let sent = frame.send_blocking(|bytes| {
                 socket.send(bytes).map(|()| bytes.len()).map_err(|_| Error::SendFrame)
             });
-            if sent.is_ok() {
-                wire.sent.fetch_add(1, Ordering::Relaxed);
+            match sent {
+                Ok(_) => {
+                    wire.sent.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(_) => {
+                    wire.send_errors.fetch_add(1, Ordering::Relaxed);
+                    break;
+                }
             }
         }
         let mut fds = [
             libc::pollfd { fd: socket.raw_fd(), events: libc::POLLIN, revents: 0 },
             libc::pollfd { fd: event_fd, events: libc::POLLIN, revents: 0 },
         ];
-        let ts = libc::timespec { tv_sec: 0, tv_nsec: IDLE_NS };
+        let refused = wire.send_errors.load(Ordering::Relaxed) != send_errors_seen;
+        send_errors_seen = wire.send_errors.load(Ordering::Relaxed);
+        let ts = libc::timespec { tv_sec: 0, tv_nsec: if refused { RETRY_NS } else { IDLE_NS } };
         // SAFETY: two valid pollfds, a valid timespec, no signal mask change.
         let rc = unsafe { libc::ppoll(fds.as_mut_ptr(), 2, &ts, std::ptr::null()) };
         if rc < 0 {
@@ -100,6 +115,30 @@ pub fn run(
             // SAFETY: reads 8 bytes into a buffer of 8 from our eventfd (non-blocking).
             let _ = unsafe { libc::read(event_fd, count.as_mut_ptr().cast(), count.len()) };
             tx.replace_waker(&waker);
+        }
+        // POLLERR (the link went down): the receive below returns the socket's error, and
+        // the thread ends with it.
+        if fds[0].revents & (libc::POLLERR | libc::POLLHUP) != 0 {
+            // A pending socket error (the link went down): read it, which clears it (else
+            // ppoll would return at once, forever); the link down ends the thread.
+            let mut err: libc::c_int = 0;
+            let mut len = std::mem::size_of::<libc::c_int>() as libc::socklen_t;
+            // SAFETY: SO_ERROR writes one c_int into `err`, its size in `len`.
+            let rc = unsafe {
+                libc::getsockopt(
+                    socket.raw_fd(),
+                    libc::SOL_SOCKET,
+                    libc::SO_ERROR,
+                    (&mut err as *mut libc::c_int).cast(),
+                    &mut len,
+                )
+            };
+            if rc < 0 {
+                return Err(io::Error::last_os_error());
+            }
+            if err != 0 || fds[0].revents & libc::POLLHUP != 0 {
+                return Err(io::Error::from_raw_os_error(if err != 0 { err } else { libc::ENETDOWN }));
+            }
         }
         if fds[0].revents & libc::POLLIN != 0 {
             // Every frame that is there now (the socket said at least one).

@@ -26,8 +26,8 @@ fn drive_args<'a>(scenario: &'a str, mode: &'a str) -> [&'a str; 6] {
     ["--scenario", scenario, "--mode", mode, "--fifo-priority", "90"]
 }
 
-/// paper-adaptive at `dt_s`, as a file in `dir`.
-fn scenario_at(dir: &Path, dt_s: &str) -> String {
+/// paper-adaptive at `dt_s`, as a file in `dir`, with `extra` TOML appended.
+fn scenario_at(dir: &Path, dt_s: &str, extra: &str) -> String {
     let out =
         std::process::Command::new(bin("servo-loop")).args(["scenario", "paper-adaptive"]).output().unwrap();
     assert!(out.status.success());
@@ -37,7 +37,7 @@ fn scenario_at(dir: &Path, dt_s: &str) -> String {
         .map(|l| if l.starts_with("dt_s = ") { format!("dt_s = {dt_s}\n") } else { format!("{l}\n") })
         .collect();
     let path = dir.join(format!("paper-adaptive-{dt_s}.toml"));
-    std::fs::write(&path, text).unwrap();
+    std::fs::write(&path, text + extra).unwrap();
     path.to_str().unwrap().to_owned()
 }
 
@@ -73,12 +73,27 @@ fn ecat_driver_passes_conform_in_lockstep() {
     }
 }
 
+/// The SM watchdog of these runs: 50 ms. This VM's host stalls the guest for milliseconds at
+/// times, and a 3-period watchdog then faults the drive (a fault conform judges, but one that
+/// leaves too few enabled states to judge the following); the 3-period watchdog has its own
+/// test, the SIGKILL row of `servo-loop faults --bus`.
+const CONFORM_WATCHDOG: &str = "\n[ethercat]\nwatchdog_ms = 50.0\n";
+
 #[test]
 fn ecat_driver_passes_conform_in_realtime_at_1_ms() {
     let test = "ecat_driver_passes_conform_in_realtime_at_1_ms";
     if lab_available(test) {
         let dir = temp_dir("conform-1ms");
-        conform("conform-1ms", &scenario_at(&dir, "0.001"), "realtime");
+        conform("conform-1ms", &scenario_at(&dir, "0.001", CONFORM_WATCHDOG), "realtime");
+    }
+}
+
+#[test]
+fn ecat_driver_passes_conform_in_realtime_at_250_us() {
+    let test = "ecat_driver_passes_conform_in_realtime_at_250_us";
+    if lab_available(test) {
+        let dir = temp_dir("conform-250us");
+        conform("conform-250us", &scenario_at(&dir, "0.00025", CONFORM_WATCHDOG), "realtime");
     }
 }
 
@@ -161,7 +176,7 @@ fn lockstep_over_the_bus_equals_sim_in_every_column_the_loop_computes() {
     }
 }
 
-/// The emulator goes silent after 4000 frames: the driver counts the lost periods, says the
+/// The emulator goes silent after 8000 frames (about 3 s into the loop): the driver counts the lost periods, says the
 /// link is gone, and exits 1; the drive's SM watchdog had cut the torque by then.
 #[test]
 fn a_silent_link_puts_the_output_safe_and_the_driver_exits_1() {
@@ -170,11 +185,11 @@ fn a_silent_link_puts_the_output_safe_and_the_driver_exits_1() {
         return;
     }
     let dir = temp_dir("silent");
-    let scenario = scenario_at(&dir, "0.001");
+    let scenario = scenario_at(&dir, "0.001", "");
     let sl = bin("servo-loop");
     let prefix = format!("ecat-silent-{}", std::process::id());
     let mut args = drive_args(&scenario, "realtime").to_vec();
-    args.extend(["--silent-after", "4000"]);
+    args.extend(["--silent-after", "8000"]);
     let out = lab(
         Sim::Drive(&args),
         &[
@@ -202,7 +217,16 @@ fn a_silent_link_puts_the_output_safe_and_the_driver_exits_1() {
     let summary =
         stderr.lines().find(|l| l.starts_with("ecat-drive-sim: frames")).expect("the emulator's summary");
     assert!(summary.contains("held_per_mille: 0"), "the torque is off: {summary}");
-    assert!(!summary.contains("watchdog expiries 0;"), "the SM watchdog fired: {summary}");
+    // It was on at the last frame: the link went silent in the loop, not before it.
+    let after = |key: &str| {
+        let at = summary.find(key).unwrap() + key.len();
+        summary[at..].split(|c: char| !c.is_ascii_digit()).next().unwrap().parse::<u64>().unwrap()
+    };
+    assert!(
+        after("off_since_ns: Some(") > after("last_write_ns: "),
+        "torque on at the last frame: {summary}"
+    );
+    assert!(!summary.contains("watchdog expiries 0 "), "the SM watchdog fired: {summary}");
     assert!(dir.join("run/report.json").exists(), "what was recorded is written out");
 }
 

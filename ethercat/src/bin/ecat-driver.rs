@@ -62,10 +62,10 @@ const STARTUP_PDU_TIMEOUT: Duration = Duration::from_millis(200);
 const ENABLE_TIMEOUT: Duration = Duration::from_secs(5);
 /// Between two attempts to take a drive that fell to SAFE-OP back to OP.
 const RECOVERY_EVERY: Duration = Duration::from_millis(100);
+/// The SM watchdog in lockstep (ms): the kit gives the controller 5 s per answer.
+const LOCKSTEP_WATCHDOG_MS: f64 = 6000.0;
 /// AL control: OP with the error acknowledged.
 const AL_OP_ACK: u16 = 0x0008 | 0x0010;
-/// Working counter of the cyclic LRW per device: read +1, write +2.
-const WKC_PER_DEVICE: u16 = 3;
 
 /// What the driver does with a drive in fault.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -165,10 +165,22 @@ impl OpGroup {
         }
     }
 
-    fn len(&self) -> usize {
+    /// The working counter of the cyclic LRW when every device takes part: +1 for a device
+    /// with inputs (read), +2 for one with outputs (write).
+    fn expected_wkc(&self, md: &MainDevice<'_>) -> u16 {
+        macro_rules! sum {
+            ($g:expr) => {
+                $g.iter(md)
+                    .map(|sub| {
+                        let io = sub.io_raw();
+                        u16::from(!io.inputs().is_empty()) + 2 * u16::from(!io.outputs().is_empty())
+                    })
+                    .sum()
+            };
+        }
         match self {
-            Self::Plain(g) => g.len(),
-            Self::Dc(g) => g.len(),
+            Self::Plain(g) => sum!(g),
+            Self::Dc(g) => sum!(g),
         }
     }
 
@@ -324,12 +336,22 @@ struct Bus<'a> {
     dt_s: f64,
     frame_timeout: Duration,
     link_lost: Duration,
-    watchdog_periods: u32,
+    /// The largest |u| the amplifier puts out (V): 0x6072 and `amplifier.u_max_v`.
+    u_limit_v: f64,
+    /// The SM watchdog the drive was given: this long without an answered frame and its
+    /// torque is off.
+    sm_watchdog: Option<Duration>,
     expected_wkc: u16,
     inputs: CstInputs,
     controlword: u16,
+    /// The command to send (‰) and its `seq`: cleared whenever the drive is not enabled, so
+    /// that a drive enabled again starts from 0 and the next command, never an older one.
     torque: i16,
     torque_seq: u64,
+    /// What the last answered frame carried to an enabled drive (‰, `seq`): what the state
+    /// reports as applied.
+    carried: (i16, u64),
+    last_answer: Option<Instant>,
     seq: u64,
     measured: Option<Measurement>,
     lost_in_row: u32,
@@ -339,19 +361,26 @@ struct Bus<'a> {
     fatal: Option<String>,
     /// The end: "disable voltage" and 0 torque in every frame.
     disabling: bool,
+    /// Lockstep before the first period: walk to "switched on" only.
+    hold_switched_on: bool,
 }
 
 impl Bus<'_> {
     /// One frame with the outputs as they are now, and what came of it.
     fn exchange(&mut self) -> Outcome {
         let was_fault = matches!(drive_state(&self.inputs), DriveState::Fault { .. });
-        self.controlword = if self.disabling {
-            cia402::cw::DISABLE_VOLTAGE
-        } else {
-            next_controlword(self.inputs.statusword, self.controlword, self.reset_faults)
+        self.controlword = match next_controlword(self.inputs.statusword, self.controlword, self.reset_faults)
+        {
+            _ if self.disabling => cia402::cw::DISABLE_VOLTAGE,
+            cia402::cw::ENABLE_OPERATION_CMD if self.hold_switched_on => cia402::cw::SWITCH_ON_CMD,
+            cw => cw,
         };
-        let torque = if drive_state(&self.inputs).is_enabled() && !self.disabling { self.torque } else { 0 };
-        let cw = self.controlword;
+        let sent = if drive_state(&self.inputs).is_enabled() && !self.disabling {
+            (self.torque, self.torque_seq)
+        } else {
+            (0, NONE)
+        };
+        let (cw, torque) = (self.controlword, sent.0);
         if self.group.with_io(self.md, self.index, |_, out| pack_outputs(out, cw, torque)) != Some(true) {
             self.stats.errors += 1;
             return Outcome::Lost;
@@ -394,7 +423,45 @@ impl Bus<'_> {
         }
         let is_fault = matches!(drive_state(&self.inputs), DriveState::Fault { .. });
         self.stats.drive_faults += u64::from(is_fault && !was_fault);
+        self.carried = sent;
+        self.last_answer = Some(Instant::now());
         Outcome::Answered
+    }
+
+    /// Frames every `pause` until the drive is where the walk goes ("operation enabled" in
+    /// CST, or "switched on" while `hold_switched_on`), at most `limit`; else what it shows.
+    fn walk(&mut self, limit: Duration, pause: Duration) -> Result<(), String> {
+        let deadline = Instant::now() + limit;
+        loop {
+            let answered = self.exchange() == Outcome::Answered;
+            let there = if self.hold_switched_on {
+                cia402::state_of(self.inputs.statusword) == cia402::State::SwitchedOn
+            } else {
+                drive_state(&self.inputs).is_enabled()
+            };
+            if answered && there {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                return Err(format!(
+                    "statusword {:#06x}, mode {}, 0x603F {:#06x}",
+                    self.inputs.statusword, self.inputs.mode_display, self.inputs.error_code
+                ));
+            }
+            std::thread::sleep(pause);
+        }
+    }
+
+    /// The loop takes the bus over: lockstep enables the drive now (the frames of the walk
+    /// run no period: the drive was not enabled when they came).
+    fn take_over(&mut self) {
+        if self.hold_switched_on {
+            self.hold_switched_on = false;
+            if let Err(why) = self.walk(ENABLE_TIMEOUT, Duration::ZERO) {
+                self.fatal = Some(format!("the drive did not reach \"operation enabled\" in CST: {why}"));
+                common::stop::request();
+            }
+        }
     }
 
     /// A drive that fell out of OP (its SM watchdog, a stall of this host): OP requested again
@@ -425,8 +492,14 @@ impl Bus<'_> {
                     return;
                 }
                 Outcome::Short => return self.lose_period(),
-                Outcome::Lost if from.elapsed() >= self.link_lost => return self.lose_period(),
-                Outcome::Lost => {}
+                // The link is gone already (the end's frames): once is enough.
+                Outcome::Lost if self.fatal.is_some() => return self.lose_period(),
+                Outcome::Lost => {
+                    self.lost_since.get_or_insert(from);
+                    if from.elapsed() >= self.link_lost {
+                        return self.lose_period();
+                    }
+                }
             }
         }
     }
@@ -464,16 +537,20 @@ impl Bus<'_> {
                 }
             }
         };
-        // The drive's own watchdog has cut the torque after this many lost periods.
-        let drive = if self.lost_in_row >= self.watchdog_periods {
-            DriveState::Disabled
-        } else {
-            drive_state(&self.inputs)
-        };
+        // No frame answered for the SM watchdog's time: the drive has cut its torque.
+        let cut = self.sm_watchdog.is_some_and(|wd| self.last_answer.is_none_or(|t| t.elapsed() >= wd));
+        let drive = if cut { DriveState::Disabled } else { drive_state(&self.inputs) };
         let on = drive.is_enabled();
+        if !on {
+            (self.torque, self.torque_seq) = (0, NONE);
+        }
+        // What the amplifier put out: the torque the last frame carried, within the drive's
+        // and the scenario's limits.
+        let carried_v = self.units.torque_v(self.carried.0).clamp(-self.u_limit_v, self.u_limit_v);
         let m = Measurement {
-            u_applied_v: if on { self.units.torque_v(self.torque) } else { 0.0 },
-            cmd_seq_applied: if on { self.torque_seq } else { NONE },
+            u_applied_v: if on { carried_v } else { 0.0 },
+            torque_v: if on { base.torque_v } else { 0.0 },
+            cmd_seq_applied: if on { self.carried.1 } else { NONE },
             drive,
             ..base
         };
@@ -518,17 +595,36 @@ impl Driver for Bus<'_> {
 /// as the peers take to start); at the first read the loop takes the bus over.
 struct Handover<'scope, 'a> {
     keeper: Option<std::thread::ScopedJoinHandle<'scope, Bus<'a>>>,
-    stop_keeper: &'scope AtomicBool,
+    stop: StopKeeper<'scope>,
     bus: Option<Bus<'a>>,
+}
+
+/// Stops the keeper when dropped too (a panic in the kit before its first read), so that the
+/// thread scope never waits for a keeper nobody stopped.
+struct StopKeeper<'scope>(&'scope AtomicBool, std::thread::Thread);
+
+impl StopKeeper<'_> {
+    fn stop(&self) {
+        self.0.store(true, Ordering::Release);
+        self.1.unpark();
+    }
+}
+
+impl Drop for StopKeeper<'_> {
+    fn drop(&mut self) {
+        self.stop();
+    }
 }
 
 impl<'a> Handover<'_, 'a> {
     fn bus(&mut self) -> &mut Bus<'a> {
         if let Some(keeper) = self.keeper.take() {
-            self.stop_keeper.store(true, Ordering::Release);
+            self.stop.stop();
             // The keeper returns the bus; a keeper that panicked leaves none, and the process
             // cannot go on without its bus.
-            self.bus = Some(keeper.join().unwrap_or_else(|_| std::process::abort()));
+            let mut bus = keeper.join().unwrap_or_else(|_| std::process::abort());
+            bus.take_over();
+            self.bus = Some(bus);
         }
         match self.bus.as_mut() {
             Some(bus) => bus,
@@ -563,7 +659,7 @@ async fn configure(
     sub: &ethercrab::SubDeviceRef<'_, &ethercrab::SubDevice>,
     scenario: &Scenario,
     args: &Args,
-) -> Result<String, StartError> {
+) -> Result<Configured, StartError> {
     let id = sub.identity();
     let e = scenario.ethercat();
     let described = format!(
@@ -620,24 +716,34 @@ async fn configure(
         sub.sdo_write(assign, 0, 1u8).await.map_err(&sdo)?;
     }
     sub.sdo_write(0x6060, 0, ethercat::od::MODE_CST).await.map_err(run_err("SDO 0x6060 (CST)"))?;
-    // The SM watchdog: lockstep has no wall clock (a period lasts as long as the controller
-    // takes), so it is off; realtime: `ethercat.watchdog_ms`, else `loop.watchdog_periods`.
+    let max_torque: u16 = sub.sdo_read(0x6072, 0).await.map_err(run_err("SDO 0x6072 (max torque)"))?;
+    // The SM watchdog: realtime `ethercat.watchdog_ms`, else `loop.watchdog_periods`
+    // periods; lockstep has no wall clock (a period lasts as long as the controller takes, up
+    // to the kit's 5 s), so a long one that still stops a dead driver's torque.
     let ms = match args.common.mode {
-        Mode::Lockstep => 0.0,
+        Mode::Lockstep => LOCKSTEP_WATCHDOG_MS,
         Mode::Realtime if e.watchdog_ms > 0.0 => e.watchdog_ms,
         Mode::Realtime => f64::from(scenario.loop_config().watchdog_periods) * scenario.dt_s() * 1e3,
     };
     let wd = run_err("SM watchdog registers");
-    match sm_watchdog(ms) {
+    let watchdog = match sm_watchdog(ms) {
         Some((divider, time)) => {
             sub.register_write(0x0400u16, divider).await.map_err(&wd)?;
             sub.register_write(0x0420u16, time).await.map_err(&wd)?;
+            // What the ESC times: (divider + 2) · 40 ns per unit.
+            Some(Duration::from_nanos(u64::from(time) * (u64::from(divider) + 2) * 40))
         }
-        None => {
-            sub.register_write(0x0420u16, 0u16).await.map_err(&wd)?;
-        }
-    }
-    Ok(format!("{described}, SM watchdog {}", if ms > 0.0 { format!("{ms} ms") } else { "off".into() }))
+        None => None,
+    };
+    Ok(Configured { described: format!("{described}, SM watchdog {ms} ms"), watchdog, max_torque })
+}
+
+/// What start-up found and set.
+struct Configured {
+    described: String,
+    watchdog: Option<Duration>,
+    /// 0x6072 (‰ of rated torque).
+    max_torque: u16,
 }
 
 fn main() -> ExitCode {
@@ -718,11 +824,15 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
             group.len()
         )));
     }
-    let described = {
+    let configured = {
         let sub = group.subdevice(&md, index).map_err(run_err("SubDevice"))?;
         configure(&sub, scenario, args).await?
     };
     let period = Duration::from_nanos(scenario.period_ns());
+    // To OP with cyclic frames all the way (the SM watchdog is armed by the first outputs; a
+    // drive that sees none in SAFE-OP→OP may refuse OP).
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let not_op = || StartError::Run("the drive did not reach OP within 10 s".into());
     let group = if dc {
         for (i, mut sub) in group.iter_mut(&md).enumerate() {
             if i == index {
@@ -743,20 +853,32 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
             .map_err(run_err("DC configuration"))?;
         let g = g.into_safe_op(&md).await.map_err(run_err("SAFE-OP"))?;
         let g = g.request_into_op(&md).await.map_err(run_err("request OP"))?;
-        let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             let r = g.tx_rx_dc(&md).await.map_err(run_err("cyclic frame on the way to OP"))?;
             if r.all_op() {
                 break;
             }
             if Instant::now() > deadline {
-                return Err(StartError::Run("the drive did not reach OP within 10 s".into()));
+                return Err(not_op());
             }
             smol::Timer::after(r.extra.next_cycle_wait).await;
         }
         OpGroup::Dc(g)
     } else {
-        OpGroup::Plain(group.into_op(&md).await.map_err(run_err("OP"))?)
+        let g = group.into_pre_op_pdi(&md).await.map_err(run_err("PRE-OP with PDI"))?;
+        let g = g.into_safe_op(&md).await.map_err(run_err("SAFE-OP"))?;
+        let g = g.request_into_op(&md).await.map_err(run_err("request OP"))?;
+        loop {
+            let r = g.tx_rx(&md).await.map_err(run_err("cyclic frame on the way to OP"))?;
+            if r.all_op() {
+                break;
+            }
+            if Instant::now() > deadline {
+                return Err(not_op());
+            }
+            smol::Timer::after(period).await;
+        }
+        OpGroup::Plain(g)
     };
     let frame_timeout = match (args.frame_timeout_us, realtime) {
         (Some(us), _) => Duration::from_micros(us),
@@ -766,6 +888,7 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
     let link_lost = Duration::from_secs_f64(args.link_lost_ms / 1e3);
     let units = Units::of(scenario);
     let stats = BusStats::new().map_err(StartError::Run)?;
+    let amplifier = scenario.amplifier().u_max_v.unwrap_or(f64::INFINITY);
     let mut bus = Bus {
         md: &md,
         group: &group,
@@ -777,12 +900,15 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
         dt_s: scenario.dt_s(),
         frame_timeout,
         link_lost: if realtime { link_lost } else { link_lost.max(Duration::from_secs(1)) },
-        watchdog_periods: scenario.loop_config().watchdog_periods,
-        expected_wkc: WKC_PER_DEVICE * group.len() as u16,
+        u_limit_v: units.torque_v(i16::try_from(configured.max_torque).unwrap_or(i16::MAX)).min(amplifier),
+        sm_watchdog: configured.watchdog,
+        expected_wkc: group.expected_wkc(&md),
         inputs: CstInputs::default(),
         controlword: 0,
         torque: 0,
         torque_seq: NONE,
+        carried: (0, NONE),
+        last_answer: None,
         seq: NONE,
         measured: None,
         lost_in_row: 0,
@@ -791,42 +917,40 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
         stats,
         fatal: None,
         disabling: false,
+        // Lockstep: "switched on" until the kit's first period (then enabled: the emulator's
+        // period 0 is the first write that finds the drive enabled).
+        hold_switched_on: !realtime,
     };
-    // The walk to "operation enabled" (lockstep: these writes run no period of the emulator;
-    // its period 0 is the first write that finds the drive enabled).
-    let deadline = Instant::now() + ENABLE_TIMEOUT;
-    loop {
-        let ok = bus.exchange() == Outcome::Answered;
-        if ok && drive_state(&bus.inputs).is_enabled() {
-            break;
-        }
-        if Instant::now() > deadline {
-            return Err(StartError::Run(format!(
-                "the drive did not reach \"operation enabled\" in CST within {ENABLE_TIMEOUT:?}: statusword {:#06x}, mode {}, 0x603F {:#06x}",
-                bus.inputs.statusword, bus.inputs.mode_display, bus.inputs.error_code
-            )));
-        }
-        // Well inside the SM watchdog, which is armed by now.
-        std::thread::sleep(period / 4);
+    let target = if realtime { "\"operation enabled\" in CST" } else { "\"switched on\"" };
+    if let Err(why) = bus.walk(ENABLE_TIMEOUT, period / 4) {
+        return Err(StartError::Run(format!(
+            "the drive did not reach {target} within {ENABLE_TIMEOUT:?}: {why}"
+        )));
     }
     eprintln!(
-        "{PROCESS}: {described}: OP, operation enabled in CST{}",
+        "{PROCESS}: {}: OP, {target}{}",
+        configured.described,
         if dc { ", DC Sync0 every period" } else { "" }
     );
-    let stop_keeper = AtomicBool::new(false);
+    let stop_keeper = &AtomicBool::new(false);
     let (result, bus) = std::thread::scope(|s| {
-        let mut handover = if realtime {
-            let keeper = s.spawn(|| {
-                let mut bus = bus;
-                while !stop_keeper.load(Ordering::Acquire) {
-                    let _ = bus.exchange();
-                    std::thread::sleep(period / 2);
-                }
-                bus
-            });
-            Handover { keeper: Some(keeper), stop_keeper: &stop_keeper, bus: None }
-        } else {
-            Handover { keeper: None, stop_keeper: &stop_keeper, bus: Some(bus) }
+        // Until the kit's first period: a keeper sends the frames (the peers' handshake takes
+        // as long as they take to start), on the loop's core and priority.
+        let rt = common::rt::RtSettings { lock_memory: false, ..opts.rt };
+        let pause = if realtime { period / 2 } else { Duration::from_millis(1) };
+        let keeper = s.spawn(move || {
+            let _ = common::rt::apply_rt(&rt);
+            let mut bus = bus;
+            while !stop_keeper.load(Ordering::Acquire) {
+                let _ = bus.exchange();
+                std::thread::park_timeout(pause);
+            }
+            bus
+        });
+        let mut handover = Handover {
+            stop: StopKeeper(stop_keeper, keeper.thread().clone()),
+            keeper: Some(keeper),
+            bus: None,
         };
         let result = run_driver(&mut handover, opts);
         let _ = handover.bus();

@@ -26,13 +26,15 @@ pub(super) struct DriveRecord {
     pub off_since_ns: Option<u64>,
     /// SM watchdog expiries.
     pub watchdog_expiries: u64,
+    /// The SM watchdog's time as the driver set it (ns; 0 = off).
+    pub watchdog_set_ns: u64,
     /// Frames answered with a short working counter on purpose.
     pub short_wkc: u64,
 }
 
 impl DriveRecord {
     /// How long the torque stayed on after the driver's last frame, in periods of `dt_s`
-    /// (`None` while it is on, or off since before the last frame).
+    /// (`None` while it is on, or off since before the last frame: no torque to cut).
     pub(super) fn torque_after_last_frame_periods(&self, dt_s: f64) -> Option<f64> {
         let off = self.off_since_ns?;
         (off >= self.last_write_ns).then(|| (off - self.last_write_ns) as f64 * 1e-9 / dt_s)
@@ -57,6 +59,7 @@ pub(super) fn drive_record(stderr: &str) -> Option<DriveRecord> {
         last_write_ns: count("last_write_ns:")?,
         off_since_ns: count("off_since_ns: Some("),
         watchdog_expiries: count("watchdog expiries")?,
+        watchdog_set_ns: count("(set to")?,
         short_wkc: count("short-wkc")?,
     })
 }
@@ -111,11 +114,13 @@ pub(super) fn find_process(exe: &str, needle: &str) -> Option<i32> {
     None
 }
 
-/// Waits until `find_process` finds the driver, at most [`LIMIT`].
-pub(super) fn wait_for_driver(prefix: &str) -> Option<i32> {
+/// Waits until the driver of `prefix` has its drive in OP and enabled (its line in
+/// `dir/lab.err`), at most [`LIMIT`]: its pid.
+pub(super) fn wait_for_driver(dir: &Path, prefix: &str) -> Option<i32> {
     let from = Instant::now();
     while from.elapsed() < LIMIT {
-        if let Some(pid) = find_process("ecat-driver", prefix) {
+        let up = lab_stderr(dir).lines().any(|l| l.starts_with("ecat-driver: ") && l.contains(": OP, "));
+        if let Some(pid) = find_process("ecat-driver", prefix).filter(|_| up) {
             return Some(pid);
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -146,7 +151,7 @@ mod tests {
 
     #[test]
     fn the_emulators_summary_is_read() {
-        let line = "ecat-drive-sim: frames received 3107 answered 3107 dropped 0 short-wkc 12 silent 0 malformed 0; outputs 1641 mailboxes 38 sync0 847 watchdog expiries 4; state Init code 0x001b; drive Fault, steps 0, TorqueRecord { writes: 1635, last_write_ns: 29812134, held_per_mille: -3, off_since_ns: None, periods_with_torque_since_write: 2, watchdog_expiries: 4 }";
+        let line = "ecat-drive-sim: frames received 3107 answered 3107 dropped 0 short-wkc 12 silent 0 malformed 0; outputs 1641 mailboxes 38 sync0 847 watchdog expiries 4 (set to 3000000 ns); state Init code 0x001b; drive Fault, steps 0, TorqueRecord { writes: 1635, last_write_ns: 29812134, held_per_mille: -3, off_since_ns: None, periods_with_torque_since_write: 2, watchdog_expiries: 4 }";
         let r = drive_record(&format!("noise\n{line}\n")).unwrap();
         let want = DriveRecord {
             held_per_mille: -3,
@@ -154,6 +159,7 @@ mod tests {
             last_write_ns: 29812134,
             off_since_ns: None,
             watchdog_expiries: 4,
+            watchdog_set_ns: 3_000_000,
             short_wkc: 12,
         };
         assert_eq!(r, want);

@@ -361,9 +361,10 @@ fn follow_segment(
         if c < from || c >= to || c == NONE {
             continue;
         }
-        // A command answering a drive that was not enabled is 0 V by the contract, whatever
-        // the segment's voltage: the `drive state` check judges it.
-        if let Some(cmd) = sent_at(c).filter(|cmd| !cmd.drive_not_enabled) {
+        if let Some(cmd) = sent_at(c) {
+            // A command answering a drive that was not enabled is 0 V, whatever the segment's
+            // voltage: conform sent 0 V, and that is what must be reported.
+            let expected = if cmd.drive_not_enabled { 0.0 } else { expected };
             let u = s.state.u_applied_v;
             if failure.is_none() && !close(u, expected, tol) {
                 failure = Some(format!(
@@ -619,6 +620,30 @@ pub(super) mod tests {
             assert_eq!(line.verdict, Verdict::Fail, "case {i}: {report}");
             assert!(line.detail.starts_with("state 150:"), "case {i}: {line:?}");
         }
+    }
+
+    /// A drive disabled for one state of a follow segment: conform answers it with 0 V, and
+    /// the next state, enabled again, must report those 0 V — not the segment's voltage.
+    #[test]
+    fn a_command_answering_a_disabled_drive_must_be_reported_as_0_v() {
+        let (plan, mut record) = simulate(true, false);
+        let phase = plan.profile.phase(super::super::profile::PhaseKind::Follow(0));
+        let k = (phase.start + phase.end()) / 2;
+        let at = record.states.iter().position(|s| s.state.seq == k).unwrap();
+        let s = &mut record.states[at].state;
+        s.flags |= Flags::DRIVE_DISABLED;
+        (s.u_applied_v, s.cmd_seq_applied) = (0.0, NONE);
+        let sent = record.sent.iter_mut().find(|c| c.seq == k).unwrap();
+        (sent.u_v, sent.drive_not_enabled) = (0.0, true);
+        record.states[at + 1].state.u_applied_v = 0.0;
+        let report = verdicts(&plan, &record);
+        assert!(report.passed(), "{report}");
+        // Reporting the segment's voltage for the 0 V answer is a failure.
+        record.states[at + 1].state.u_applied_v = plan.profile.command_at(k - 1).unwrap().0;
+        let report = verdicts(&plan, &record);
+        let line = report.get("follows commands").unwrap();
+        assert_eq!(line.verdict, Verdict::Fail, "{report}");
+        assert!(line.detail.contains(&format!("for command {k} of +0 V (expected +0 V")), "{line:?}");
     }
 
     #[test]

@@ -36,7 +36,7 @@ pub struct Wire {
     pub answered: AtomicU64,
     /// Answers to frames ethercrab had given up on (dropped).
     pub late: AtomicU64,
-    /// Sends the socket refused (tried again after [`RETRY_NS`]).
+    /// Sends the socket refused (each tried again 1 ms later).
     pub send_errors: AtomicU64,
     /// Set to end the thread.
     pub stop: AtomicBool,

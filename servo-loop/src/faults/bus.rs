@@ -78,6 +78,12 @@ pub(super) fn scenario_file(dir: &Path) -> Result<String, FaultsRunError> {
     Ok(path.to_string_lossy().into_owned())
 }
 
+/// The emulator's arguments of a realtime row: `scenario`, above the loop's priority (it is
+/// the drive's hardware), then `extra` (its fault).
+pub(super) fn realtime_sim<'a>(scenario: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    [&["--scenario", scenario, "--mode", "realtime", "--fifo-priority", "90"][..], extra].concat()
+}
+
 /// A lab running `servo-loop run --driver "ecat-driver …"` against the emulator with
 /// `sim_args`; its standard error goes to `dir/lab.err`.
 pub(super) fn spawn_lab(

@@ -379,7 +379,7 @@ fn run_once(
             // Realtime at 1 ms with the SM watchdog at 3 periods; the emulator's record after
             // the kill: the period boundaries crossed with torque after the last frame.
             let scenario = bus::scenario_file(dir)?;
-            let sim = ["--scenario", scenario.as_str(), "--mode", "realtime", "--fifo-priority", "90"];
+            let sim = bus::realtime_sim(&scenario, &[]);
             let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "30"];
             let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
             let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, "")?;
@@ -439,16 +439,7 @@ fn run_once(
         }
         Row::BusWkcErrors => {
             let scenario = bus::scenario_file(dir)?;
-            let sim = [
-                "--scenario",
-                scenario.as_str(),
-                "--mode",
-                "realtime",
-                "--fifo-priority",
-                "90",
-                "--short-wkc-every",
-                "100",
-            ];
+            let sim = bus::realtime_sim(&scenario, &["--short-wkc-every", "100"]);
             let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "3"];
             let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
             let report = dir.join("bus.json");
@@ -475,16 +466,7 @@ fn run_once(
         Row::BusLinkSilent => {
             let scenario = bus::scenario_file(dir)?;
             let after = ctx.random_ms(6000, 10000).as_millis().to_string();
-            let sim = [
-                "--scenario",
-                scenario.as_str(),
-                "--mode",
-                "realtime",
-                "--fifo-priority",
-                "90",
-                "--silent-after",
-                &after,
-            ];
+            let sim = bus::realtime_sim(&scenario, &["--silent-after", &after]);
             let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "30"];
             let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
             let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, "")?;

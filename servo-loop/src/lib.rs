@@ -10,6 +10,7 @@ pub(crate) mod driver_command;
 pub mod faults;
 pub mod identify;
 pub mod ktrace;
+pub(crate) mod lab;
 pub mod launch;
 pub mod orphan;
 pub mod paper;

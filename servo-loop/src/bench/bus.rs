@@ -10,7 +10,6 @@ use super::Bench;
 use monitor::record::RecordKind;
 use serde::Serialize;
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 /// One transport's figures.
@@ -106,69 +105,51 @@ pub(super) fn bus_vs_shm(bench: &Bench<'_>, dt_us: f64, loop_s: f64) -> BusResul
         return res;
     }
     let bin = opts.exe.parent().map(Path::to_path_buf).unwrap_or_default();
-    for name in ["ecat-lab", "ecat-driver", "ecat-drive-sim"] {
-        if !bin.join(name).is_file() {
-            res.errors.push(format!(
-                "{name} not found beside servo-loop: build with `cargo build --release --workspace`"
-            ));
+    if let Some(name) = crate::lab::missing_binary(&bin) {
+        res.errors.push(format!(
+            "{name} not found beside servo-loop: build with `cargo build --release --workspace`"
+        ));
+        return res;
+    }
+    if let Err(why) = crate::lab::lab_possible() {
+        res.errors.push(format!("skipped: the lab {why}"));
+        return res;
+    }
+    let file = match crate::lab::paper_pd_at(&dir, dt_us * 1e-6) {
+        Ok(file) => file,
+        Err(e) => {
+            res.errors.push(format!("--bus-dt-us = {dt_us}: {e}"));
             return res;
         }
-    }
-    if !crate::preflight::is_root() {
-        res.errors.push("skipped: the lab needs root (a network namespace and a veth pair)".into());
-        return res;
-    }
-    let scenario = common::config::Scenario::builtin("paper-pd")
-        .ok()
-        .and_then(|s| s.with_overrides(&[("run.dt_s", &(dt_us * 1e-6).to_string())]).ok());
-    let Some(scenario) = scenario else {
-        res.errors.push(format!("--bus-dt-us = {dt_us}: paper-pd does not take that period"));
-        return res;
     };
-    let file = dir.join("scenario.toml");
-    if let Err(e) = std::fs::write(&file, scenario.file().to_toml()) {
-        res.errors.push(format!("{}: {e}", file.display()));
-        return res;
-    }
     let file_s = file.display().to_string();
-    // The bus: the emulator above the loop's priority (it is the drive's hardware).
     let bus_out = dir.join("bus");
     let bus_json = dir.join("bus.json");
-    let driver = format!(
-        "{} --iface {{iface}} --bus-report {}",
-        bin.join("ecat-driver").display(),
-        bus_json.display()
-    );
-    let log = dir.join("bus.log");
-    let status = std::fs::File::create(&log).and_then(|f| {
-        let f2 = f.try_clone()?;
-        Command::new(bin.join("ecat-lab"))
-            .args([
-                "--sim-arg",
-                "--scenario",
-                "--sim-arg",
-                &file_s,
-                "--sim-arg",
-                "--mode",
-                "--sim-arg",
-                "realtime",
-            ])
-            .args(["--sim-arg", "--fifo-priority", "--sim-arg", "90", "--"])
-            .arg(&opts.exe)
-            .args(["run", "--driver", &driver, "--mode", "realtime", "--scenario", &file_s])
-            .args(["--duration", &loop_s.to_string(), "--prefix", &bench.prefix("bus"), "--out"])
-            .arg(&bus_out)
-            .stdin(Stdio::null())
-            .stdout(f)
-            .stderr(f2)
-            .status()
-    });
-    match status {
-        Ok(s) if s.success() => {
+    let sim = crate::lab::realtime_sim(&file_s, &[]);
+    let (duration, prefix, out_s) = (loop_s.to_string(), bench.prefix("bus"), bus_out.display().to_string());
+    let run = [
+        "--mode",
+        "realtime",
+        "--scenario",
+        &file_s,
+        "--duration",
+        &duration,
+        "--prefix",
+        &prefix,
+        "--out",
+        &out_s,
+    ];
+    let extra = format!(" --bus-report {}", bus_json.display());
+    let limit = Duration::from_secs_f64(120.0 + 3.0 * loop_s);
+    match crate::lab::spawn_run(&bin, &dir, &sim, &run, &extra).map(|mut lab| lab.wait_timeout(limit)) {
+        Ok(Ok(Some(s))) if s.success() => {
             res.bus = transport(&bus_out);
             res.bus_figures = figures(&bus_json);
         }
-        Ok(s) => res.errors.push(format!("the loop over the bus: {s}; see {}", log.display())),
+        Ok(Ok(Some(s))) => {
+            res.errors.push(format!("the loop over the bus: {s}; see {}", dir.join("lab.err").display()))
+        }
+        Ok(_) => res.errors.push(format!("the loop over the bus did not end within {limit:?}")),
         Err(e) => res.errors.push(format!("ecat-lab: {e}")),
     }
     // Shared memory, right after.

@@ -5,9 +5,9 @@
 //! watchdog's expiries) and on the run's report.json.
 
 use super::{FaultsRunError, LIMIT};
-use crate::child::{Child, Group};
+use crate::child::Child;
+use crate::lab::lab_stderr;
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// The realtime rows' period: 1 ms, where the bus holds its frames on a loaded 2-core machine.
@@ -64,28 +64,14 @@ pub(super) fn drive_record(stderr: &str) -> Option<DriveRecord> {
     })
 }
 
-/// Writes paper-pd at [`BUS_DT_S`] into `dir` (the law the bus rows close: the paper's adaptive
-/// gains were chosen for 100 µs and diverge at 1 ms).
+/// paper-pd at [`BUS_DT_S`], written into `dir` (`crate::lab::paper_pd_at`).
 pub(super) fn scenario_file(dir: &Path) -> Result<String, FaultsRunError> {
-    let io =
-        |source| FaultsRunError::Io { what: format!("cannot write a scenario in {}", dir.display()), source };
-    let scenario = common::config::Scenario::builtin("paper-pd")
-        .ok()
-        .and_then(|s| s.with_overrides(&[("run.dt_s", &BUS_DT_S.to_string())]).ok())
-        .ok_or_else(|| io(std::io::Error::other("paper-pd at 1 ms")))?;
-    let path = dir.join("bus-scenario.toml");
-    std::fs::write(&path, scenario.file().to_toml()).map_err(io)?;
-    Ok(path.to_string_lossy().into_owned())
+    crate::lab::paper_pd_at(dir, BUS_DT_S).map(|path| path.to_string_lossy().into_owned()).map_err(|source| {
+        FaultsRunError::Io { what: format!("cannot write a scenario in {}", dir.display()), source }
+    })
 }
 
-/// The emulator's arguments of a realtime row: `scenario`, above the loop's priority (it is
-/// the drive's hardware), then `extra` (its fault).
-pub(super) fn realtime_sim<'a>(scenario: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
-    [&["--scenario", scenario, "--mode", "realtime", "--fifo-priority", "90"][..], extra].concat()
-}
-
-/// A lab running `servo-loop run --driver "ecat-driver …"` against the emulator with
-/// `sim_args`; its standard error goes to `dir/lab.err`.
+/// `crate::lab::spawn_run`, its failure this matrix's.
 pub(super) fn spawn_lab(
     bin: &Path,
     dir: &Path,
@@ -93,16 +79,8 @@ pub(super) fn spawn_lab(
     run_args: &[&str],
     driver_extra: &str,
 ) -> Result<Child, FaultsRunError> {
-    let io = |source| FaultsRunError::Io { what: "cannot start ecat-lab".into(), source };
-    let err = std::fs::File::create(dir.join("lab.err")).map_err(io)?;
-    let mut cmd = Command::new(bin.join("ecat-lab"));
-    for a in sim_args {
-        cmd.args(["--sim-arg", a]);
-    }
-    let driver = format!("{} --iface {{iface}}{driver_extra}", bin.join("ecat-driver").display());
-    cmd.arg("--").arg(bin.join("servo-loop")).args(["run", "--driver", &driver]).args(run_args);
-    cmd.stdin(Stdio::null()).stdout(Stdio::null()).stderr(err);
-    Child::spawn("ecat-lab", &mut cmd, Group::Inherit).map_err(io)
+    crate::lab::spawn_run(bin, dir, sim_args, run_args, driver_extra)
+        .map_err(|source| FaultsRunError::Io { what: "cannot start ecat-lab".into(), source })
 }
 
 /// The pid of the process whose command line has `exe` as its program and `needle` among
@@ -132,23 +110,6 @@ pub(super) fn wait_for_driver(dir: &Path, prefix: &str) -> Option<i32> {
         std::thread::sleep(Duration::from_millis(20));
     }
     None
-}
-
-/// The lab's standard error, once it has exited.
-pub(super) fn lab_stderr(dir: &Path) -> String {
-    std::fs::read_to_string(dir.join("lab.err")).unwrap_or_default()
-}
-
-/// Whether this process may make a lab (root, and `ip` on PATH).
-pub(super) fn lab_possible() -> Result<(), &'static str> {
-    if !crate::preflight::is_root() {
-        return Err("needs root (a network namespace and a veth pair)");
-    }
-    let ip = Command::new("ip").arg("-V").stdout(Stdio::null()).stderr(Stdio::null()).status();
-    if !ip.is_ok_and(|s| s.success()) {
-        return Err("needs `ip` (iproute2)");
-    }
-    Ok(())
 }
 
 #[cfg(test)]

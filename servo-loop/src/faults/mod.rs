@@ -379,7 +379,7 @@ fn run_once(
             // Realtime at 1 ms with the SM watchdog at 3 periods; the emulator's record after
             // the kill: the period boundaries crossed with torque after the last frame.
             let scenario = bus::scenario_file(dir)?;
-            let sim = bus::realtime_sim(&scenario, &[]);
+            let sim = crate::lab::realtime_sim(&scenario, &[]);
             let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "30"];
             let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
             let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, "")?;
@@ -398,7 +398,7 @@ fn run_once(
             // The rule: the driver set the SM watchdog to at most 3 periods, it expired, and the
             // torque is off. How long the torque really stayed on after the last frame is the
             // figure: the watchdog's time plus the emulator's own timer on this host.
-            let record = bus::drive_record(&bus::lab_stderr(dir));
+            let record = bus::drive_record(&crate::lab::lab_stderr(dir));
             let after = record.and_then(|r| r.torque_after_last_frame_periods(bus::BUS_DT_S));
             match after {
                 Some(p) => {
@@ -439,14 +439,14 @@ fn run_once(
         }
         Row::BusWkcErrors => {
             let scenario = bus::scenario_file(dir)?;
-            let sim = bus::realtime_sim(&scenario, &["--short-wkc-every", "100"]);
+            let sim = crate::lab::realtime_sim(&scenario, &["--short-wkc-every", "100"]);
             let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "3"];
             let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
             let report = dir.join("bus.json");
             let extra = format!(" --bus-report {}", report.display());
             let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, &extra)?;
             let ok = wait_ok(&mut lab, LIMIT);
-            let record = bus::drive_record(&bus::lab_stderr(dir));
+            let record = bus::drive_record(&crate::lab::lab_stderr(dir));
             let seen: Option<serde_json::Value> =
                 std::fs::read_to_string(&report).ok().and_then(|t| serde_json::from_str(&t).ok());
             let short = seen.as_ref().and_then(|b| b["short_working_counters"].as_u64()).unwrap_or(0);
@@ -466,12 +466,12 @@ fn run_once(
         Row::BusLinkSilent => {
             let scenario = bus::scenario_file(dir)?;
             let after = ctx.random_ms(6000, 10000).as_millis().to_string();
-            let sim = bus::realtime_sim(&scenario, &["--silent-after", &after]);
+            let sim = crate::lab::realtime_sim(&scenario, &["--silent-after", &after]);
             let run = ["--scenario", scenario.as_str(), "--mode", "realtime", "--duration", "30"];
             let run = [&run[..], &["--prefix", prefix, "--out", &out_s]].concat();
             let mut lab = bus::spawn_lab(&ctx.bin, dir, &sim, &run, "")?;
             let code = wait_code(&mut lab, LIMIT);
-            let stderr = bus::lab_stderr(dir);
+            let stderr = crate::lab::lab_stderr(dir);
             let record = bus::drive_record(&stderr);
             // The watchdog cut the torque when it was on at the last frame; a silence that came
             // while the drive was in fault (this host stalled it just before) found none to
@@ -538,12 +538,10 @@ pub fn run(args: &FaultsArgs, bin_dir: &Path) -> Result<(), FaultsRunError> {
     };
     for row in rows {
         if BUS_ROWS.contains(&row) {
-            for name in ["ecat-lab", "ecat-driver", "ecat-drive-sim"] {
-                if !ctx.bin.join(name).is_file() {
-                    return Err(FaultsRunError::MissingBinary(name));
-                }
+            if let Some(name) = crate::lab::missing_binary(&ctx.bin) {
+                return Err(FaultsRunError::MissingBinary(name));
             }
-            if let Err(why) = bus::lab_possible() {
+            if let Err(why) = crate::lab::lab_possible() {
                 println!("{:<32} skipped: {why}", row.name());
                 continue;
             }

@@ -69,16 +69,22 @@ pub fn parse_fault(text: &str) -> Result<DriveWindow, String> {
         .ok_or_else(|| format!("{text:?} is not FROM..TO:CODE (CODE: the 0x603F error code)"))?;
     let (from, to) = parse_span(span)?;
     let code = code.trim();
-    let parsed = match code.strip_prefix("0x").or_else(|| code.strip_prefix("0X")) {
-        Some(hex) => u16::from_str_radix(hex, 16),
-        None => code.parse::<u16>(),
-    };
-    match parsed {
-        Ok(error_code) if error_code != 0 => {
-            Ok(DriveWindow { from, to, state: DriveState::Fault { error_code } })
+    match parse_error_code(code) {
+        Some(error_code) => Ok(DriveWindow { from, to, state: DriveState::Fault { error_code } }),
+        None => {
+            Err(format!("CODE {code:?} must be 1..=0xFFFF (0 means no error: a fault always has a code)"))
         }
-        _ => Err(format!("CODE {code:?} must be 1..=0xFFFF (0 means no error: a fault always has a code)")),
     }
+}
+
+/// A CiA 402 error code (0x603F) as a user writes it: decimal or `0x` hex, 1..=0xFFFF (0 means
+/// no error); `None` otherwise.
+pub fn parse_error_code(text: &str) -> Option<u16> {
+    let parsed = match text.strip_prefix("0x").or_else(|| text.strip_prefix("0X")) {
+        Some(hex) => u16::from_str_radix(hex, 16),
+        None => text.parse::<u16>(),
+    };
+    parsed.ok().filter(|&code| code != 0)
 }
 
 /// The drive's state step by step: enabled but in its windows.

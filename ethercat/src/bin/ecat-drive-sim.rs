@@ -70,16 +70,11 @@ struct Args {
 }
 
 fn parse_code(text: &str) -> Result<u16, InputError> {
-    let parsed = match text.strip_prefix("0x").or_else(|| text.strip_prefix("0X")) {
-        Some(hex) => u16::from_str_radix(hex, 16),
-        None => text.parse::<u16>(),
-    };
-    match parsed {
-        Ok(code) if code != 0 => Ok(code),
-        _ => Err(InputError(format!(
+    plant_sim::drive::parse_error_code(text).ok_or_else(|| {
+        InputError(format!(
             "--fault-code = {text:?} (must be a nonzero 16-bit CiA 402 error code, e.g. 0x2310)"
-        ))),
-    }
+        ))
+    })
 }
 
 fn check_every(name: &str, v: Option<u64>, min: u64) -> Result<(), InputError> {

@@ -7,6 +7,7 @@
 mod support;
 
 use std::path::{Path, PathBuf};
+use std::process::Output;
 use support::{lab, lab_available, lab_turn, temp_dir, Sim};
 
 /// A workspace binary beside `ecat-lab` (`cargo test --workspace` builds them all).
@@ -39,6 +40,17 @@ fn scenario_at(dir: &Path, dt_s: &str, extra: &str) -> String {
     let path = dir.join(format!("paper-adaptive-{dt_s}.toml"));
     std::fs::write(&path, text + extra).unwrap();
     path.to_str().unwrap().to_owned()
+}
+
+/// `servo-loop run --driver "ecat-driver --iface {iface}" --mode MODE --scenario S
+/// --prefix P --out OUT {extra}` in a lab whose emulator takes `sim`: the lab's output.
+fn run_over_bus(sim: &[&str], mode: &str, scenario: &str, tag: &str, out: &Path, extra: &[&str]) -> Output {
+    let sl = bin("servo-loop");
+    let prefix = format!("ecat-{tag}-{}", std::process::id());
+    let run =
+        [sl.to_str().unwrap(), "run", "--driver", &driver_cmd(""), "--mode", mode, "--scenario", scenario];
+    let tail = ["--prefix", &prefix, "--out", out.to_str().unwrap()];
+    lab(Sim::Drive(sim), &[&run[..], &tail, extra].concat(), &[])
 }
 
 fn conform(test: &str, scenario: &str, mode: &str) {
@@ -120,28 +132,14 @@ fn lockstep_over_the_bus_equals_sim_in_every_column_the_loop_computes() {
     let sl = bin("servo-loop");
     let scenario = "encoder-16k-observer";
     let quantum = "amplifier.command_quantum_v=0.001";
-    let prefix = format!("ecat-bus-vs-sim-{}", std::process::id());
-    let out = lab(
-        Sim::Drive(&drive_args(scenario, "lockstep")),
-        &[
-            sl.to_str().unwrap(),
-            "run",
-            "--driver",
-            &driver_cmd(""),
-            "--mode",
-            "lockstep",
-            "--scenario",
-            scenario,
-            "--set",
-            quantum,
-            "--duration",
-            "1",
-            "--prefix",
-            &prefix,
-            "--out",
-            bus.to_str().unwrap(),
-        ],
-        &[],
+    let sim_args = drive_args(scenario, "lockstep");
+    let out = run_over_bus(
+        &sim_args,
+        "lockstep",
+        scenario,
+        "bus-vs-sim",
+        &bus,
+        &["--set", quantum, "--duration", "1"],
     );
     assert!(out.status.success(), "run over the bus:\n{}", String::from_utf8_lossy(&out.stderr));
     let s = std::process::Command::new(&sl)
@@ -186,30 +184,9 @@ fn a_silent_link_puts_the_output_safe_and_the_driver_exits_1() {
     }
     let dir = temp_dir("silent");
     let scenario = scenario_at(&dir, "0.001", "");
-    let sl = bin("servo-loop");
-    let prefix = format!("ecat-silent-{}", std::process::id());
     let mut args = drive_args(&scenario, "realtime").to_vec();
     args.extend(["--silent-after", "8000"]);
-    let out = lab(
-        Sim::Drive(&args),
-        &[
-            sl.to_str().unwrap(),
-            "run",
-            "--driver",
-            &driver_cmd(""),
-            "--mode",
-            "realtime",
-            "--scenario",
-            &scenario,
-            "--duration",
-            "20",
-            "--prefix",
-            &prefix,
-            "--out",
-            dir.join("run").to_str().unwrap(),
-        ],
-        &[],
-    );
+    let out = run_over_bus(&args, "realtime", &scenario, "silent", &dir.join("run"), &["--duration", "20"]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "the run must fail:\n{stderr}");
     assert!(stderr.contains("the link is gone"), "{stderr}");

@@ -33,23 +33,24 @@ const PDU_TIMEOUT: Duration = Duration::from_millis(200);
 /// The marker of the child's result line on stdout.
 const MARK: &str = "ETHERCRAB-RESULT ";
 
+/// A MainDevice with this VM's timeouts: ethercrab's 30 ms for a frame and 10 ms for an EEPROM
+/// read suit a real-time host; this VM stops its vCPUs for tens of ms at times (as SOEM's and
+/// KickCAT's tests, the emulator answers every frame it gets: its summary counts them).
+fn main_device(pdu_loop: ethercrab::PduLoop<'static>, config: MainDeviceConfig) -> MainDevice<'static> {
+    let timeouts = Timeouts {
+        wait_loop_delay: Duration::from_millis(1),
+        mailbox_response: Duration::from_millis(1000),
+        pdu: PDU_TIMEOUT,
+        eeprom: PDU_TIMEOUT,
+        ..Default::default()
+    };
+    MainDevice::new(pdu_loop, timeouts, config)
+}
+
 /// What the child master saw, one `key=value` per field.
 async fn master(iface: &str) -> Result<String, String> {
     let (tx, rx, pdu_loop) = PDU_STORAGE.try_split().map_err(|()| "PDU storage split twice")?;
-    let maindevice = MainDevice::new(
-        pdu_loop,
-        Timeouts {
-            wait_loop_delay: Duration::from_millis(1),
-            mailbox_response: Duration::from_millis(1000),
-            // ethercrab's 30 ms for a frame and 10 ms for an EEPROM read suit a real-time host;
-            // this VM stops its vCPUs for tens of ms at times (as SOEM's and KickCAT's tests,
-            // the emulator answers every frame it gets: its summary counts them).
-            pdu: PDU_TIMEOUT,
-            eeprom: PDU_TIMEOUT,
-            ..Default::default()
-        },
-        MainDeviceConfig::default(),
-    );
+    let maindevice = main_device(pdu_loop, MainDeviceConfig::default());
     smol::spawn(tx_rx_task(iface, tx, rx).map_err(|e| format!("tx/rx task on {iface}: {e}"))?).detach();
     let group = maindevice
         .init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now)
@@ -187,20 +188,8 @@ fn ethercrab_brings_the_drive_to_op_and_enables_it() {
 /// 100 ms after configuration, OP, then 500 cycles paced by ethercrab's `next_cycle_wait`.
 async fn dc_master(iface: &str) -> Result<String, String> {
     let (tx, rx, pdu_loop) = DC_PDU_STORAGE.try_split().map_err(|()| "PDU storage split twice")?;
-    let maindevice = MainDevice::new(
-        pdu_loop,
-        Timeouts {
-            wait_loop_delay: Duration::from_millis(1),
-            mailbox_response: Duration::from_millis(1000),
-            // ethercrab's 30 ms for a frame and 10 ms for an EEPROM read suit a real-time host;
-            // this VM stops its vCPUs for tens of ms at times (as SOEM's and KickCAT's tests,
-            // the emulator answers every frame it gets: its summary counts them).
-            pdu: PDU_TIMEOUT,
-            eeprom: PDU_TIMEOUT,
-            ..Default::default()
-        },
-        MainDeviceConfig { dc_static_sync_iterations: 1000, ..Default::default() },
-    );
+    let maindevice =
+        main_device(pdu_loop, MainDeviceConfig { dc_static_sync_iterations: 1000, ..Default::default() });
     smol::spawn(tx_rx_task(iface, tx, rx).map_err(|e| format!("tx/rx task on {iface}: {e}"))?).detach();
     let mut group = maindevice
         .init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now)

@@ -29,10 +29,39 @@ pub fn bin(name: &str) -> PathBuf {
 pub use common::service::unique_prefix;
 
 /// A fresh temporary folder for one test.
-pub fn temp_dir(test: &str) -> PathBuf {
+pub fn temp_dir(test: &str) -> TempDir {
     let dir = std::env::temp_dir().join(unique_prefix(test).replace('/', "_"));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
+    TempDir(dir)
+}
+
+/// A test's temporary folder: removed when the test passes, kept (and named on stderr) when it
+/// fails, so its logs and records can be read. A run writes hundreds of MB of records; a suite
+/// that kept them all would fill a CI machine's disk.
+#[derive(Debug)]
+pub struct TempDir(PathBuf);
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("kept for the failure above: {}", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 /// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing behind

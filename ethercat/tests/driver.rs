@@ -226,7 +226,7 @@ fn the_bus_rows_of_servo_loop_faults_keep_their_rules() {
         .args(["faults", "--bus", "--runs", "1", "--prefix", &format!("ecat-faults-{}", std::process::id())])
         .args(["--only", "bus-kill-driver", "--only", "bus-drive-fault", "--only", "bus-wkc-errors"])
         .args(["--only", "bus-link-silent", "--out"])
-        .arg(&dir)
+        .arg(dir.as_os_str())
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);

@@ -502,7 +502,7 @@ fn the_driver_kit_connects_every_port_before_state_0() {
     // after: a subscriber created when a publisher exists already maps its segment at once,
     // and the check would pass without the driver doing anything.
     let peers = {
-        let (prefix, dir) = (prefix.clone(), dir.clone());
+        let (prefix, dir) = (prefix.clone(), dir.to_path_buf());
         std::thread::spawn(move || {
             let node = ServoNode::create("map-check-peers").unwrap();
             let services = node.open_services(&ServiceNames::new(&prefix, "x").unwrap()).unwrap();

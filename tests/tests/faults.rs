@@ -5,18 +5,19 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 #![allow(unsafe_code, reason = "kill: the faults injected, and survivors stopped")]
 
-use servo_tests::{report, spin_until, temp_dir, unique_prefix, wait_for, Proc, RUN_LIMIT};
+use servo_tests::{report, spin_until, temp_dir, unique_prefix, wait_for, Proc, TempDir, RUN_LIMIT};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// One loop started by hand: monitor (trace of every step), controller, plant-sim.
 struct Loop {
-    dir: PathBuf,
     out: PathBuf,
     prefix: String,
     monitor: Proc,
     controller: Proc,
     plant: Proc,
+    /// Last: fields drop in order, so the processes are gone before their folder is.
+    dir: TempDir,
 }
 
 fn logs(dir: &Path, tag: &str) -> PathBuf {
@@ -418,7 +419,8 @@ fn a_second_controller_or_driver_is_refused_and_the_loop_runs_on_undisturbed() {
     let prefix = unique_prefix("roles");
     let out = dir.join("out");
     let args = ["--scenario", scenario, "--mode", "lockstep", "--prefix", &prefix];
-    let trace = ["--trace-every", "100"];
+    // No record: 200 s of it is ~500 MB per monitor, and the trace is what is compared.
+    let trace = ["--trace-every", "100", "--record", "none"];
     let mut monitor = Proc::spawn(
         "monitor",
         &[&args[..], &["--out", out.to_str().unwrap()], &trace[..]].concat(),
@@ -429,8 +431,11 @@ fn a_second_controller_or_driver_is_refused_and_the_loop_runs_on_undisturbed() {
     let rows = || std::fs::read_to_string(out.join("trace.csv")).map_or(0, |t| t.lines().count());
     assert!(wait_for(RUN_LIMIT, || rows() > 1), "the loop never recorded a row");
     let out2 = dir.join("out2");
-    let mut monitor2 =
-        Proc::spawn("monitor", &[&args[..], &["--out", out2.to_str().unwrap()]].concat(), &logs(&dir, "m2"));
+    let mut monitor2 = Proc::spawn(
+        "monitor",
+        &[&args[..], &["--out", out2.to_str().unwrap(), "--record", "none"]].concat(),
+        &logs(&dir, "m2"),
+    );
     for (name, role, holder) in
         [("controller", "controller role", "controller"), ("plant-sim", "driver role", "plant-sim")]
     {

@@ -79,7 +79,7 @@ fn scipy_least_squares_on_the_same_record_agrees_within_1e_3() {
     record_into(&dir, &Scenario::builtin("identify").unwrap());
     let (status, err) = run("servo-loop", &["identify", dir.to_str().unwrap()], &dir, RUN_LIMIT);
     assert!(status.success(), "identify: {status}\n{err}");
-    let out = Command::new(&py).arg(repo("python/identify_check.py")).arg(&dir).output().unwrap();
+    let out = Command::new(&py).arg(repo("python/identify_check.py")).arg(dir.as_os_str()).output().unwrap();
     assert!(out.status.success(), "identify_check.py: {}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);
     println!("{text}");

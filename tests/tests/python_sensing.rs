@@ -9,7 +9,7 @@
 //! message without it, except under CI.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
-use servo_tests::{python, python_driver, report, run, temp_dir, unique_prefix, RUN_LIMIT};
+use servo_tests::{python, python_driver, report, run, temp_dir, unique_prefix, TempDir, RUN_LIMIT};
 use std::path::{Path, PathBuf};
 
 fn servo_loop(args: &[&str], logs: &Path) {
@@ -50,6 +50,8 @@ struct Runs {
     python: PathBuf,
     plant_sim: PathBuf,
     sim: PathBuf,
+    /// The folder the three are in, removed when the test passes.
+    _dir: TempDir,
 }
 
 /// The scenario run in lockstep by the Python driver and by plant-sim, and by `servo-loop
@@ -59,7 +61,7 @@ fn three_runs(python: &str, name: &str, toml: &str) -> Runs {
     let scenario = dir.join("scenario.toml");
     std::fs::write(&scenario, toml).unwrap();
     let scenario = scenario.to_str().unwrap();
-    let runs = Runs { python: dir.join("python"), plant_sim: dir.join("plant-sim"), sim: dir.join("sim") };
+    let (python_out, plant_sim, sim_out) = (dir.join("python"), dir.join("plant-sim"), dir.join("sim"));
     let every = ["--trace-every", "1"];
     let lockstep = |driver: Option<&str>, out: &Path| {
         let prefix = unique_prefix(name);
@@ -67,11 +69,11 @@ fn three_runs(python: &str, name: &str, toml: &str) -> Runs {
         let driver = driver.map_or(Vec::new(), |d| vec!["--driver", d]);
         servo_loop(&[&run[..], &driver, &every, &["--out", out.to_str().unwrap()]].concat(), &dir);
     };
-    lockstep(Some(&python_driver(python)), &runs.python);
-    lockstep(None, &runs.plant_sim);
+    lockstep(Some(&python_driver(python)), &python_out);
+    lockstep(None, &plant_sim);
     let sim = ["sim", "--scenario", scenario];
-    servo_loop(&[&sim[..], &every, &["--out", runs.sim.to_str().unwrap()]].concat(), &dir);
-    runs
+    servo_loop(&[&sim[..], &every, &["--out", sim_out.to_str().unwrap()]].concat(), &dir);
+    Runs { python: python_out, plant_sim, sim: sim_out, _dir: dir }
 }
 
 fn csv(dir: &Path, file: &str) -> String {

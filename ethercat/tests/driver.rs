@@ -1,7 +1,7 @@
 //! `ecat-driver` (the ethercrab MainDevice that speaks the driver contract) against the
 //! emulated drive on the lab's veth pair: `servo-loop conform` in lockstep and in realtime at
-//! 1 ms, a lockstep run over the bus against `servo-loop sim` column by column, and a link
-//! that goes silent.
+//! 1 ms, a lockstep run over the bus against `servo-loop sim` column by column (bit for bit with
+//! an encoder; within the drive's roundings without one), and a link that goes silent.
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))] // tests may unwrap and expect: a panic is the failure report
 
 mod support;
@@ -171,6 +171,69 @@ fn lockstep_over_the_bus_equals_sim_in_every_column_the_loop_computes() {
             }
             assert_eq!(differ, 0, "{file}: column {name} differs in {differ} rows");
         }
+    }
+}
+
+/// Without an encoder (paper-adaptive) the drive counts 2²⁰ per revolution and 0x606C is a
+/// whole count/s: θ crosses floored to 6 µrad and θ̇ rounded to 6 µrad/s, so the run cannot
+/// equal `sim` bit for bit, and the paper's law at its gains chatters by ~0.2 V from one step to
+/// the next on exact data too, so a rounding moves the phase of that chatter and `u` differs row
+/// by row. What the loop achieves is what must agree, over the whole 10 s run (measured
+/// 2026-12-21: θ within 2.3e-5 rad, late max|e| 7.03e-5 vs 6.74e-5 rad, the same settling time,
+/// Ĵ and B̂ within 1e-4 of sim's, d̂± within 3.2e-5): these are the bounds the docs state.
+#[test]
+fn lockstep_over_the_bus_without_an_encoder_tracks_as_sim_within_the_drives_roundings() {
+    let test = "lockstep_over_the_bus_without_an_encoder_tracks_as_sim_within_the_drives_roundings";
+    if !lab_available(test) {
+        return;
+    }
+    let dir = temp_dir("bus-vs-sim-exact");
+    let (bus, sim) = (dir.join("bus"), dir.join("sim"));
+    let scenario = "paper-adaptive";
+    let quantum = "amplifier.command_quantum_v=0.001";
+    let sim_args = drive_args(scenario, "lockstep");
+    let out = run_over_bus(&sim_args, "lockstep", scenario, "bus-vs-sim-exact", &bus, &["--set", quantum]);
+    assert!(out.status.success(), "run over the bus:\n{}", String::from_utf8_lossy(&out.stderr));
+    let s = std::process::Command::new(bin("servo-loop"))
+        .args(["sim", "--scenario", scenario, "--set", quantum, "--out"])
+        .arg(&sim)
+        .output()
+        .unwrap();
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let (h, a) = read_csv(&bus.join("trace.csv"));
+    let (h2, b) = read_csv(&sim.join("trace.csv"));
+    assert_eq!(h, h2);
+    assert_eq!(a.len(), b.len(), "rows");
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    for name in ["t", "theta_d"] {
+        let j = col(name);
+        assert!(a.iter().zip(&b).all(|(x, y)| x[j] == y[j]), "{name} is the same in every row");
+    }
+    let j = col("theta");
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x[j].parse::<f64>().unwrap() - y[j].parse::<f64>().unwrap()).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-4, "θ over the bus within 1e-4 rad of sim's in every row: {worst:.3e}");
+    let report = |dir: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+    };
+    let (rb, rs) = (report(&bus), report(&sim));
+    let f = |r: &serde_json::Value, section: &str, key: &str| r[section][key].as_f64().unwrap();
+    let (late_bus, late_sim) = (f(&rb, "tracking", "max_abs_e_late"), f(&rs, "tracking", "max_abs_e_late"));
+    assert!(
+        (late_bus - late_sim).abs() <= 0.1 * late_sim,
+        "late max|e| within 10 %: bus {late_bus:.3e}, sim {late_sim:.3e}"
+    );
+    assert_eq!(rb["tracking"]["settle_time_s"], rs["tracking"]["settle_time_s"], "the same settling time");
+    for key in ["j_hat", "b_hat"] {
+        let (x, y) = (f(&rb, "estimates", key), f(&rs, "estimates", key));
+        assert!((x - y).abs() <= 1e-3 * y.abs(), "{key}: bus {x:.6e}, sim {y:.6e}");
+    }
+    for key in ["d_plus_hat", "d_minus_hat"] {
+        let (x, y) = (f(&rb, "estimates", key), f(&rs, "estimates", key));
+        assert!((x - y).abs() <= 1e-4, "{key}: bus {x:.6e}, sim {y:.6e}");
     }
 }
 

@@ -5,7 +5,7 @@ It implements the driver contract (docs/driver-contract.md) with the `iceoryx2` 
 PyPI (0.10, the same version as the Rust crate) and ctypes mirrors of the two samples, around a
 plant emulator of its own (servo_plant.py beside this file): the same DC servo as `plant-sim`
 (J·θ̈ + B·θ̇ + T_d + T_c·sign(θ̇) = D_d(sat(u)), eq. 8 of the seed paper, with the amplifier's
-optional saturation and deadzone, eq. 1), integrated by the same RK4, seen through the same
+optional command quantum and saturation and its deadzone, eq. 1), integrated by the same RK4, seen through the same
 `[sensor]` model (noise, encoder, velocity estimate, delay), so that a lockstep run records what
 `servo-loop sim` records, bit for bit. The Rust `controller` and `monitor` close the loop with
 it unchanged:
@@ -201,7 +201,7 @@ def layout_text() -> str:
 DEFAULTS = {
     "run": {"duration_s": 10.0, "dt_s": 1e-4, "theta0_rad": 0.0, "omega0_rad_s": 0.0},
     "plant": {"j": 7.876e-3, "b": 8.666e-3, "coulomb_v": 0.0},
-    "amplifier": {"d_plus_v": 0.08, "d_minus_v": -0.2, "u_max_v": None},
+    "amplifier": {"d_plus_v": 0.08, "d_minus_v": -0.2, "u_max_v": None, "command_quantum_v": 0.0},
     "disturbance": {"step_v": 0.0, "step_at_s": 2.0},
     "loop": {"watchdog_periods": 3},
     "limits": {"u_max_cmd_v": 10.0},
@@ -299,6 +299,7 @@ def load_scenario(name_or_path: str, duration: float | None) -> dict:
     rule("amplifier.d_minus_v", num("amplifier.d_minus_v") <= 0, "must be finite and <= 0")
     if s["amplifier"]["u_max_v"] is not None:
         rule("amplifier.u_max_v", num("amplifier.u_max_v") > 0, "must be finite and > 0")
+    rule("amplifier.command_quantum_v", num("amplifier.command_quantum_v") >= 0, "must be finite and >= 0")
     num("disturbance.step_v")
     rule("disturbance.step_at_s", num("disturbance.step_at_s") >= 0, "must be finite and >= 0")
     wd = s["loop"]["watchdog_periods"]

@@ -110,9 +110,18 @@ class Sensor:
         return reported, omega, encoder
 
 
+def round_half_away(x: float) -> float:
+    """The nearest whole number, half away from zero: Rust's `f64::round` (Python's `round` is
+    half to even). `x - trunc(x)` is exact in binary floating point, so this is too."""
+    if not math.isfinite(x):
+        return x
+    whole = math.copysign(float(math.trunc(x)), x)  # -0.3 gives -0.0, as in Rust
+    return whole + math.copysign(1.0, x) if abs(x - whole) >= 0.5 else whole
+
+
 class ServoPlant:
-    """The DC servo of eq. (8) behind a saturating deadzone amplifier, classic RK4 over each
-    interval a voltage is held (plant-sim's `EmulatedDriver`, to the bit).
+    """The DC servo of eq. (8) behind the amplifier (command quantum, saturation, deadzone),
+    classic RK4 over each interval a voltage is held (plant-sim's `EmulatedDriver`, to the bit).
 
     `read(seq, t)` integrates the rest of the previous period with the voltage last given (and
     any skipped period, each a whole period) and returns the measurement; `apply(u, cmd_seq,
@@ -128,6 +137,7 @@ class ServoPlant:
         self.d_minus_v = float(s["amplifier"]["d_minus_v"])
         u_max = s["amplifier"]["u_max_v"]
         self.u_max_v = None if u_max is None else float(u_max)
+        self.quantum_v = float(s["amplifier"]["command_quantum_v"])
         self.step_v = float(s["disturbance"]["step_v"])
         self.step_at_s = float(s["disturbance"]["step_at_s"])
         self.dt_s = float(s["run"]["dt_s"])
@@ -182,6 +192,8 @@ class ServoPlant:
         if since > self.held_from_s:
             self._hold(self.read_t_s + self.held_from_s, since - self.held_from_s)
             self.held_from_s = since
+        if self.quantum_v > 0.0:
+            u_v = round_half_away(u_v / self.quantum_v) * self.quantum_v
         if self.u_max_v is not None:
             u_v = min(max(u_v, -self.u_max_v), self.u_max_v)
         if u_v > self.d_plus_v:

@@ -3,7 +3,8 @@
 //! as plant-sim and `servo-loop sim` do — noise, encoder, filtered velocity and delay on the drive's side, the
 //! Kalman observer compensating the delay on the controller's — and a position-only Python
 //! drive (`velocity = "none"`, `VELOCITY_NOT_MEASURED`) closes the loop through the observer.
-//! A bad `[sensor]` is refused by both, naming the key.
+//! The amplifier's command quantum rounds as plant-sim's does. A bad `[sensor]` is refused by
+//! both, naming the key.
 //!
 //! Needs `SERVO_PYTHON` (a Python with `pip install -r python/requirements.txt`); skipped with a
 //! message without it, except under CI.
@@ -43,6 +44,14 @@ counts_per_rev = 16384
 velocity = \"none\"
 [observer]
 kind = \"kalman\"
+";
+
+/// paper-adaptive behind a drive's torque unit: the amplifier takes the nearest 1 mV.
+const QUANTISED: &str = "name = \"python-quantum\"
+[run]
+duration_s = 1.0
+[amplifier]
+command_quantum_v = 0.001
 ";
 
 /// Where one scenario's runs went.
@@ -150,7 +159,20 @@ fn a_position_only_python_drive_closes_the_loop_through_the_observer() {
     assert!(late < 1e-3, "late max|e| {late}");
 }
 
-/// A bad `[sensor]` is refused before anything starts, naming the key, by the Python driver
+/// The amplifier's command quantum, half away from zero as plant-sim rounds (Python's own
+/// `round` is half to even): the records are plant-sim's and `sim`'s, byte for byte.
+#[test]
+fn the_python_drivers_amplifier_quantises_the_command_as_plant_sim_does() {
+    let Some(python) = python() else { return };
+    let runs = three_runs(&python, "python-quantum", QUANTISED);
+    assert_same_records(&runs, "command quantum");
+    // The quantum was at work: every applied u is a whole number of millivolts.
+    let u = column(&csv(&runs.python, "trace.csv"), "u");
+    assert!(u.iter().all(|u| ((u / 1e-3) - (u / 1e-3).round()).abs() < 1e-6), "u in whole mV");
+    assert!(u.iter().filter(|u| **u != 0.0).count() > u.len() / 2, "the loop drove the motor");
+}
+
+/// A bad `[sensor]` (or a negative command quantum) is refused before anything starts, naming the key, by the Python driver
 /// with the rules plant-sim applies (exit 2 both).
 #[test]
 fn the_python_driver_refuses_a_bad_sensor_section_as_plant_sim_does() {
@@ -167,6 +189,7 @@ fn the_python_driver_refuses_a_bad_sensor_section_as_plant_sim_does() {
         ("delay_periods = 1001", "sensor.delay_periods"),
         ("bogus = 1", "bogus"),
         ("velocity = \"none\"", "observer.kind"),
+        ("[amplifier]\ncommand_quantum_v = -0.001", "amplifier.command_quantum_v"),
     ];
     for (i, (line, key)) in cases.iter().enumerate() {
         let file = dir.join(format!("bad-{i}.toml"));

@@ -303,6 +303,9 @@ fn lockstep<D: Driver>(
         }
         ports.publish(state)?;
         summary.periods += 1;
+        // State k is out: a run that ends while waiting for its answer (a stop, a controller
+        // gone) must not give the END_OF_RUN state k's seq too.
+        summary.next_seq = k + 1;
         let waited_from = Instant::now();
         let mut polls = 0u32;
         let cmd = loop {
@@ -342,7 +345,6 @@ fn lockstep<D: Driver>(
         };
         driver.apply(cmd.u_v, cmd.seq, 0.0);
         summary.commands_applied += 1;
-        summary.next_seq = k + 1;
     }
     Ok(())
 }
@@ -657,5 +659,63 @@ mod tests {
         assert_eq!(summary.commands_applied, 20);
         controller.join().unwrap();
         assert_eq!(monitor.join().unwrap(), 21, "the monitor took states 0..=19 and the END_OF_RUN state");
+    }
+
+    /// A lockstep run that ends while waiting for an answer (the controller stopped answering
+    /// state 5) ends with the END_OF_RUN state 6: state 5 was published, and its seq is not
+    /// given twice.
+    #[test]
+    fn a_lockstep_run_ended_while_waiting_gives_no_seq_twice() {
+        let names = ServiceNames::new(&unique_prefix("end-seq"), "x").unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let controller = {
+            let names = names.clone();
+            std::thread::spawn(move || {
+                let node = ServoNode::create("controller").unwrap();
+                let services = node.open_services(&names).unwrap();
+                let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE).unwrap();
+                let commands = services.command_publisher().unwrap();
+                let mut seen = Vec::new();
+                while Instant::now() < deadline {
+                    let Some(state) = states.receive().unwrap() else {
+                        std::thread::yield_now();
+                        continue;
+                    };
+                    seen.push((state.seq, state.is_end_of_run()));
+                    if state.is_end_of_run() {
+                        return seen;
+                    }
+                    if state.seq < 5 {
+                        let cmd = CommandSample {
+                            seq: state.seq,
+                            t_sim_s: state.t_sim_s,
+                            ..CommandSample::zeroed()
+                        };
+                        commands.send_copy(cmd).unwrap();
+                    }
+                }
+                panic!("no END_OF_RUN state: {seen:?}");
+            })
+        };
+        let opts = DriverOptions {
+            node_name: "plant-sim".into(),
+            mode: Mode::Lockstep,
+            names,
+            steps: 20,
+            dt_s: 1e-4,
+            watchdog_periods: 3,
+            wait_for_monitor: false,
+            start_timeout: Duration::from_secs(20),
+            lockstep_timeout: Duration::from_millis(200),
+            rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
+            u_limit_v: 10.0,
+            inject: None,
+            break_trace: None,
+        };
+        let err = run_driver(&mut Still, &opts).expect_err("the controller stopped answering");
+        assert!(matches!(err, DriverRunError::ControllerGone { seq: 5, .. }), "{err}");
+        let seen = controller.join().unwrap();
+        let expected: Vec<(u64, bool)> = (0..=5).map(|k| (k, false)).chain([(6, true)]).collect();
+        assert_eq!(seen, expected);
     }
 }

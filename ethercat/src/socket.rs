@@ -43,6 +43,12 @@ pub struct RawSocket {
     ifindex: i32,
 }
 
+/// Whether `iface` names a network interface of this host (its index is what a socket binds to).
+pub fn interface_exists(iface: &str) -> bool {
+    // SAFETY: `name` is a valid NUL-terminated string for the call's duration.
+    std::ffi::CString::new(iface).is_ok_and(|name| unsafe { libc::if_nametoindex(name.as_ptr()) } != 0)
+}
+
 impl RawSocket {
     /// Opens a socket for EtherType 0x88A4 on `iface`, in promiscuous mode (a SubDevice takes
     /// every EtherCAT frame, whatever its destination address). Needs CAP_NET_RAW.

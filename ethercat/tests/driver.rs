@@ -303,3 +303,27 @@ fn the_bus_rows_of_servo_loop_faults_keep_their_rules() {
         assert_eq!((fields[0], fields[1]), ("1", "0"), "runs 1, failed 0: {row}");
     }
 }
+
+/// Bad input to `ecat-driver` is one line naming the option and exit code 2, before any bus
+/// or shared-memory work (no root needed): an interface that does not exist, a zero frame
+/// timeout, a link-lost time that is no time.
+#[test]
+fn ecat_driver_bad_input_is_one_line_and_exit_code_2() {
+    let base = ["--scenario", "paper-adaptive", "--mode", "lockstep", "--prefix", "ecat-bad-input"];
+    let cases: &[(&[&str], &str)] = &[
+        (&["--iface", "no-such-if0"], "--iface = no-such-if0: no network interface"),
+        (&["--iface", "lo", "--frame-timeout-us", "0"], "--frame-timeout-us = 0"),
+        (&["--iface", "lo", "--link-lost-ms", "0"], "--link-lost-ms = 0"),
+    ];
+    for (args, expected) in cases {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_ecat-driver"))
+            .args(base)
+            .args(*args)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{args:?}: one line: {stderr}");
+        assert!(stderr.contains(expected), "{args:?}: {stderr}");
+    }
+}

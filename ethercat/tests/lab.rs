@@ -100,6 +100,7 @@ fn bad_input_is_one_line_and_exit_code_2() {
         (&["--iface", "x", "--fault-code", "0x2310"], "--fault-code needs --fault-at-step"),
         (&["--iface", "x", "--scenario", "no-such-scenario"], "--scenario"),
         (&["--iface", "x", "--fifo-priority", "120"], "--fifo-priority = 120 (must be 1..=99)"),
+        (&["--iface", "no-such-if0"], "--iface = no-such-if0: no such network interface"),
     ];
     for (args, expected) in cases {
         let out = Command::new(sim).args(*args).output().unwrap();

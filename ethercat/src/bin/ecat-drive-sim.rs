@@ -118,6 +118,10 @@ fn main() -> ExitCode {
             eprintln!("{line}");
         }
     }
+    if !ethercat::socket::interface_exists(&args.iface) {
+        let why = format!("--iface = {}: no such network interface (`ip link` lists them)", args.iface);
+        return fail(PROCESS, &InputError(why));
+    }
     let opts = DeviceOptions {
         iface: args.iface.clone(),
         // Realtime: the plant runs on the wall clock, ticked each period with no frame arriving.

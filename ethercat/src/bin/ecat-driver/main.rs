@@ -160,8 +160,16 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
             ..MainDeviceConfig::default()
         },
     );
-    let socket = ethercat::socket::RawSocket::open(&args.iface)
-        .map_err(|e| StartError::Run(format!("cannot open a raw socket (needs CAP_NET_RAW): {e}")))?;
+    let socket = ethercat::socket::RawSocket::open(&args.iface).map_err(|e| match e.kind() {
+        // A name that is no interface is the user's to fix: exit 2, as any invalid option.
+        std::io::ErrorKind::NotFound | std::io::ErrorKind::InvalidInput => {
+            StartError::Input(format!("--iface = {}: {e} (`ip link` lists them)", args.iface))
+        }
+        std::io::ErrorKind::PermissionDenied => {
+            StartError::Run(format!("cannot open a raw socket: {e} (run as root or with CAP_NET_RAW)"))
+        }
+        _ => StartError::Run(format!("cannot open a raw socket: {e}")),
+    })?;
     let wire: &'static ethercat::wire::Wire = Box::leak(Box::default());
     // The wire's thread, on the loop's core one priority above it: woken by the loop's read
     // or apply, it sends at once, even while the loop spins for its next deadline.
@@ -182,10 +190,11 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
             }
         })
         .map_err(|e| StartError::Run(format!("cannot start the wire thread: {e}")))?;
-    let group = md
-        .init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now)
-        .await
-        .map_err(|e| StartError::Run(format!("no EtherCAT SubDevice answered: {e}")))?;
+    let group = md.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now).await.map_err(|e| {
+        StartError::Run(format!(
+            "no EtherCAT SubDevice answered ({e}): is the drive powered and cabled to this interface?"
+        ))
+    })?;
     let index = args.subdevice;
     if index >= group.len() {
         return Err(StartError::Input(format!(

@@ -711,6 +711,9 @@ def lockstep(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, with_monitor
         pending_flags = 0
         ports.publish(state)
         sm.periods += 1
+        # State k is out: a run that ends while waiting for its answer must not give the
+        # END_OF_RUN state k's seq too (common/src/driver/kit.rs).
+        sm.next_seq = k + 1
         waited_from = time.monotonic()
         polls = 0
         while True:
@@ -744,7 +747,6 @@ def lockstep(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, with_monitor
                     )
         plant.apply(u, seq, 0.0)
         sm.applied += 1
-        sm.next_seq = k + 1
 
 
 def wait_for_monitor(ports: Ports, k: int, monitors: dict) -> bool:

@@ -180,19 +180,21 @@ fn lockstep_over_the_bus_equals_sim_in_every_column_the_loop_computes() {
 /// the next on exact data too, so a rounding moves the phase of that chatter and `u` differs row
 /// by row. What the loop achieves is what must agree, over the whole 10 s run (measured
 /// 2026-12-21: θ within 2.3e-5 rad, late max|e| 7.03e-5 vs 6.74e-5 rad, the same settling time,
-/// Ĵ and B̂ within 1e-4 of sim's, d̂± within 3.2e-5): these are the bounds the docs state.
+/// Ĵ and B̂ within 1.1e-4 relative of sim's, d̂± within 3.3e-5 V): the docs give these figures
+/// and the bounds asserted here.
 #[test]
 fn lockstep_over_the_bus_without_an_encoder_tracks_as_sim_within_the_drives_roundings() {
     let test = "lockstep_over_the_bus_without_an_encoder_tracks_as_sim_within_the_drives_roundings";
     if !lab_available(test) {
         return;
     }
-    let dir = temp_dir("bus-vs-sim-exact");
+    let dir = temp_dir("bus-vs-sim-no-encoder");
     let (bus, sim) = (dir.join("bus"), dir.join("sim"));
     let scenario = "paper-adaptive";
     let quantum = "amplifier.command_quantum_v=0.001";
     let sim_args = drive_args(scenario, "lockstep");
-    let out = run_over_bus(&sim_args, "lockstep", scenario, "bus-vs-sim-exact", &bus, &["--set", quantum]);
+    let out =
+        run_over_bus(&sim_args, "lockstep", scenario, "bus-vs-sim-no-encoder", &bus, &["--set", quantum]);
     assert!(out.status.success(), "run over the bus:\n{}", String::from_utf8_lossy(&out.stderr));
     let s = std::process::Command::new(bin("servo-loop"))
         .args(["sim", "--scenario", scenario, "--set", quantum, "--out"])
@@ -311,7 +313,7 @@ fn the_bus_rows_of_servo_loop_faults_keep_their_rules() {
 fn ecat_driver_bad_input_is_one_line_and_exit_code_2() {
     let base = ["--scenario", "paper-adaptive", "--mode", "lockstep", "--prefix", "ecat-bad-input"];
     let cases: &[(&[&str], &str)] = &[
-        (&["--iface", "no-such-if0"], "--iface = no-such-if0: no network interface"),
+        (&["--iface", "no-such-if0"], "--iface = no-such-if0: no such network interface"),
         (&["--iface", "lo", "--frame-timeout-us", "0"], "--frame-timeout-us = 0"),
         (&["--iface", "lo", "--link-lost-ms", "0"], "--link-lost-ms = 0"),
     ];

@@ -124,14 +124,42 @@ fn check_blocks(b: &Value) {
     }
 }
 
+/// `--bus`: the loop over EtherCAT (a lab: root and `ip`) and over shared memory, both
+/// measured, the bus's own figures beside them; without root it says why, in one entry.
+fn check_bus(doc: &Value, out: &Path) {
+    let bus = &doc["bus"];
+    let errors: Vec<&str> =
+        bus["errors"].as_array().expect("bus errors").iter().filter_map(Value::as_str).collect();
+    if let Some(skip) = errors.iter().find(|e| e.starts_with("skipped")) {
+        assert!(std::env::var_os("CI").is_none(), "CI runs as root with iproute2: {skip}");
+        servo_tests::say(&format!("bench --bus: {skip}"));
+        return;
+    }
+    assert!(errors.is_empty(), "{bus}");
+    assert_eq!(bus["dt_us"], 1000.0);
+    for transport in ["bus", "shm"] {
+        assert!(bus[transport]["io_ns"]["count"].as_u64().unwrap() > 0, "{transport}: {bus}");
+    }
+    let f = &bus["bus_figures"];
+    assert!(f["frames"].as_u64().unwrap() > 0, "{bus}");
+    assert!(f["dc_sync_offset_us"].is_array(), "realtime runs DC: {bus}");
+    let ratio = bus["io_p50_bus_over_shm"].as_f64().unwrap();
+    let (b, m) = (bus["bus"]["io_ns"]["p50"].as_f64().unwrap(), bus["shm"]["io_ns"]["p50"].as_f64().unwrap());
+    assert!((ratio - b / m).abs() < 1e-9, "{bus}");
+    let table = std::fs::read_to_string(out.join("bench.txt")).unwrap();
+    assert!(table.contains("the loop over EtherCAT") && table.contains("frame round trip"), "{table}");
+}
+
 /// One test, idle then stressed: run side by side they would load each other.
 #[test]
 fn bench_quick_runs_end_to_end_with_every_row_idle_and_under_stress() {
     let dir = temp_dir("bench");
     let idle = dir.join("idle");
-    let doc = bench(&["--out", idle.to_str().unwrap(), "--load", "all"], &dir);
+    let doc =
+        bench(&["--out", idle.to_str().unwrap(), "--load", "all", "--bus", "--bus-dt-us", "1000"], &dir);
     check_rows(&doc);
     assert!(doc["stress"].is_null());
+    check_bus(&doc, &idle);
     // --load all: the idle column, then cpu, io and mem, each with the loop and cyclictest.
     let loads = doc["loads"].as_array().expect("loads");
     let names: Vec<&str> = loads.iter().map(|l| l["load"].as_str().unwrap()).collect();

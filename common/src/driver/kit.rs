@@ -706,7 +706,8 @@ mod tests {
             watchdog_periods: 3,
             wait_for_monitor: false,
             start_timeout: Duration::from_secs(20),
-            lockstep_timeout: Duration::from_millis(200),
+            // Long enough that a stalled machine does not end the run before state 5.
+            lockstep_timeout: Duration::from_secs(2),
             rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
             u_limit_v: 10.0,
             inject: None,

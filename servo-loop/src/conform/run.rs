@@ -306,6 +306,9 @@ fn terminate(
     if !close(u, 0.0, plan.tolerance_v) {
         return Ok((Verdict::Fail, format!("the END_OF_RUN state reports u_applied_v = {u} V, not 0")));
     }
+    if let Some(why) = record.end_seq_fault() {
+        return Ok((Verdict::Fail, why));
+    }
     Ok((
         Verdict::Pass,
         format!("exited with code 0 after {took_ms:.0} ms; END_OF_RUN at seq {} with 0 V", end.state.seq),

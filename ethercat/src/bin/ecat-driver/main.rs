@@ -4,8 +4,8 @@
 //! each period's command becomes target torque, the drive's position, velocity, torque and
 //! state become the state sample. `servo-loop run --driver "ecat-driver --iface IF"` and
 //! `servo-loop conform --driver …` run it as any driver. Exit codes: 0 ok, 2 invalid input
-//! (arguments, scenario, a drive that is not the one expected), 1 failure at run time (no
-//! interface, no drive, the link gone silent).
+//! (arguments, scenario, an interface that does not exist, a drive that is not the one
+//! expected), 1 failure at run time (no raw socket, no drive answering, the link gone silent).
 //!
 //! Per period (docs/ethercat.md, "ecat-driver"):
 //! - **realtime**: at its deadline the kit reads: one frame (LRW; with DC the drive latched
@@ -160,11 +160,12 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
             ..MainDeviceConfig::default()
         },
     );
+    // A name that is no interface is the user's to fix: exit 2, as any invalid option.
+    if !ethercat::socket::interface_exists(&args.iface) {
+        let why = format!("--iface = {}: no such network interface (`ip link` lists them)", args.iface);
+        return Err(StartError::Input(why));
+    }
     let socket = ethercat::socket::RawSocket::open(&args.iface).map_err(|e| match e.kind() {
-        // A name that is no interface is the user's to fix: exit 2, as any invalid option.
-        std::io::ErrorKind::NotFound | std::io::ErrorKind::InvalidInput => {
-            StartError::Input(format!("--iface = {}: {e} (`ip link` lists them)", args.iface))
-        }
         std::io::ErrorKind::PermissionDenied => {
             StartError::Run(format!("cannot open a raw socket: {e} (run as root or with CAP_NET_RAW)"))
         }

@@ -205,6 +205,9 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, lockstep: &LockstepRecord, re
                 Some(u) => format!("the END_OF_RUN state reports u_applied_v = {u} V: {rule}"),
             },
         ),
+        Ending::Exited { .. } | Ending::EndedAttached { .. } if record.end_seq_fault().is_some() => {
+            report.fail("watchdog", record.end_seq_fault().unwrap_or_default())
+        }
         Ending::Exited { after, .. } => report.pass(
             "watchdog",
             format!("no answer after the profile: END_OF_RUN with 0 V and exit code 1 after {after:.1?}"),
@@ -299,6 +302,8 @@ mod tests {
         DoesNotWait,
         /// Exits with code 0 when the controller is gone.
         ExitsZero,
+        /// Gives the END_OF_RUN state the seq of the last state it published.
+        EndRepeatsSeq,
     }
 
     /// A synthetic lockstep driver answered by the profile, then left without answers.
@@ -331,7 +336,7 @@ mod tests {
             };
         }
         let end = StateSample {
-            seq: total + 1,
+            seq: if fault == Fault::EndRepeatsSeq { total } else { total + 1 },
             flags: Flags::END_OF_RUN | Flags::SAFE_OUTPUT,
             cmd_seq_applied: NONE,
             ..StateSample::zeroed()
@@ -368,6 +373,7 @@ mod tests {
             (Fault::AppliesInvalid, &["invalid commands"]),
             (Fault::DoesNotWait, &["period"]),
             (Fault::ExitsZero, &["watchdog"]),
+            (Fault::EndRepeatsSeq, &["watchdog"]),
         ] {
             let (failed, report) = failed(fault);
             assert_eq!(failed, checks, "{report}");

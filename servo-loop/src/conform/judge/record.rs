@@ -41,6 +41,17 @@ pub struct Record {
 }
 
 impl Record {
+    /// What is wrong with the END_OF_RUN state's seq, if anything: the contract makes it one
+    /// past the last state published, so a state already seen with that seq (or a later one)
+    /// breaks the rule (a monitor would record period k twice).
+    pub fn end_seq_fault(&self) -> Option<String> {
+        let end = self.end_of_run?.state.seq;
+        let last = self.states.iter().map(|s| s.state.seq).max()?;
+        (last >= end).then(|| {
+            format!("the END_OF_RUN state has seq {end}, but state {last} was published: it must be one past the last state")
+        })
+    }
+
     /// An empty record with room for a run of `profile`.
     pub fn for_profile(profile: &Profile) -> Self {
         Self {

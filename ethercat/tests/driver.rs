@@ -116,6 +116,28 @@ fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     (header, lines.map(|l| l.split(',').map(str::to_owned).collect()).collect())
 }
 
+/// `scenario` in lockstep over the bus and in `servo-loop sim`, both with the drive's torque
+/// quantum and `sets` (`KEY=VALUE`): the folder, and the two output folders in it.
+fn bus_and_sim(tag: &str, scenario: &str, sets: &[&str]) -> (support::TempDir, PathBuf, PathBuf) {
+    let dir = temp_dir(tag);
+    let (bus, sim) = (dir.join("bus"), dir.join("sim"));
+    let mut set = vec!["--set", "amplifier.command_quantum_v=0.001"];
+    for s in sets {
+        set.extend(["--set", s]);
+    }
+    let out = run_over_bus(&drive_args(scenario, "lockstep"), "lockstep", scenario, tag, &bus, &set);
+    assert!(out.status.success(), "run over the bus:\n{}", String::from_utf8_lossy(&out.stderr));
+    let s = std::process::Command::new(bin("servo-loop"))
+        .args(["sim", "--scenario", scenario])
+        .args(&set)
+        .arg("--out")
+        .arg(&sim)
+        .output()
+        .unwrap();
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    (dir, bus, sim)
+}
+
 /// Lockstep over the bus is `sim` with the drive's torque quantum, bit for bit, in every column
 /// the loop computes: what differs is what a real drive cannot give (the plant's true θ and θ̇,
 /// which `sim` knows and the bus does not carry: `theta`, `e` and `omega` there are the
@@ -127,27 +149,7 @@ fn lockstep_over_the_bus_equals_sim_in_every_column_the_loop_computes() {
     if !lab_available(test) {
         return;
     }
-    let dir = temp_dir("bus-vs-sim");
-    let (bus, sim) = (dir.join("bus"), dir.join("sim"));
-    let sl = bin("servo-loop");
-    let scenario = "encoder-16k-observer";
-    let quantum = "amplifier.command_quantum_v=0.001";
-    let sim_args = drive_args(scenario, "lockstep");
-    let out = run_over_bus(
-        &sim_args,
-        "lockstep",
-        scenario,
-        "bus-vs-sim",
-        &bus,
-        &["--set", quantum, "--duration", "1"],
-    );
-    assert!(out.status.success(), "run over the bus:\n{}", String::from_utf8_lossy(&out.stderr));
-    let s = std::process::Command::new(&sl)
-        .args(["sim", "--scenario", scenario, "--set", quantum, "--set", "run.duration_s=1", "--out"])
-        .arg(&sim)
-        .output()
-        .unwrap();
-    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let (_dir, bus, sim) = bus_and_sim("bus-vs-sim", "encoder-16k-observer", &["run.duration_s=1"]);
     let truth_only = ["theta", "e", "omega"];
     for file in ["trace.csv", "sensing.csv"] {
         let (h, a) = read_csv(&bus.join(file));
@@ -188,20 +190,7 @@ fn lockstep_over_the_bus_without_an_encoder_tracks_as_sim_within_the_drives_roun
     if !lab_available(test) {
         return;
     }
-    let dir = temp_dir("bus-vs-sim-no-encoder");
-    let (bus, sim) = (dir.join("bus"), dir.join("sim"));
-    let scenario = "paper-adaptive";
-    let quantum = "amplifier.command_quantum_v=0.001";
-    let sim_args = drive_args(scenario, "lockstep");
-    let out =
-        run_over_bus(&sim_args, "lockstep", scenario, "bus-vs-sim-no-encoder", &bus, &["--set", quantum]);
-    assert!(out.status.success(), "run over the bus:\n{}", String::from_utf8_lossy(&out.stderr));
-    let s = std::process::Command::new(bin("servo-loop"))
-        .args(["sim", "--scenario", scenario, "--set", quantum, "--out"])
-        .arg(&sim)
-        .output()
-        .unwrap();
-    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let (_dir, bus, sim) = bus_and_sim("bus-vs-sim-no-encoder", "paper-adaptive", &[]);
     let (h, a) = read_csv(&bus.join("trace.csv"));
     let (h2, b) = read_csv(&sim.join("trace.csv"));
     assert_eq!(h, h2);

@@ -579,6 +579,62 @@ mod tests {
         fn apply(&mut self, _u_v: f64, _cmd_seq: u64, _since_read_s: f64) {}
     }
 
+    /// A controller thread on `names` that answers each state for which `answers(seq)` holds,
+    /// until the END_OF_RUN state; returns every state's (seq, END_OF_RUN) in arrival order.
+    fn controller(
+        names: &ServiceNames,
+        answers: fn(u64) -> bool,
+    ) -> std::thread::JoinHandle<Vec<(u64, bool)>> {
+        let names = names.clone();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        std::thread::spawn(move || {
+            let node = ServoNode::create("controller").unwrap();
+            let services = node.open_services(&names).unwrap();
+            let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE).unwrap();
+            let commands = services.command_publisher().unwrap();
+            let mut seen = Vec::new();
+            while Instant::now() < deadline {
+                let Some(state) = states.receive().unwrap() else {
+                    std::thread::yield_now();
+                    continue;
+                };
+                seen.push((state.seq, state.is_end_of_run()));
+                if state.is_end_of_run() {
+                    return seen;
+                }
+                if answers(state.seq) {
+                    let cmd =
+                        CommandSample { seq: state.seq, t_sim_s: state.t_sim_s, ..CommandSample::zeroed() };
+                    commands.send_copy(cmd).unwrap();
+                }
+            }
+            panic!("no END_OF_RUN state: {seen:?}");
+        })
+    }
+
+    /// A 20-step lockstep run of paper-adaptive's period on `names`, no real-time settings.
+    fn lockstep_options(
+        names: ServiceNames,
+        wait_for_monitor: bool,
+        lockstep_timeout: Duration,
+    ) -> DriverOptions {
+        DriverOptions {
+            node_name: "plant-sim".into(),
+            mode: Mode::Lockstep,
+            names,
+            steps: 20,
+            dt_s: 1e-4,
+            watchdog_periods: 3,
+            wait_for_monitor,
+            start_timeout: Duration::from_secs(20),
+            lockstep_timeout,
+            rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
+            u_limit_v: 10.0,
+            inject: None,
+            break_trace: None,
+        }
+    }
+
     /// A monitor that first looks 300 ms after its ports exist (descheduled on a loaded
     /// machine) still records a lockstep run that takes far less than that: the driver waits for
     /// its first progress report before state 0. Without that wait the driver publishes all 21
@@ -588,28 +644,7 @@ mod tests {
     fn a_late_monitor_still_records_a_short_lockstep_run() {
         let names = ServiceNames::new(&unique_prefix("late-monitor"), "x").unwrap();
         let deadline = Instant::now() + Duration::from_secs(20);
-        let controller = {
-            let names = names.clone();
-            std::thread::spawn(move || {
-                let node = ServoNode::create("controller").unwrap();
-                let services = node.open_services(&names).unwrap();
-                let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE).unwrap();
-                let commands = services.command_publisher().unwrap();
-                while Instant::now() < deadline {
-                    let Some(state) = states.receive().unwrap() else {
-                        std::thread::yield_now();
-                        continue;
-                    };
-                    if state.is_end_of_run() {
-                        return;
-                    }
-                    let cmd =
-                        CommandSample { seq: state.seq, t_sim_s: state.t_sim_s, ..CommandSample::zeroed() };
-                    commands.send_copy(cmd).unwrap();
-                }
-                panic!("no END_OF_RUN state");
-            })
-        };
+        let controller = controller(&names, |_| true);
         let monitor = {
             let names = names.clone();
             std::thread::spawn(move || {
@@ -640,21 +675,7 @@ mod tests {
                 taken
             })
         };
-        let opts = DriverOptions {
-            node_name: "plant-sim".into(),
-            mode: Mode::Lockstep,
-            names,
-            steps: 20,
-            dt_s: 1e-4,
-            watchdog_periods: 3,
-            wait_for_monitor: true,
-            start_timeout: Duration::from_secs(20),
-            lockstep_timeout: Duration::from_secs(20),
-            rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
-            u_limit_v: 10.0,
-            inject: None,
-            break_trace: None,
-        };
+        let opts = lockstep_options(names, true, Duration::from_secs(20));
         let summary = run_driver(&mut Still, &opts).expect("the loop runs");
         assert_eq!(summary.commands_applied, 20);
         controller.join().unwrap();
@@ -667,52 +688,9 @@ mod tests {
     #[test]
     fn a_lockstep_run_ended_while_waiting_gives_no_seq_twice() {
         let names = ServiceNames::new(&unique_prefix("end-seq"), "x").unwrap();
-        let deadline = Instant::now() + Duration::from_secs(20);
-        let controller = {
-            let names = names.clone();
-            std::thread::spawn(move || {
-                let node = ServoNode::create("controller").unwrap();
-                let services = node.open_services(&names).unwrap();
-                let states = services.state_subscriber(CONTROLLER_BUFFER_SIZE).unwrap();
-                let commands = services.command_publisher().unwrap();
-                let mut seen = Vec::new();
-                while Instant::now() < deadline {
-                    let Some(state) = states.receive().unwrap() else {
-                        std::thread::yield_now();
-                        continue;
-                    };
-                    seen.push((state.seq, state.is_end_of_run()));
-                    if state.is_end_of_run() {
-                        return seen;
-                    }
-                    if state.seq < 5 {
-                        let cmd = CommandSample {
-                            seq: state.seq,
-                            t_sim_s: state.t_sim_s,
-                            ..CommandSample::zeroed()
-                        };
-                        commands.send_copy(cmd).unwrap();
-                    }
-                }
-                panic!("no END_OF_RUN state: {seen:?}");
-            })
-        };
-        let opts = DriverOptions {
-            node_name: "plant-sim".into(),
-            mode: Mode::Lockstep,
-            names,
-            steps: 20,
-            dt_s: 1e-4,
-            watchdog_periods: 3,
-            wait_for_monitor: false,
-            start_timeout: Duration::from_secs(20),
-            // Long enough that a stalled machine does not end the run before state 5.
-            lockstep_timeout: Duration::from_secs(2),
-            rt: RtSettings { core: None, fifo_priority: None, lock_memory: false },
-            u_limit_v: 10.0,
-            inject: None,
-            break_trace: None,
-        };
+        let controller = controller(&names, |seq| seq < 5);
+        // Long enough that a stalled machine does not end the run before state 5.
+        let opts = lockstep_options(names, false, Duration::from_secs(2));
         let err = run_driver(&mut Still, &opts).expect_err("the controller stopped answering");
         assert!(matches!(err, DriverRunError::ControllerGone { seq: 5, .. }), "{err}");
         let seen = controller.join().unwrap();

@@ -6,8 +6,8 @@ PyPI (0.10, the same version as the Rust crate) and ctypes mirrors of the two sa
 plant emulator of its own (servo_plant.py beside this file): the same DC servo as `plant-sim`
 (J·θ̈ + B·θ̇ + T_d + T_c·sign(θ̇) = D_d(sat(u)), eq. 8 of the seed paper, with the amplifier's
 optional command quantum and saturation and its deadzone, eq. 1), integrated by the same RK4,
-seen through the same `[sensor]` model (noise, encoder, velocity estimate, delay), so that a lockstep run records what
-`servo-loop sim` records, bit for bit. The Rust `controller` and `monitor` close the loop with
+seen through the same `[sensor]` model (noise, encoder, velocity estimate, delay), so that a
+lockstep run records what `servo-loop sim` records, bit for bit. The Rust `controller` and `monitor` close the loop with
 it unchanged:
 
     python3 -m venv .venv && .venv/bin/pip install -r python/requirements.txt

@@ -7,8 +7,8 @@ plant emulator of its own (servo_plant.py beside this file): the same DC servo a
 (J·θ̈ + B·θ̇ + T_d + T_c·sign(θ̇) = D_d(sat(u)), eq. 8 of the seed paper, with the amplifier's
 optional command quantum and saturation and its deadzone, eq. 1), integrated by the same RK4,
 seen through the same `[sensor]` model (noise, encoder, velocity estimate, delay), so that a
-lockstep run records what `servo-loop sim` records, bit for bit. The Rust `controller` and `monitor` close the loop with
-it unchanged:
+lockstep run records what `servo-loop sim` records, bit for bit. The Rust `controller` and
+`monitor` close the loop with it unchanged:
 
     python3 -m venv .venv && .venv/bin/pip install -r python/requirements.txt
     target/release/monitor    --scenario paper-adaptive --mode lockstep --out run-py &
@@ -864,6 +864,7 @@ def realtime(plant: ServoPlant, ports: Ports, s: dict, sm: Summary, brk: TraceBr
             state.flags |= STALE_COMMAND | SAFE_OUTPUT
         ports.publish(state)
         sm.periods += 1
+        sm.next_seq = k + 1  # state k is out (as in lockstep)
         cmd_rx_ns = NONE
         spin_until = wake + spin_ns
         last_look = next_deadline - period_ns // LAST_LOOK_DIVISOR

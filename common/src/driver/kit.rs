@@ -463,6 +463,9 @@ fn realtime<D: Driver>(
         }
         ports.publish(state)?;
         summary.periods += 1;
+        // State k is out (as in lockstep): an error while waiting for its answer must not give
+        // the END_OF_RUN state k's seq too.
+        summary.next_seq = k + 1;
         cmd_rx_ns = NONE;
         // Poll for the command answering this state: spin for up to half a period, then one
         // last look just before the next deadline. An older command arriving late is applied

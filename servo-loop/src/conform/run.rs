@@ -306,7 +306,7 @@ fn terminate(
     if !close(u, 0.0, plan.tolerance_v) {
         return Ok((Verdict::Fail, format!("the END_OF_RUN state reports u_applied_v = {u} V, not 0")));
     }
-    if let Some(why) = record.end_seq_fault() {
+    if let Some(why) = record.end_seq_fault(false) {
         return Ok((Verdict::Fail, why));
     }
     Ok((

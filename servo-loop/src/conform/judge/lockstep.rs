@@ -189,6 +189,7 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, lockstep: &LockstepRecord, re
     // watchdog: the lockstep one, the controller-gone timeout.
     let end_u = record.end_of_run.map(|e| e.state.u_applied_v);
     let zero_end = end_u.is_some_and(|u| close(u, 0.0, judge.tolerance_v));
+    let end_seq = record.end_seq_fault(true);
     let rule = format!("no answer for {LOCKSTEP_ANSWER_TIMEOUT:?} must end the run with 0 V and exit code 1");
     match lockstep.ending {
         Ending::NotReached => report.fail("watchdog", format!("not reached: {cut}")),
@@ -205,8 +206,8 @@ pub fn analyse(judge: &Judge<'_>, record: &Record, lockstep: &LockstepRecord, re
                 Some(u) => format!("the END_OF_RUN state reports u_applied_v = {u} V: {rule}"),
             },
         ),
-        Ending::Exited { .. } | Ending::EndedAttached { .. } if record.end_seq_fault().is_some() => {
-            report.fail("watchdog", record.end_seq_fault().unwrap_or_default())
+        Ending::Exited { .. } | Ending::EndedAttached { .. } if end_seq.is_some() => {
+            report.fail("watchdog", end_seq.unwrap_or_default())
         }
         Ending::Exited { after, .. } => report.pass(
             "watchdog",
@@ -304,6 +305,8 @@ mod tests {
         ExitsZero,
         /// Gives the END_OF_RUN state the seq of the last state it published.
         EndRepeatsSeq,
+        /// Gives the END_OF_RUN state a seq two past the last state (a period never published).
+        EndSkipsSeq,
     }
 
     /// A synthetic lockstep driver answered by the profile, then left without answers.
@@ -336,7 +339,11 @@ mod tests {
             };
         }
         let end = StateSample {
-            seq: if fault == Fault::EndRepeatsSeq { total } else { total + 1 },
+            seq: match fault {
+                Fault::EndRepeatsSeq => total,
+                Fault::EndSkipsSeq => total + 2,
+                _ => total + 1,
+            },
             flags: Flags::END_OF_RUN | Flags::SAFE_OUTPUT,
             cmd_seq_applied: NONE,
             ..StateSample::zeroed()
@@ -374,6 +381,7 @@ mod tests {
             (Fault::DoesNotWait, &["period"]),
             (Fault::ExitsZero, &["watchdog"]),
             (Fault::EndRepeatsSeq, &["watchdog"]),
+            (Fault::EndSkipsSeq, &["watchdog"]),
         ] {
             let (failed, report) = failed(fault);
             assert_eq!(failed, checks, "{report}");

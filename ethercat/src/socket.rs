@@ -43,10 +43,19 @@ pub struct RawSocket {
     ifindex: i32,
 }
 
-/// Whether `iface` names a network interface of this host (its index is what a socket binds to).
-pub fn interface_exists(iface: &str) -> bool {
+/// `--iface` names a network interface of this host (its index is what a socket binds to), or
+/// the one-line input error (exit 2) both the driver and the emulator give.
+pub fn require_interface(iface: &str) -> Result<(), common::exit::InputError> {
     // SAFETY: `name` is a valid NUL-terminated string for the call's duration.
-    std::ffi::CString::new(iface).is_ok_and(|name| unsafe { libc::if_nametoindex(name.as_ptr()) } != 0)
+    let exists =
+        std::ffi::CString::new(iface).is_ok_and(|name| unsafe { libc::if_nametoindex(name.as_ptr()) } != 0);
+    if exists {
+        Ok(())
+    } else {
+        Err(common::exit::InputError(format!(
+            "--iface = {iface}: no such network interface (`ip link` lists them)"
+        )))
+    }
 }
 
 impl RawSocket {

@@ -118,9 +118,8 @@ fn main() -> ExitCode {
             eprintln!("{line}");
         }
     }
-    if !ethercat::socket::interface_exists(&args.iface) {
-        let why = format!("--iface = {}: no such network interface (`ip link` lists them)", args.iface);
-        return fail(PROCESS, &InputError(why));
+    if let Err(e) = ethercat::socket::require_interface(&args.iface) {
+        return fail(PROCESS, &e);
     }
     let opts = DeviceOptions {
         iface: args.iface.clone(),

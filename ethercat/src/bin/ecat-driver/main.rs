@@ -130,6 +130,10 @@ fn main() -> ExitCode {
     if args.frame_timeout_us == Some(0) {
         return fail(PROCESS, &InputError("--frame-timeout-us = 0 (must be > 0)".into()));
     }
+    // A name that is no interface is the user's to fix: exit 2, before any bus work.
+    if let Err(e) = ethercat::socket::require_interface(&args.iface) {
+        return fail(PROCESS, &e);
+    }
     common::stop::install();
     let opts = DriverOptions::from_scenario(PROCESS, &scenario, names, &args.common, !args.no_monitor);
     match smol::block_on(run(&args, &scenario, &opts)) {
@@ -160,11 +164,6 @@ async fn run(args: &Args, scenario: &Scenario, opts: &DriverOptions) -> Result<E
             ..MainDeviceConfig::default()
         },
     );
-    // A name that is no interface is the user's to fix: exit 2, as any invalid option.
-    if !ethercat::socket::interface_exists(&args.iface) {
-        let why = format!("--iface = {}: no such network interface (`ip link` lists them)", args.iface);
-        return Err(StartError::Input(why));
-    }
     let socket = ethercat::socket::RawSocket::open(&args.iface).map_err(|e| match e.kind() {
         std::io::ErrorKind::PermissionDenied => {
             StartError::Run(format!("cannot open a raw socket: {e} (run as root or with CAP_NET_RAW)"))
